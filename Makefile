@@ -1,0 +1,58 @@
+# TransDiff platform. Every target that runs code creates .venv first when it is missing.
+SHELL := /bin/bash
+VENV ?= .venv
+BIN := $(VENV)/bin
+# CPU build from this machine's disk; GPU users: make install TORCH_SPEC='torch==2.13.0 --index-url <cuda index>'
+TORCH_SPEC ?= torch==2.13.0
+ARGS ?=
+NAME ?=
+RUN ?=
+export PROJECT_ROOT := $(CURDIR)
+export WANDB_MODE ?= offline
+export WANDB_SILENT ?= true
+
+.DEFAULT_GOAL := help
+.PHONY: help install test train eval sweep resume demo lint clean-outputs
+
+help: ## list the targets
+	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-14s %s\n", $$1, $$2}'
+	@echo "  Hydra overrides: ARGS='experiment=smoke trainer.max_epochs=1'; sweeps: NAME=<file in sweeps/>; resume: RUN=<run dir>"
+
+$(BIN)/.installed: pyproject.toml
+	test -x $(BIN)/python || python3 -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet $(TORCH_SPEC)
+	$(BIN)/pip install --quiet -e '.[dev]'
+	touch $@
+
+install: $(BIN)/.installed ## create .venv with torch and the package (editable, dev extras)
+
+test: install ## run the test suite
+	$(BIN)/pytest -q
+
+train: install ## train: make train ARGS='experiment=smoke'
+	$(BIN)/transdiff-train $(ARGS)
+
+eval: install ## evaluate: make eval ARGS='model=raw data=cleargrasp data.root=<dir> save_predictions=true'
+	$(BIN)/transdiff-eval $(ARGS)
+
+sweep: install ## Hydra multirun of sweeps/NAME.yaml: make sweep NAME=baselines [ARGS=...]
+	@if [ -z "$(NAME)" ] || [ ! -f sweeps/$(NAME).yaml ]; then \
+		echo "usage: make sweep NAME=<one of: $$(ls sweeps | sed 's/\.yaml//' | tr '\n' ' ')>"; exit 2; fi
+	$(BIN)/transdiff-train --config-dir sweeps --config-name $(NAME) $(ARGS)
+
+resume: install ## continue a run where it stopped: make resume RUN=outputs/train/runs/<stamp>
+	@if [ -z "$(RUN)" ] || [ ! -f "$(RUN)/.hydra/config.yaml" ]; then \
+		echo "usage: make resume RUN=<run dir holding .hydra/config.yaml>"; exit 2; fi
+	$(BIN)/transdiff-train --config-path "$(abspath $(RUN))/.hydra" --config-name config \
+		hydra.run.dir="$(abspath $(RUN))" resume=true $(ARGS)
+
+demo: install ## the main job end to end on generated data; writes outputs/demo/REPORT.md
+	$(BIN)/python -m transdiff.demo $(ARGS)
+
+lint: install ## ruff
+	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/ruff format --check src tests benchmarks
+
+clean-outputs: ## delete everything under outputs/ (runs, checkpoints, reports)
+	find outputs -mindepth 1 ! -name .gitkeep -exec rm -rf {} +

@@ -1,0 +1,23 @@
+# Metrics are computed by a callback; every evaluation loop needs depth_metrics.
+model_checkpoint:
+  _target_: lightning.pytorch.callbacks.ModelCheckpoint
+  dirpath: ${paths.output_dir}/checkpoints
+  filename: "best-epoch{epoch:03d}-step{step:06d}"
+  monitor: val/rmse
+  mode: min
+  save_top_k: 1
+  auto_insert_metric_name: false
+last_checkpoint:
+  # <run>/checkpoints/last.ckpt every N steps and at every epoch end: what resume continues from
+  _target_: lightning.pytorch.callbacks.ModelCheckpoint
+  dirpath: ${paths.output_dir}/checkpoints
+  save_last: true
+  save_top_k: 0
+  every_n_train_steps: 50
+depth_metrics:
+  _target_: transdiff.callbacks.metrics.DepthMetricsLogger
+  per_subset: true
+depth_panels:
+  _target_: transdiff.callbacks.panels.DepthPanelLogger
+  every_n_epochs: 5
+  max_rows: 4

@@ -1,0 +1,7 @@
+depth_metrics:
+  _target_: transdiff.callbacks.metrics.DepthMetricsLogger
+  per_subset: true
+depth_panels:
+  _target_: transdiff.callbacks.panels.DepthPanelLogger
+  every_n_epochs: 1
+  max_rows: 4

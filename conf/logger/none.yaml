@@ -1,0 +1,1 @@
+# no logger (metrics.json is still written)

@@ -1,0 +1,7 @@
+# tensorboard --logdir <run>/tensorboard ; a resumed run appends to the same directory.
+tensorboard:
+  _target_: lightning.pytorch.loggers.TensorBoardLogger
+  save_dir: ${paths.output_dir}
+  name: tensorboard
+  version: ""
+  default_hp_metric: false

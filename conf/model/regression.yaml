@@ -1,0 +1,18 @@
+# Direct regression baseline: a UNet from RGB + raw depth (+ its validity) to depth.
+_target_: transdiff.models.regression.DepthRegression
+max_depth: 3.0
+net:
+  _target_: transdiff.models.unet.UNet
+  in_channels: 5
+  out_channels: 1
+  widths: [32, 64, 128, 256]
+optimizer:
+  _target_: torch.optim.AdamW
+  _partial_: true
+  lr: 1.0e-3
+  weight_decay: 1.0e-4
+scheduler: null
+loss:
+  _target_: transdiff.models.losses.MaskedL1GradientLoss
+  transparent_weight: 5.0
+  gradient_weight: 0.5

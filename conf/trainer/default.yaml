@@ -1,0 +1,12 @@
+_target_: lightning.Trainer
+default_root_dir: ${paths.output_dir}
+min_epochs: 1
+max_epochs: 30
+accelerator: cpu
+devices: 1
+precision: 32-true
+check_val_every_n_epoch: 1
+log_every_n_steps: 10
+num_sanity_val_steps: 2
+deterministic: false
+enable_progress_bar: true

@@ -1,0 +1,42 @@
+"""An image panel (rgb, raw, prediction, ground truth, error) of the first evaluation batch, every N epochs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import lightning as L
+from lightning.pytorch.loggers import TensorBoardLogger, WandbLogger
+from lightning.pytorch.utilities import rank_zero_only
+
+from transdiff.visualize import depth_panel, save_figure
+
+
+class DepthPanelLogger(L.Callback):
+    """Writes ``<run>/panels/<stage>_epoch<NNN>.png`` and sends it to wandb / TensorBoard when they log."""
+
+    def __init__(self, every_n_epochs: int = 1, max_rows: int = 4):
+        super().__init__()
+        self.every_n_epochs = every_n_epochs
+        self.max_rows = max_rows
+
+    @rank_zero_only
+    def _panel(self, stage: str, trainer: L.Trainer, outputs: dict, batch: dict) -> None:
+        epoch = trainer.current_epoch
+        figure = depth_panel(batch, outputs["depth"], self.max_rows, title=f"{stage}, epoch {epoch}")
+        path = save_figure(figure, Path(trainer.default_root_dir) / "panels" / f"{stage}_epoch{epoch:03d}.png")
+        for logger in trainer.loggers:
+            if isinstance(logger, WandbLogger):
+                logger.log_image(key=f"{stage}/panel", images=[str(path)], step=trainer.global_step)
+            elif isinstance(logger, TensorBoardLogger):
+                import matplotlib.image
+
+                image = matplotlib.image.imread(path)[..., :3]
+                logger.experiment.add_image(f"{stage}/panel", image, trainer.global_step, dataformats="HWC")
+
+    def on_validation_batch_end(self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx=0):
+        if batch_idx == 0 and not trainer.sanity_checking and trainer.current_epoch % self.every_n_epochs == 0:
+            self._panel("val", trainer, outputs, batch)
+
+    def on_test_batch_end(self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx=0):
+        if batch_idx == 0:
+            self._panel("test", trainer, outputs, batch)

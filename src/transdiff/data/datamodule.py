@@ -1,0 +1,83 @@
+"""One LightningDataModule over any reader: the reader is a partial that the config names."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import lightning as L
+from torch.utils.data import DataLoader
+
+from transdiff.data.augment import BatchAugmentation
+from transdiff.data.dataset import FrameDataset
+
+
+class DepthDataModule(L.LightningDataModule):
+    """``dataset(root=..., split=..., image_size=...)`` builds the reader of one split; ``prepare(root)``, when
+    given, makes the data first (once, on rank 0), e.g. the toy set of the smoke experiment."""
+
+    def __init__(
+        self,
+        dataset: Callable[..., FrameDataset],
+        root: str,
+        image_size: tuple[int, int] | None = (240, 320),
+        batch_size: int = 8,
+        eval_batch_size: int | None = None,
+        num_workers: int = 2,
+        pin_memory: bool = False,
+        augment: BatchAugmentation | None = None,
+        prepare: Callable[[str], None] | None = None,
+    ):
+        super().__init__()
+        self.dataset_factory = dataset
+        self.root = root
+        self.image_size = tuple(image_size) if image_size is not None else None
+        self.batch_size = batch_size
+        self.eval_batch_size = eval_batch_size or batch_size
+        self.num_workers = num_workers
+        self.pin_memory = pin_memory
+        self.augment = augment
+        self.prepare = prepare
+        self.datasets: dict[str, FrameDataset] = {}
+
+    def split(self, name: str) -> FrameDataset:
+        """The reader of a split, built once."""
+        if name not in self.datasets:
+            self.datasets[name] = self.dataset_factory(root=self.root, split=name, image_size=self.image_size)
+        return self.datasets[name]
+
+    def prepare_data(self) -> None:
+        if self.prepare is not None:
+            self.prepare(self.root)
+
+    def setup(self, stage: str | None = None) -> None:
+        needed = {"fit": ("train", "val"), "validate": ("val",), "test": ("test",), "predict": ("test",)}
+        for name in needed.get(stage, ("train", "val", "test")):
+            self.split(name)
+
+    def _loader(self, name: str, train: bool) -> DataLoader:
+        return DataLoader(
+            self.split(name),
+            batch_size=self.batch_size if train else self.eval_batch_size,
+            shuffle=train,
+            drop_last=train and len(self.split(name)) > self.batch_size,
+            num_workers=self.num_workers,
+            pin_memory=self.pin_memory,
+            persistent_workers=self.num_workers > 0,
+        )
+
+    def train_dataloader(self) -> DataLoader:
+        return self._loader("train", train=True)
+
+    def val_dataloader(self) -> DataLoader:
+        return self._loader("val", train=False)
+
+    def test_dataloader(self) -> DataLoader:
+        return self._loader("test", train=False)
+
+    def predict_dataloader(self) -> DataLoader:
+        return self._loader("test", train=False)
+
+    def on_after_batch_transfer(self, batch: dict, dataloader_idx: int) -> dict:
+        if self.augment is not None and self.trainer is not None and self.trainer.training:
+            return self.augment(batch)
+        return batch

@@ -1,0 +1,65 @@
+"""The base of every dataset reader: a list of frames, read on demand and resized to the working resolution."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from torch.utils.data import Dataset
+
+from transdiff.data.sample import DepthSample, resize_sample
+from transdiff.io import DataFormatError
+
+SPLITS = ("train", "val", "test")
+
+
+@dataclass(frozen=True)
+class Frame:
+    """Where one sample lives on disk; ``files`` maps a role (rgb, raw_depth, ...) to its path."""
+
+    sample_id: str
+    subset: str
+    files: dict[str, Path]
+    extra: dict = field(default_factory=dict)
+
+
+class FrameDataset(Dataset):
+    """Readers list their frames once (cheap) and decode one in ``read_frame`` (when it is asked for)."""
+
+    name = "dataset"
+
+    def __init__(self, root: str | Path, split: str, image_size: tuple[int, int] | None = (240, 320)):
+        if split not in SPLITS:
+            raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+        self.root = Path(root).expanduser()
+        if not self.root.is_dir():
+            raise DataFormatError(
+                f"{self.root}: {self.name} data root does not exist; download the dataset there or pass data.root=<dir>"
+            )
+        self.split = split
+        self.image_size = tuple(image_size) if image_size is not None else None
+        self.frames: list[Frame] = self.list_frames()
+        if not self.frames:
+            raise DataFormatError(f"{self.root}: no {split} samples of {self.name} found ({self.layout_hint()})")
+        self.subsets: list[str] = sorted({frame.subset for frame in self.frames})
+        self._subset_index = {name: i for i, name in enumerate(self.subsets)}
+
+    def list_frames(self) -> list[Frame]:
+        raise NotImplementedError
+
+    def read_frame(self, frame: Frame) -> DepthSample:
+        raise NotImplementedError
+
+    def layout_hint(self) -> str:
+        """One line that says what the reader expected to find under the root."""
+        raise NotImplementedError
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def __getitem__(self, index: int) -> DepthSample:
+        frame = self.frames[index]
+        sample = resize_sample(self.read_frame(frame), self.image_size)
+        sample["index"] = index
+        sample["subset_index"] = self._subset_index[frame.subset]
+        return sample

@@ -1,0 +1,121 @@
+"""The one sample contract every reader yields, and the resizing that keeps its parts consistent."""
+
+from __future__ import annotations
+
+from typing import TypedDict
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from transdiff.geometry.camera import scale_intrinsics
+from transdiff.io import DataFormatError, check_depth_metres
+
+#: Boundary label of pixels whose boundary class is unknown (datasets without outline labels).
+UNLABELLED = -1
+
+
+class DepthSample(TypedDict):
+    """One RGB-D frame of a transparent-object dataset; a batch has the same keys with a leading B.
+
+    - ``rgb``: (3, H, W) float32 in [0, 1]
+    - ``raw_depth``: (1, H, W) float32 metres as the sensor saw it, 0 = missing
+    - ``gt_depth``: (1, H, W) float32 metres, 0 = missing
+    - ``mask``: (1, H, W) bool, True on transparent objects
+    - ``boundaries``: (1, H, W) int64, 0 background, 1 occlusion boundary, 2 contact edge, -1 unlabelled
+    - ``normals``: (3, H, W) float32 unit vectors, OpenCV camera frame (x right, y down, z forward), 0 = unknown
+    - ``K``: (3, 3) float32 intrinsics of this (resized) image
+    - ``sample_id``: str, unique within the dataset; ``subset``: str, e.g. ``real-test/d435``
+    - ``subset_index``: int, position of ``subset`` in the dataset's ``subsets``; ``index``: int, dataset index
+    """
+
+    rgb: torch.Tensor
+    raw_depth: torch.Tensor
+    gt_depth: torch.Tensor
+    mask: torch.Tensor
+    boundaries: torch.Tensor
+    normals: torch.Tensor
+    K: torch.Tensor
+    sample_id: str
+    subset: str
+    subset_index: int
+    index: int
+
+
+def build_sample(
+    *,
+    rgb: np.ndarray,
+    raw_depth: np.ndarray,
+    gt_depth: np.ndarray,
+    mask: np.ndarray,
+    K: np.ndarray,
+    sample_id: str,
+    subset: str,
+    subset_index: int = 0,
+    index: int = 0,
+    boundaries: np.ndarray | None = None,
+    normals: np.ndarray | None = None,
+    source: str = "",
+) -> DepthSample:
+    """Check a frame read from disk (H, W[, C] numpy arrays) and pack it as a :class:`DepthSample`.
+
+    ``source`` names the files the arrays came from, so every error points at them.
+    """
+    source = source or sample_id
+    height, width = rgb.shape[:2]
+    parts = {"raw depth": raw_depth, "ground-truth depth": gt_depth, "mask": mask}
+    if boundaries is not None:
+        parts["boundaries"] = boundaries
+    if normals is not None:
+        parts["normals"] = normals
+    for name, array in parts.items():
+        if array.shape[:2] != (height, width):
+            raise DataFormatError(
+                f"{source}: {name} is {array.shape[1]}x{array.shape[0]} but the RGB image is {width}x{height}; "
+                "all images of a sample must have the same size"
+            )
+    raw_depth = np.where(np.isfinite(raw_depth), raw_depth, 0.0).astype(np.float32)
+    gt_depth = np.where(np.isfinite(gt_depth), gt_depth, 0.0).astype(np.float32)
+    check_depth_metres(raw_depth, f"{source} (raw depth)")
+    check_depth_metres(gt_depth, f"{source} (ground-truth depth)")
+    if normals is None:
+        normals = np.zeros((height, width, 3), np.float32)
+    if boundaries is None:
+        boundaries = np.full((height, width), UNLABELLED, np.int64)
+    return DepthSample(
+        rgb=torch.from_numpy(np.ascontiguousarray(rgb.transpose(2, 0, 1), dtype=np.float32)),
+        raw_depth=torch.from_numpy(raw_depth)[None],
+        gt_depth=torch.from_numpy(gt_depth)[None],
+        mask=torch.from_numpy(mask.astype(bool))[None],
+        boundaries=torch.from_numpy(boundaries.astype(np.int64))[None],
+        normals=torch.from_numpy(np.ascontiguousarray(np.nan_to_num(normals).transpose(2, 0, 1), np.float32)),
+        K=torch.as_tensor(K, dtype=torch.float32),
+        sample_id=sample_id,
+        subset=subset,
+        subset_index=subset_index,
+        index=index,
+    )
+
+
+def resize_sample(sample: DepthSample, size: tuple[int, int] | None) -> DepthSample:
+    """Resize a sample to ``size`` = (H, W): RGB by area/bilinear, everything else by nearest neighbour.
+
+    Depth, masks, labels and normals are never interpolated (that would invent depths between a glass and the
+    table behind it); K is rescaled to the new size.
+    """
+    if size is None:
+        return sample
+    height, width = sample["rgb"].shape[-2:]
+    if (height, width) == tuple(size):
+        return sample
+    out = dict(sample)
+    out["rgb"] = F.interpolate(sample["rgb"][None], size=size, mode="bilinear", antialias=True, align_corners=False)[
+        0
+    ].clamp(0, 1)
+    for key in ("raw_depth", "gt_depth", "normals"):
+        out[key] = F.interpolate(sample[key][None], size=size, mode="nearest-exact")[0]
+    for key in ("mask", "boundaries"):
+        resized = F.interpolate(sample[key][None].to(torch.float32), size=size, mode="nearest-exact")[0]
+        out[key] = resized.to(sample[key].dtype)
+    out["K"] = scale_intrinsics(sample["K"], (height, width), tuple(size))
+    return DepthSample(**out)

@@ -1,0 +1,228 @@
+"""Train and evaluate runs: compose the pieces a config names, run them, leave ``metrics.json`` in the run dir.
+
+The Hydra entry points in :mod:`transdiff.cli` are thin wrappers around :func:`train` and :func:`evaluate`.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import uuid
+from pathlib import Path
+
+import lightning as L
+import torch
+from hydra.utils import instantiate
+from lightning.pytorch.callbacks import ModelCheckpoint
+from lightning.pytorch.loggers import Logger, WandbLogger
+from lightning.pytorch.utilities import rank_zero_only
+from omegaconf import DictConfig, OmegaConf
+
+from transdiff.callbacks.metrics import DepthMetricsLogger
+from transdiff.callbacks.predictions import SavePredictions
+from transdiff.io import write_atomic
+from transdiff.models.base import CHECKPOINT_FORMAT, DepthCompletionModel
+
+log = logging.getLogger(__name__)
+
+
+def _print_lightning_through_root_logger() -> None:
+    """Lightning gives its logger a console handler of its own at import; under Hydra the root logger already
+    prints and writes the run's log file, so each Lightning line would appear twice."""
+    if logging.getLogger().handlers:
+        logging.getLogger("lightning").handlers.clear()
+
+
+_print_lightning_through_root_logger()
+
+RUN_ID_FILE = "run_id"
+LAST_CHECKPOINT = Path("checkpoints") / "last.ckpt"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be used: missing, corrupt, or of another stage or format."""
+
+
+def run_id(run_dir: Path) -> str:
+    """The run's dashboard id, created on first start and read back on resume (same wandb entry)."""
+    path = run_dir / RUN_ID_FILE
+    if path.is_file():
+        return path.read_text().strip()
+    identifier = uuid.uuid4().hex[:12]
+    write_atomic(path, lambda tmp: tmp.write_text(identifier + "\n"))
+    return identifier
+
+
+def build_loggers(cfg: DictConfig, run_dir: Path) -> list[Logger]:
+    """Loggers named by ``cfg.logger``; a logger whose config has an ``id`` key gets the run's id."""
+    loggers = []
+    for name, node in (cfg.get("logger") or {}).items():
+        if node is None or "_target_" not in node:
+            continue
+        extra = {"id": run_id(run_dir)} if "id" in node and node.id is None else {}
+        loggers.append(instantiate(node, **extra))
+        log.info("logger %s: %s", name, node._target_)
+    return loggers
+
+
+def build_callbacks(cfg: DictConfig) -> list[L.Callback]:
+    return [instantiate(node) for node in (cfg.get("callbacks") or {}).values() if node and "_target_" in node]
+
+
+def finish_loggers(loggers: list[Logger]) -> None:
+    """Close every logger; wandb above all, whose background process otherwise outlives a crashed run."""
+    for logger in loggers:
+        try:
+            logger.finalize("success")
+        except Exception:  # noqa: BLE001 - closing must not hide the error that ended the run
+            log.exception("could not finalize logger %s", type(logger).__name__)
+    if any(isinstance(logger, WandbLogger) for logger in loggers):
+        import wandb
+
+        wandb.finish()
+
+
+def build_model(cfg_model: DictConfig) -> DepthCompletionModel:
+    model = instantiate(cfg_model)
+    if not isinstance(model, DepthCompletionModel):
+        raise TypeError(f"model config builds {type(model).__name__}, which is not a DepthCompletionModel")
+    model.model_config = OmegaConf.to_container(cfg_model, resolve=True)
+    return model
+
+
+def load_checkpoint(path: str | Path, map_location: str = "cpu") -> dict:
+    """Read a checkpoint file with errors that say what is wrong with it."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: checkpoint does not exist; pass ckpt_path=<run>/checkpoints/<file>.ckpt")
+    try:
+        checkpoint = torch.load(path, map_location=map_location, weights_only=False)
+    except Exception as error:  # torch raises RuntimeError, EOFError, UnpicklingError... for broken files
+        raise CheckpointError(
+            f"{path}: not a readable checkpoint ({type(error).__name__}: {error}); the file is corrupt or truncated "
+            "(an interrupted save?): use another checkpoint of the run, e.g. the best one"
+        ) from error
+    if not isinstance(checkpoint, dict) or "state_dict" not in checkpoint:
+        raise CheckpointError(f"{path}: not a Lightning checkpoint (no state_dict)")
+    return checkpoint
+
+
+def model_from_checkpoint(path: str | Path, expected_stage: str | None = None) -> DepthCompletionModel:
+    """Rebuild a model from the config stored in its checkpoint and load its weights."""
+    checkpoint = load_checkpoint(path)
+    meta = checkpoint.get("transdiff")
+    if not meta or meta.get("model_config") is None:
+        raise CheckpointError(f"{path}: holds no TransDiff model config; was it written by transdiff-train?")
+    if meta.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(
+            f"{path}: checkpoint format {meta.get('format')} but this version reads format {CHECKPOINT_FORMAT}"
+        )
+    if expected_stage is not None and meta.get("stage") != expected_stage:
+        raise CheckpointError(f"{path}: is a '{meta.get('stage')}' checkpoint, expected a '{expected_stage}' one")
+    model = build_model(OmegaConf.create(meta["model_config"]))
+    model.load_state_dict(checkpoint["state_dict"])
+    return model
+
+
+def resume_checkpoint(cfg: DictConfig, run_dir: Path) -> str | None:
+    """The checkpoint to continue from: ``ckpt_path`` if given, ``<run>/checkpoints/last.ckpt`` with ``resume``."""
+    if cfg.get("ckpt_path"):
+        path = Path(cfg.ckpt_path)
+    elif cfg.get("resume"):
+        path = run_dir / LAST_CHECKPOINT
+        if not path.is_file():
+            log.warning("resume: %s does not exist yet; starting from scratch", path)
+            return None
+    else:
+        return None
+    load_checkpoint(path)  # fail here, with a clear message, rather than inside Lightning
+    log.info("resuming from %s", path)
+    return str(path)
+
+
+def _metrics_callback(callbacks: list[L.Callback]) -> DepthMetricsLogger:
+    for callback in callbacks:
+        if isinstance(callback, DepthMetricsLogger):
+            return callback
+    raise ValueError("the callbacks config must include transdiff.callbacks.metrics.DepthMetricsLogger")
+
+
+@rank_zero_only
+def write_metrics(run_dir: Path, payload: dict) -> Path:
+    path = run_dir / "metrics.json"
+    write_atomic(path, lambda tmp: tmp.write_text(json.dumps(payload, indent=2, sort_keys=True) + "\n"))
+    log.info("wrote %s", path)
+    return path
+
+
+def _number(value) -> float | None:
+    return float(value) if value is not None else None
+
+
+def train(cfg: DictConfig) -> float | None:
+    """Fit (if the model learns), test the best checkpoint, write metrics.json; return ``cfg.optimized_metric``."""
+    L.seed_everything(cfg.seed, workers=True)
+    run_dir = Path(cfg.paths.output_dir)
+    datamodule = instantiate(cfg.data)
+    model = build_model(cfg.model)
+    callbacks = build_callbacks(cfg)
+    metrics = _metrics_callback(callbacks)
+    loggers = build_loggers(cfg, run_dir)
+    try:
+        trainer: L.Trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
+        best_checkpoint = None
+        if model.is_trainable:
+            trainer.fit(model, datamodule=datamodule, ckpt_path=resume_checkpoint(cfg, run_dir))
+            best = next((c for c in callbacks if isinstance(c, ModelCheckpoint) and c.monitor), None)
+            best_checkpoint = best.best_model_path if best is not None and best.best_model_path else None
+        else:
+            log.info("model %s has no trainable parameters: validating and testing only", type(model).__name__)
+            trainer.validate(model, datamodule=datamodule)
+        if cfg.get("test", True):
+            fast = bool(trainer.fast_dev_run)
+            trainer.test(model, datamodule=datamodule, ckpt_path=best_checkpoint if not fast else None)
+        payload = {
+            "model": cfg.model._target_,
+            "data_root": str(cfg.data.root),
+            "best_checkpoint": best_checkpoint,
+            "global_step": trainer.global_step,
+            "run_id": run_id(run_dir) if loggers else None,
+        } | metrics.results
+        write_metrics(run_dir, payload)
+    finally:
+        finish_loggers(loggers)
+    value = trainer.callback_metrics.get(cfg.get("optimized_metric") or "")
+    return _number(value)
+
+
+def evaluate(cfg: DictConfig) -> dict:
+    """Test a checkpoint (or a model that needs none) on the test split; write metrics.json and, if asked,
+    every prediction."""
+    L.seed_everything(cfg.seed, workers=True)
+    run_dir = Path(cfg.paths.output_dir)
+    if cfg.get("ckpt_path"):
+        model = model_from_checkpoint(cfg.ckpt_path)
+    else:
+        model = build_model(cfg.model)
+        if model.is_trainable:
+            raise CheckpointError(
+                f"model {cfg.model._target_} learns and has no weights here: pass ckpt_path=<run>/checkpoints/<file>.ckpt"
+            )
+    datamodule = instantiate(cfg.data)
+    callbacks = build_callbacks(cfg)
+    metrics = _metrics_callback(callbacks)
+    if cfg.get("save_predictions"):
+        callbacks.append(SavePredictions(run_dir / "predictions"))
+    loggers = build_loggers(cfg, run_dir)
+    try:
+        trainer: L.Trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
+        trainer.test(model, datamodule=datamodule)
+        payload = {
+            "model": (model.model_config or {}).get("_target_"),
+            "checkpoint": cfg.get("ckpt_path"),
+            "data_root": str(cfg.data.root),
+        } | metrics.results
+        write_metrics(run_dir, payload)
+    finally:
+        finish_loggers(loggers)
+    return metrics.results

@@ -1,0 +1,30 @@
+"""Pinhole-camera helpers; pure functions on intrinsics, shared by readers, models and the grasp simulator."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+
+def scale_intrinsics(K: np.ndarray | torch.Tensor, from_size: tuple[int, int], to_size: tuple[int, int]):
+    """Rescale a 3x3 intrinsics matrix for an image resized from ``from_size`` to ``to_size`` (both (H, W)).
+
+    Pixel centres stay pixel centres: u' + 0.5 = s (u + 0.5), so cx' = s (cx + 0.5) - 0.5. This matches the
+    'nearest-exact' and half-pixel bilinear resampling used for the images, so depth and K stay consistent.
+    """
+    (h0, w0), (h1, w1) = from_size, to_size
+    sx, sy = w1 / w0, h1 / h0
+    scaled = K.clone() if isinstance(K, torch.Tensor) else np.array(K, dtype=np.float64, copy=True)
+    scaled[..., 0, 0] = K[..., 0, 0] * sx
+    scaled[..., 1, 1] = K[..., 1, 1] * sy
+    scaled[..., 0, 1] = K[..., 0, 1] * sx
+    scaled[..., 0, 2] = (K[..., 0, 2] + 0.5) * sx - 0.5
+    scaled[..., 1, 2] = (K[..., 1, 2] + 0.5) * sy - 0.5
+    return scaled
+
+
+def intrinsics_from_fov(width: int, height: int, fov_x: float, fov_y: float) -> np.ndarray:
+    """K of an ideal pinhole camera with the given full fields of view (radians), principal point at the centre."""
+    fx = width / (2.0 * np.tan(fov_x / 2.0))
+    fy = height / (2.0 * np.tan(fov_y / 2.0))
+    return np.array([[fx, 0.0, (width - 1) / 2.0], [0.0, fy, (height - 1) / 2.0], [0.0, 0.0, 1.0]])

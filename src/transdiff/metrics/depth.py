@@ -1,0 +1,110 @@
+"""Depth-completion metrics of the transparent-object literature (ClearGrasp, TransCG, TransDiff).
+
+Per image over its valid pixels, then the plain mean over images:
+RMSE = sqrt(mean((p - g)^2)), REL = mean(|p - g| / g), MAE = mean(|p - g|) (metres), and
+delta_t = 100 * mean(max(p / g, g / p) < t) for t in 1.05, 1.10, 1.25.
+Two pixel sets: ``transparent`` (g > 0 on the transparent mask, the headline numbers) and ``all`` (every g > 0).
+An image with no valid pixel in a set does not count toward that set's mean.
+"""
+
+from __future__ import annotations
+
+import torch
+from torchmetrics import Metric
+
+METRIC_NAMES = ("rmse", "rel", "mae", "delta1.05", "delta1.10", "delta1.25")
+DELTA_THRESHOLDS = (1.05, 1.10, 1.25)
+REGIONS = ("transparent", "all")
+
+
+def per_image_metrics(pred: torch.Tensor, gt: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Metrics of each image of a batch.
+
+    pred, gt: (B, 1, H, W) metres; valid: (B, 1, H, W) bool. Returns values (B, 6) in ``METRIC_NAMES`` order and
+    ``counted`` (B,) bool, False for images without a valid pixel (their values are 0 and must be ignored).
+    """
+    if torch.isnan(pred).any():
+        raise ValueError("prediction contains NaN; a depth method must return finite depth (0 where it has none)")
+    valid = valid & torch.isfinite(gt) & (gt > 0)
+    gt = torch.where(valid, gt, torch.ones_like(gt)).to(torch.float64)
+    pred = torch.where(valid, pred, torch.ones_like(pred)).to(torch.float64)
+    weight = valid.to(torch.float64).flatten(1)
+    count = weight.sum(1)
+    safe_count = count.clamp(min=1)
+    error = (pred - gt).flatten(1)
+    absolute = error.abs()
+    positive = pred.clamp(min=0)  # a negative depth is as wrong as no depth: its ratio is infinite
+    ratio = torch.maximum(positive / gt, gt / positive).flatten(1)
+    values = [
+        ((error**2 * weight).sum(1) / safe_count).sqrt(),
+        (absolute / gt.flatten(1) * weight).sum(1) / safe_count,
+        (absolute * weight).sum(1) / safe_count,
+    ]
+    values += [100.0 * ((ratio < t).to(torch.float64) * weight).sum(1) / safe_count for t in DELTA_THRESHOLDS]
+    return torch.stack(values, dim=1), count > 0
+
+
+def summarize(values: torch.Tensor, counted: torch.Tensor) -> dict[str, float]:
+    """Mean over counted images of (N, 6) per-image values, with the number of images."""
+    n = int(counted.sum())
+    means = values[counted].mean(0) if n else torch.full((len(METRIC_NAMES),), float("nan"))
+    return {name: float(v) for name, v in zip(METRIC_NAMES, means, strict=True)} | {"num_images": n}
+
+
+class DepthMetrics(Metric):
+    """Accumulates per-image metrics over a loop, per pixel region and per dataset subset.
+
+    Rows are gathered across processes (``cat``) and de-duplicated by dataset index, so a DistributedSampler that
+    pads the last batch with repeated samples does not count them twice.
+    """
+
+    full_state_update = False
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.add_state("values", default=[], dist_reduce_fx="cat")
+        self.add_state("counted", default=[], dist_reduce_fx="cat")
+        self.add_state("index", default=[], dist_reduce_fx="cat")
+        self.add_state("group", default=[], dist_reduce_fx="cat")
+
+    def update(
+        self,
+        pred: torch.Tensor,
+        gt: torch.Tensor,
+        mask: torch.Tensor,
+        index: torch.Tensor,
+        group: torch.Tensor | None = None,
+    ) -> None:
+        if pred.shape != gt.shape or mask.shape != gt.shape:
+            raise ValueError(f"pred {tuple(pred.shape)}, gt {tuple(gt.shape)} and mask {tuple(mask.shape)} must match")
+        results = [per_image_metrics(pred, gt, region) for region in (mask.bool(), torch.ones_like(mask, dtype=torch.bool))]
+        self.values.append(torch.stack([values for values, _ in results], dim=1))  # (B, regions, 6)
+        self.counted.append(torch.stack([counted for _, counted in results], dim=1))  # (B, regions)
+        self.index.append(index.reshape(-1).to(torch.long))
+        group = torch.zeros_like(index) if group is None else group
+        self.group.append(group.reshape(-1).to(torch.long))
+
+    @staticmethod
+    def _cat(state) -> torch.Tensor:
+        return torch.cat(state) if isinstance(state, list) else state
+
+    def compute(self) -> dict:
+        """``{"transparent": {"overall": {...}, "groups": {g: {...}}}, "all": {...}}`` with floats."""
+        if not self.values:
+            raise RuntimeError("DepthMetrics.compute() called before any update")
+        values, counted = self._cat(self.values), self._cat(self.counted)
+        index, group = self._cat(self.index), self._cat(self.group)
+        order = torch.argsort(index, stable=True)
+        first = torch.ones_like(order, dtype=torch.bool)
+        first[1:] = index[order][1:] != index[order][:-1]
+        keep = order[first]
+        values, counted, group = values[keep], counted[keep], group[keep]
+        result = {}
+        for r, region in enumerate(REGIONS):
+            result[region] = {
+                "overall": summarize(values[:, r], counted[:, r]),
+                "groups": {
+                    int(g): summarize(values[group == g, r], counted[group == g, r]) for g in torch.unique(group)
+                },
+            }
+        return result

@@ -1,0 +1,65 @@
+"""Direct regression from RGB + raw depth to depth: the learned baseline of the paper's tables."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+from torch import nn
+
+from transdiff.models.base import DepthCompletionModel
+from transdiff.models.losses import MaskedL1GradientLoss
+
+RGB_MEAN = (0.485, 0.456, 0.406)
+RGB_STD = (0.229, 0.224, 0.225)
+
+
+class DepthRegression(DepthCompletionModel):
+    """``net`` maps (rgb normalised, raw depth / max_depth, raw-depth validity) to a logit; depth =
+    max_depth * sigmoid(logit), so predictions stay within the working range whatever the raw depth holds."""
+
+    stage = "regression"
+
+    def __init__(
+        self,
+        net: nn.Module,
+        optimizer: Callable[..., torch.optim.Optimizer],
+        scheduler: Callable[..., torch.optim.lr_scheduler.LRScheduler] | None = None,
+        loss: nn.Module | None = None,
+        max_depth: float = 3.0,
+    ):
+        super().__init__()
+        self.net = net
+        self.optimizer_factory = optimizer
+        self.scheduler_factory = scheduler
+        self.loss = loss or MaskedL1GradientLoss()
+        self.max_depth = max_depth
+        self.register_buffer("rgb_mean", torch.tensor(RGB_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("rgb_std", torch.tensor(RGB_STD).view(1, 3, 1, 1), persistent=False)
+
+    def forward(self, rgb: torch.Tensor, raw_depth: torch.Tensor) -> torch.Tensor:
+        x = torch.cat(
+            [(rgb - self.rgb_mean) / self.rgb_std, raw_depth / self.max_depth, (raw_depth > 0).to(rgb.dtype)], dim=1
+        )
+        return self.max_depth * torch.sigmoid(self.net(x))
+
+    def predict_depth(self, batch: dict) -> torch.Tensor:
+        return self(batch["rgb"], batch["raw_depth"])
+
+    def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:
+        losses = self.loss(self.predict_depth(batch), batch["gt_depth"], batch["mask"])
+        self.log_dict({f"train/{k}": v for k, v in losses.items()}, prog_bar=True, batch_size=batch["rgb"].shape[0])
+        return losses["loss"]
+
+    def validation_step(self, batch: dict, batch_idx: int) -> dict:
+        depth = self.predict_depth(batch)
+        losses = self.loss(depth, batch["gt_depth"], batch["mask"])
+        self.log("val/loss", losses["loss"], sync_dist=True, batch_size=batch["rgb"].shape[0])
+        return {"depth": depth}
+
+    def configure_optimizers(self):
+        optimizer = self.optimizer_factory(params=self.parameters())
+        if self.scheduler_factory is None:
+            return optimizer
+        scheduler = self.scheduler_factory(optimizer=optimizer)
+        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "step"}}

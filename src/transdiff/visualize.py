@@ -1,0 +1,70 @@
+"""Pictures people look at instead of reading numbers: depth panels of samples and predictions."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from transdiff.io import write_atomic  # noqa: E402
+
+
+def _depth_range(*depths: np.ndarray) -> tuple[float, float]:
+    valid = np.concatenate([d[d > 0] for d in depths] or [np.zeros(1)])
+    if valid.size == 0:
+        return 0.0, 1.0
+    low, high = np.percentile(valid, [1, 99])
+    return float(low), float(max(high, low + 1e-3))
+
+
+def depth_panel(batch: dict, pred: torch.Tensor, max_rows: int = 4, title: str = "") -> plt.Figure:
+    """One row per sample: RGB, raw depth, prediction, ground truth, |error| on pixels with ground truth.
+
+    Depths of a row share one colour scale; missing depth is black; the transparent mask is outlined in white.
+    """
+    rows = min(max_rows, pred.shape[0])
+    columns = ("RGB", "raw depth", "prediction", "ground truth", "|error| (m)")
+    figure, axes = plt.subplots(rows, len(columns), figsize=(3.2 * len(columns), 2.6 * rows), squeeze=False)
+    for r in range(rows):
+        rgb = batch["rgb"][r].detach().float().permute(1, 2, 0).cpu().numpy()
+        raw, gt = (batch[k][r, 0].detach().float().cpu().numpy() for k in ("raw_depth", "gt_depth"))
+        prediction = pred[r, 0].detach().float().cpu().numpy()
+        mask = batch["mask"][r, 0].cpu().numpy()
+        low, high = _depth_range(gt, raw)
+        error = np.where(gt > 0, np.abs(prediction - gt), np.nan)
+        images = (rgb, raw, prediction, gt, error)
+        for c, (axis, image) in enumerate(zip(axes[r], images, strict=True)):
+            if c == 0:
+                axis.imshow(np.clip(image, 0, 1))
+            elif c < 4:
+                shown = np.ma.masked_less_equal(image, 0)
+                colormap = plt.get_cmap("turbo").with_extremes(bad="black")
+                handle = axis.imshow(shown, cmap=colormap, vmin=low, vmax=high)
+            else:
+                handle = axis.imshow(image, cmap=plt.get_cmap("magma").with_extremes(bad="black"), vmin=0, vmax=0.1)
+            if c and mask.any():
+                axis.contour(mask, levels=[0.5], colors="white", linewidths=0.6)
+            if c in (3, 4):
+                figure.colorbar(handle, ax=axis, fraction=0.046, pad=0.02)
+            axis.set_xticks([])
+            axis.set_yticks([])
+            if r == 0:
+                axis.set_title(columns[c])
+        axes[r][0].set_ylabel(str(batch["sample_id"][r])[-28:], fontsize=7)
+    if title:
+        figure.suptitle(title)
+    figure.tight_layout()
+    return figure
+
+
+def save_figure(figure: plt.Figure, path: str | Path, dpi: int = 90) -> Path:
+    """Save a figure as PNG atomically and close it."""
+    try:
+        return write_atomic(path, lambda tmp: figure.savefig(tmp, dpi=dpi, format="png"))
+    finally:
+        plt.close(figure)

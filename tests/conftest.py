@@ -1,0 +1,87 @@
+"""Shared test fixtures: the public-format sample files in ../shared/fixtures, generated toy and TransCG sets,
+and a runner for the command-line entry points."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+FIXTURES = Path(os.environ.get("TRANSDIFF_FIXTURES", REPO.parent / "shared" / "fixtures"))
+
+
+@pytest.fixture(scope="session")
+def fixtures_dir() -> Path:
+    if not (FIXTURES / "cleargrasp").is_dir():
+        pytest.skip(f"public-format fixtures not found at {FIXTURES} (set TRANSDIFF_FIXTURES to their folder)")
+    return FIXTURES
+
+
+@pytest.fixture(scope="session")
+def toy_root(tmp_path_factory) -> Path:
+    """A small toy set in ClearGrasp's real layout: 12 train, 4 val, 4 test frames at 80x64."""
+    from transdiff.data.toy import ToySceneConfig, write_toy_cleargrasp
+
+    root = tmp_path_factory.mktemp("toy-cleargrasp")
+    return write_toy_cleargrasp(root, {"train": 12, "val": 4, "test": 4}, seed=7, config=ToySceneConfig(80, 64))
+
+
+def write_transcg(root: Path, rng: np.random.Generator, size=(96, 128)) -> dict:
+    """A TransCG-layout set: scene1 (train) and scene2 (test); per scene two perspectives, of which one is listed
+    valid for the L515 only. Returns what was written, to check the reader against."""
+    h, w = size
+    data = root / "data"
+    (data / "camera_intrinsics").mkdir(parents=True)
+    K = {1: np.array([[100.0, 0, 63.5], [0, 101.0, 47.5], [0, 0, 1]]), 2: np.array([[90.0, 0, 64.0], [0, 91.0, 48.0], [0, 0, 1]])}
+    np.save(data / "camera_intrinsics" / "1-camIntrinsics-D435.npy", K[1])
+    np.save(data / "camera_intrinsics" / "2-camIntrinsics-L515.npy", K[2])
+    json.dump({"train": [1], "test": [2], "total_scenes": 2, "perspective_num": 2}, open(data / "metadata.json", "w"))
+    written = {}
+    for scene, split in ((1, "train"), (2, "test")):
+        scene_dir = data / f"scene{scene}"
+        meta = {"D435_valid_perspective_list": [0], "L515_valid_perspective_list": [0, 1], "split": split}
+        for perspective in (0, 1):
+            view = scene_dir / str(perspective)
+            view.mkdir(parents=True)
+            for camera, scale in ((1, 1000), (2, 4000)):
+                gt = rng.uniform(0.4, 1.2, size).astype(np.float32)
+                raw = gt.copy()
+                mask = np.zeros(size, np.uint8)
+                mask[h // 4 : h // 2, w // 4 : w // 2] = 1
+                raw[mask > 0] = 0
+                gt[0, 0] = 0.005  # below TransCG's 0.01 m: must be dropped
+                cv2.imwrite(str(view / f"rgb{camera}.png"), rng.integers(0, 255, (h, w, 3), dtype=np.uint8))
+                cv2.imwrite(str(view / f"depth{camera}.png"), np.round(raw * scale).astype(np.uint16))
+                cv2.imwrite(str(view / f"depth{camera}-gt.png"), np.round(gt * scale).astype(np.uint16))
+                cv2.imwrite(str(view / f"depth{camera}-gt-mask.png"), mask)
+                written[(scene, perspective, camera)] = (np.round(gt * scale) / scale, mask, K[camera])
+        json.dump(meta, open(scene_dir / "metadata.json", "w"))
+    return written
+
+
+@pytest.fixture()
+def transcg_root(tmp_path) -> tuple[Path, dict]:
+    return tmp_path / "TransCG", write_transcg(tmp_path / "TransCG", np.random.default_rng(0))
+
+
+def run_cli(module: str, *args: str, cwd: Path | None = None, check: bool = True, timeout: float = 300):
+    """Run ``python -m transdiff.cli.<module> args`` as a user would; returns the CompletedProcess."""
+    env = os.environ | {"PROJECT_ROOT": str(cwd or REPO), "WANDB_MODE": "offline", "WANDB_SILENT": "true", "HYDRA_FULL_ERROR": "1"}
+    result = subprocess.run(
+        [sys.executable, "-m", f"transdiff.cli.{module}", *args],
+        cwd=cwd or REPO,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+    if check and result.returncode != 0:
+        raise AssertionError(f"{module} {' '.join(args)} failed ({result.returncode}):\n{result.stdout[-3000:]}\n{result.stderr[-5000:]}")
+    return result

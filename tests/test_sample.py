@@ -1,0 +1,75 @@
+"""Resizing keeps depth, labels and intrinsics consistent; augmentation moves every part of a sample together."""
+
+import numpy as np
+import torch
+
+from transdiff.data.augment import BatchAugmentation
+from transdiff.data.sample import build_sample, resize_sample
+from transdiff.geometry.camera import scale_intrinsics
+
+
+def _sample(h=48, w=64, seed=0):
+    rng = np.random.default_rng(seed)
+    depth = rng.choice([0.0, 0.5, 0.8, 1.2], size=(h, w)).astype(np.float32)
+    normals = rng.normal(size=(h, w, 3)).astype(np.float32)
+    normals /= np.linalg.norm(normals, axis=-1, keepdims=True)
+    return build_sample(
+        rgb=rng.random((h, w, 3)).astype(np.float32),
+        raw_depth=depth,
+        gt_depth=depth + 0.1 * (depth > 0),
+        mask=rng.random((h, w)) < 0.3,
+        boundaries=rng.integers(0, 3, (h, w)),
+        normals=normals,
+        K=np.array([[60.0, 0, 31.5], [0, 61.0, 23.5], [0, 0, 1]]),
+        sample_id="s",
+        subset="x",
+    )
+
+
+def test_resize_invents_no_depth_and_scales_K():
+    sample = _sample()
+    small = resize_sample(sample, (24, 32))
+    assert set(small["raw_depth"].unique().tolist()) <= set(sample["raw_depth"].unique().tolist())
+    assert set(small["boundaries"].unique().tolist()) <= {0, 1, 2}
+    assert small["mask"].dtype == torch.bool
+    # a pixel centre maps to the pixel centre: u' + 0.5 = (u + 0.5) / 2, and the principal point follows
+    torch.testing.assert_close(small["K"][0, 2], torch.tensor((31.5 + 0.5) / 2 - 0.5))
+    torch.testing.assert_close(small["K"][0, 0], torch.tensor(30.0))
+    # nearest-exact sampling at half size reads source pixel 2i + 1 (the centre rule above)
+    torch.testing.assert_close(small["gt_depth"][0, 3, 5], sample["gt_depth"][0, 7, 11])
+
+
+def test_scaling_intrinsics_preserves_projection():
+    K = np.array([[500.0, 0, 319.5], [0, 500.0, 239.5], [0, 0, 1]])
+    point = np.array([0.1, -0.05, 0.8])
+    u, v, _ = K @ point / point[2]
+    K2 = scale_intrinsics(K, (480, 640), (240, 320))
+    u2, v2, _ = K2 @ point / point[2]
+    np.testing.assert_allclose([u2 + 0.5, v2 + 0.5], [(u + 0.5) / 2, (v + 0.5) / 2])
+
+
+def test_flip_moves_images_normals_and_principal_point_together():
+    torch.manual_seed(0)
+    batch = {k: torch.stack([_sample(seed=i)[k] for i in range(6)]) for k in ("rgb", "raw_depth", "gt_depth", "mask", "boundaries", "normals", "K")}
+    augment = BatchAugmentation(flip_probability=0.5, color_probability=0.0)
+    out = augment(batch)
+    flipped = augment.flip._params["batch_prob"].bool()
+    assert 0 < flipped.sum() < 6
+    for i in range(6):
+        for key in ("raw_depth", "gt_depth", "mask", "boundaries", "rgb"):
+            expected = batch[key][i].flip(-1) if flipped[i] else batch[key][i]
+            torch.testing.assert_close(out[key][i], expected)
+        normals = batch["normals"][i].flip(-1) if flipped[i] else batch["normals"][i]
+        sign = torch.tensor([-1.0 if flipped[i] else 1.0, 1.0, 1.0]).view(3, 1, 1)
+        torch.testing.assert_close(out["normals"][i], normals * sign)
+        cx = 63 - batch["K"][i, 0, 2] if flipped[i] else batch["K"][i, 0, 2]
+        torch.testing.assert_close(out["K"][i, 0, 2], cx)
+        assert out["mask"].dtype == torch.bool and out["boundaries"].dtype == torch.int64
+
+
+def test_colour_jitter_touches_rgb_only():
+    batch = {k: torch.stack([_sample(seed=i)[k] for i in range(2)]) for k in ("rgb", "raw_depth", "gt_depth", "mask", "boundaries", "normals", "K")}
+    out = BatchAugmentation(flip_probability=0.0, color_probability=1.0)(batch)
+    assert not torch.allclose(out["rgb"], batch["rgb"])
+    assert out["rgb"].min() >= 0 and out["rgb"].max() <= 1
+    torch.testing.assert_close(out["gt_depth"], batch["gt_depth"])
