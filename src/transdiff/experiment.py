@@ -18,7 +18,7 @@ from lightning.pytorch.loggers import Logger, WandbLogger
 from lightning.pytorch.utilities import rank_zero_only
 from omegaconf import DictConfig, OmegaConf
 
-from transdiff.callbacks.metrics import DepthMetricsLogger
+from transdiff.callbacks.metrics import GLOBAL_STEP_KEY, DepthMetricsLogger, nest_results
 from transdiff.callbacks.predictions import SavePredictions
 from transdiff.io import write_atomic
 from transdiff.models.base import CHECKPOINT_FORMAT, DepthCompletionModel
@@ -140,11 +140,9 @@ def resume_checkpoint(cfg: DictConfig, run_dir: Path) -> str | None:
     return str(path)
 
 
-def _metrics_callback(callbacks: list[L.Callback]) -> DepthMetricsLogger:
-    for callback in callbacks:
-        if isinstance(callback, DepthMetricsLogger):
-            return callback
-    raise ValueError("the callbacks config must include transdiff.callbacks.metrics.DepthMetricsLogger")
+def _require_metrics_callback(callbacks: list[L.Callback]) -> None:
+    if not any(isinstance(callback, DepthMetricsLogger) for callback in callbacks):
+        raise ValueError("the callbacks config must include transdiff.callbacks.metrics.DepthMetricsLogger")
 
 
 @rank_zero_only
@@ -155,10 +153,6 @@ def write_metrics(run_dir: Path, payload: dict) -> Path:
     return path
 
 
-def _number(value) -> float | None:
-    return float(value) if value is not None else None
-
-
 def train(cfg: DictConfig) -> float | None:
     """Fit (if the model learns), test the best checkpoint, write metrics.json; return ``cfg.optimized_metric``."""
     L.seed_everything(cfg.seed, workers=True)
@@ -166,33 +160,38 @@ def train(cfg: DictConfig) -> float | None:
     datamodule = instantiate(cfg.data)
     model = build_model(cfg.model)
     callbacks = build_callbacks(cfg)
-    metrics = _metrics_callback(callbacks)
+    _require_metrics_callback(callbacks)
     loggers = build_loggers(cfg, run_dir)
     try:
         trainer: L.Trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
         best_checkpoint = None
         if model.is_trainable:
             trainer.fit(model, datamodule=datamodule, ckpt_path=resume_checkpoint(cfg, run_dir))
-            best = next((c for c in callbacks if isinstance(c, ModelCheckpoint) and c.monitor), None)
-            best_checkpoint = best.best_model_path if best is not None and best.best_model_path else None
+            best = trainer.checkpoint_callback
+            if isinstance(best, ModelCheckpoint) and best.monitor and best.best_model_path:
+                best_checkpoint = best.best_model_path
         else:
             log.info("model %s has no trainable parameters: validating and testing only", type(model).__name__)
             trainer.validate(model, datamodule=datamodule)
+        fitted = {k: float(v) for k, v in trainer.callback_metrics.items()}
+        tested = {}
         if cfg.get("test", True):
-            fast = bool(trainer.fast_dev_run)
-            trainer.test(model, datamodule=datamodule, ckpt_path=best_checkpoint if not fast else None)
+            ckpt = best_checkpoint if not trainer.fast_dev_run else None
+            tested = trainer.test(model, datamodule=datamodule, ckpt_path=ckpt)[0]
         payload = {
             "model": cfg.model._target_,
             "data_root": str(cfg.data.root),
             "best_checkpoint": best_checkpoint,
-            "global_step": trainer.global_step,
+            "global_step": int(fitted.get(GLOBAL_STEP_KEY, 0)),
             "run_id": run_id(run_dir) if loggers else None,
-        } | metrics.results
+            "val": nest_results("val", fitted),
+            "test": nest_results("test", tested),
+        }
         write_metrics(run_dir, payload)
     finally:
         finish_loggers(loggers)
-    value = trainer.callback_metrics.get(cfg.get("optimized_metric") or "")
-    return _number(value)
+    value = fitted.get(cfg.get("optimized_metric") or "")
+    return value
 
 
 def evaluate(cfg: DictConfig) -> dict:
@@ -210,19 +209,20 @@ def evaluate(cfg: DictConfig) -> dict:
             )
     datamodule = instantiate(cfg.data)
     callbacks = build_callbacks(cfg)
-    metrics = _metrics_callback(callbacks)
+    _require_metrics_callback(callbacks)
     if cfg.get("save_predictions"):
         callbacks.append(SavePredictions(run_dir / "predictions"))
     loggers = build_loggers(cfg, run_dir)
     try:
         trainer: L.Trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
-        trainer.test(model, datamodule=datamodule)
+        tested = trainer.test(model, datamodule=datamodule)[0]
         payload = {
             "model": (model.model_config or {}).get("_target_"),
             "checkpoint": cfg.get("ckpt_path"),
             "data_root": str(cfg.data.root),
-        } | metrics.results
+            "test": nest_results("test", tested),
+        }
         write_metrics(run_dir, payload)
     finally:
         finish_loggers(loggers)
-    return metrics.results
+    return payload

@@ -1,11 +1,58 @@
-"""Depth metrics of validation and test loops, logged to every logger and kept for ``metrics.json``."""
+"""Depth metrics of validation and test loops, logged under names that ``metrics.json`` is rebuilt from.
+
+The logged values are the one channel that every Lightning strategy brings back to the launching process
+(``ddp_spawn`` included), so ``metrics.json`` is built from them rather than from state kept in a callback.
+
+Names: ``<stage>/<metric>`` on transparent pixels (the headline), ``<stage>/all/<metric>`` on every pixel with
+ground truth, ``<stage>[/all]/subset/<subset>/<metric>`` per dataset subset, and ``<stage>[...]/num_images``.
+"""
 
 from __future__ import annotations
+
+from collections.abc import Mapping
 
 import lightning as L
 from lightning.pytorch.utilities import rank_zero_info
 
 from transdiff.metrics.depth import METRIC_NAMES, DepthMetrics
+
+GLOBAL_STEP_KEY = "trainer/global_step"
+FIELDS = (*METRIC_NAMES, "num_images")
+
+
+def flatten_results(stage: str, computed: dict, subset_names: list[str], per_subset: bool = True) -> dict[str, float]:
+    """Logged names of a :meth:`DepthMetrics.compute` result (group indices named by ``subset_names``)."""
+    flat = {}
+    for region, summary in computed.items():
+        prefix = stage if region == "transparent" else f"{stage}/{region}"
+        flat |= {f"{prefix}/{field}": float(summary["overall"][field]) for field in FIELDS}
+        if per_subset:
+            for group, values in summary["groups"].items():
+                name = subset_names[group] if group < len(subset_names) else str(group)
+                flat |= {f"{prefix}/subset/{name}/{field}": float(values[field]) for field in FIELDS}
+    return flat
+
+
+def nest_results(stage: str, logged: Mapping[str, float]) -> dict:
+    """The inverse of :func:`flatten_results`: ``{region: {"overall": {...}, "per_subset": {name: {...}}}}``."""
+    nested: dict = {}
+    for key, value in logged.items():
+        parts = key.split("/")
+        if parts[0] != stage or parts[-1] not in FIELDS:
+            continue
+        rest = parts[1:-1]
+        region = "transparent"
+        if rest and rest[0] == "all":
+            region, rest = "all", rest[1:]
+        entry = nested.setdefault(region, {"overall": {}, "per_subset": {}})
+        field = parts[-1]
+        number = float(value)
+        number = int(number) if field == "num_images" else number
+        if not rest:
+            entry["overall"][field] = number
+        elif rest[0] == "subset" and len(rest) > 1:
+            entry["per_subset"].setdefault("/".join(rest[1:]), {})[field] = number
+    return nested
 
 
 def _subset_names(dataloaders) -> list[str]:
@@ -14,18 +61,13 @@ def _subset_names(dataloaders) -> list[str]:
 
 
 class DepthMetricsLogger(L.Callback):
-    """Updates a :class:`DepthMetrics` from each evaluation step's ``{"depth": ...}`` output.
-
-    Logged keys: ``<stage>/<metric>`` on transparent pixels (the headline), ``<stage>/all/<metric>`` on every
-    pixel with ground truth, and ``<stage>/<subset>/<metric>`` per dataset subset. ``results[stage]`` holds the
-    same as a nested dict for ``metrics.json``.
-    """
+    """Updates a :class:`DepthMetrics` from each evaluation step's ``{"depth": ...}`` output and logs the result
+    at the end of each validation and test epoch (synchronised across processes)."""
 
     def __init__(self, per_subset: bool = True):
         super().__init__()
         self.per_subset = per_subset
         self.metrics = {"val": DepthMetrics(), "test": DepthMetrics()}
-        self.results: dict[str, dict] = {}
 
     def _update(self, stage: str, pl_module: L.LightningModule, outputs: dict, batch: dict) -> None:
         metric = self.metrics[stage].to(pl_module.device)
@@ -33,32 +75,23 @@ class DepthMetricsLogger(L.Callback):
             outputs["depth"].detach(), batch["gt_depth"], batch["mask"], batch["index"], batch["subset_index"]
         )
 
-    def _finish(self, stage: str, trainer: L.Trainer, pl_module: L.LightningModule, dataloaders) -> None:
+    def _finish(self, stage: str, pl_module: L.LightningModule, dataloaders) -> None:
         metric = self.metrics[stage]
-        if not metric.values:
+        if metric.update_count == 0:
             return
         computed = metric.compute()
         metric.reset()
-        names = _subset_names(dataloaders)
-        results = {}
-        for region, summary in computed.items():
-            results[region] = {
-                "overall": summary["overall"],
-                "per_subset": {(names[g] if g < len(names) else str(g)): v for g, v in summary["groups"].items()},
-            }
-        self.results[stage] = results
-        logged = {}
-        for region, summary in results.items():
-            prefix = stage if region == "transparent" else f"{stage}/{region}"
-            logged |= {f"{prefix}/{m}": summary["overall"][m] for m in METRIC_NAMES}
-            if self.per_subset and len(summary["per_subset"]) > 1 and region == "transparent":
-                for subset, values in summary["per_subset"].items():
-                    logged |= {f"{stage}/{subset}/{m}": values[m] for m in METRIC_NAMES}
-        pl_module.log_dict(logged, sync_dist=False, rank_zero_only=False)
-        overall = results["transparent"]["overall"]
+        logged = flatten_results(stage, computed, _subset_names(dataloaders), self.per_subset)
+        pl_module.log_dict(logged, sync_dist=False)
+        headline = computed["transparent"]["overall"]
         rank_zero_info(
-            f"{stage}: " + ", ".join(f"{m} {overall[m]:.4f}" for m in METRIC_NAMES) + f" ({overall['num_images']} images)"
+            f"{stage}: "
+            + ", ".join(f"{m} {headline[m]:.4f}" for m in METRIC_NAMES)
+            + f" ({headline['num_images']} images)"
         )
+
+    def on_train_epoch_end(self, trainer, pl_module):
+        pl_module.log(GLOBAL_STEP_KEY, float(trainer.global_step))
 
     def on_validation_batch_end(self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx=0):
         if not trainer.sanity_checking:
@@ -66,10 +99,10 @@ class DepthMetricsLogger(L.Callback):
 
     def on_validation_epoch_end(self, trainer, pl_module):
         if not trainer.sanity_checking:
-            self._finish("val", trainer, pl_module, trainer.val_dataloaders)
+            self._finish("val", pl_module, trainer.val_dataloaders)
 
     def on_test_batch_end(self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx=0):
         self._update("test", pl_module, outputs, batch)
 
     def on_test_epoch_end(self, trainer, pl_module):
-        self._finish("test", trainer, pl_module, trainer.test_dataloaders)
+        self._finish("test", pl_module, trainer.test_dataloaders)

@@ -11,13 +11,17 @@ The unknown is the depth ``d`` at every pixel; with ``P(p) = d_p * ray(p)`` ever
 * tangent:    ``w_N * fx * B_p * <n_p, P(q) - P(p)>``           for every ordered pair whose ``n_p`` faces the camera
   (``n_z < 0``) and whose ``B_p > 0``; ``B = (1 - P(occlusion boundary))^3`` cuts the surface at predicted edges.
 
-The normal equations form a symmetric positive-definite 5-point system. Away from the holes the data term dominates
-(``w_D^2 = 1e6`` against at most a few ``1e5`` of tangent coupling), so the system there is strictly diagonally dominant
-and its influence decays by a constant factor per pixel. :func:`complete_depth` exploits that: it factorises only the
-holes plus a ring of observed pixels and treats the rest with Jacobi sweeps, alternating the two (block Gauss-Seidel,
-which converges for any SPD matrix) until nothing moves by more than ``tol``. The result is the solution of the full
-system to that tolerance, not an approximation; where the data term is too weak for that to pay, it solves the full
-system directly.
+Solving: the normal equations form a symmetric positive-definite 5-point system. Factorising all of it costs
+~0.2 s at 320x240 and ~2 s at 640x480 here. But only the holes need a direct solve: at observed pixels the data term
+(``w_D^2 = 1e6``) outweighs the tangent coupling (``~(fx |<n, ray>|)^2`` per pair), so those rows are diagonally
+dominant (Gershgorin ratio ~0.25 on ClearGrasp's sample, ~0.45 on a 320x240 frame) and relaxation converges there
+quickly. The "ring" solver factorises the holes plus a ring of observed pixels and relaxes the rest by red-black
+Gauss-Seidel, alternating the two (block Gauss-Seidel). Each step minimises the convex energy over its pixels, so the
+iteration converges to the solution of the full system, and it stops when no pixel moves by more than ``tol``
+(1e-8 m): the answer is the full solve's to ~1e-10 m (tests require 1e-7 m), not the approximation of holding the rest at the raw
+depth, which would be off by up to centimetres where normals and raw depth disagree. Where the data term does not
+dominate (small ``inertia_weight``, large focal lengths) or the holes cover most of the image, "auto" factorises the
+full system instead.
 """
 
 from __future__ import annotations
@@ -34,6 +38,10 @@ from scipy.sparse.linalg import splu
 Solver = Literal["auto", "ring", "full"]
 
 _CROSS = ndimage.generate_binary_structure(2, 1)
+# "auto" uses the ring solver only below this Gershgorin ratio of the relaxed pixels, and only when the holes plus
+# ring cover at most this fraction of the image.
+_MAX_RING_RATIO = 0.85
+_MAX_RING_FRACTION = 0.75
 
 
 @dataclass(frozen=True)
@@ -48,7 +56,7 @@ class Depth2DepthConfig:
     smoothness_weight: float = 0.001
     tangent_weight: float = 1.0
     solver: Solver = "auto"
-    ring_width: int = 3
+    ring_width: int = 2
     tol: float = 1e-8
 
 
@@ -114,7 +122,7 @@ def _factorise(matrix: sp.csc_matrix):
         ) from exc
 
 
-def assemble_system(
+def _assemble_system(
     observed_depth: np.ndarray,
     normals: np.ndarray,
     boundary_weight: np.ndarray,
@@ -166,41 +174,88 @@ def _solve_full(system: _System) -> np.ndarray:
     return factor.solve(system.rhs.ravel()).reshape(system.diag.shape)
 
 
-def _solve_ring(
-    system: _System, block: np.ndarray, initial: np.ndarray, tol: float, max_outer: int = 50, max_sweeps: int = 200
-) -> tuple[np.ndarray, int]:
-    """Block Gauss-Seidel: exact solve on ``block`` (holes + ring), Jacobi on the diagonally dominant rest.
+class _Stencil:
+    """Gather form of the off-diagonal stencil at a set of pixels, on a zero-padded flat grid (no bounds checks)."""
 
-    Each outer iteration solves the block with the rest held, then relaxes the rest with the block held; both
-    steps lower the (convex) energy, so it converges to the full system's solution. Because the ring separates
-    the holes from the rest by ``ring_width`` strongly anchored pixels, an outer iteration shrinks the error by
-    about ``rho ** ring_width`` (rho = the Jacobi rate, ~0.2), so two or three iterations reach ``tol``.
+    def __init__(self, system: _System, pixels: np.ndarray, exclude: np.ndarray | None = None) -> None:
+        h, w = system.diag.shape
+        self.stride = w + 2
+        v, u = np.nonzero(pixels)
+        self.index = (v + 1) * self.stride + (u + 1)
+        east = np.zeros((h, w + 1))
+        east[:, 1:-1] = system.east  # east[v, u + 1] couples (v, u) with (v, u + 1); padded both sides
+        south = np.zeros((h + 1, w))
+        south[1:-1, :] = system.south
+        # coefficients towards the east, west, south and north neighbours
+        coefs = [east[v, u + 1], east[v, u], south[v + 1, u], south[v, u]]
+        self.offsets = [1, -1, self.stride, -self.stride]
+        if exclude is not None:  # drop couplings to these pixels (e.g. the block, when holding the rest)
+            padded = np.zeros((h + 2, w + 2), dtype=bool)
+            padded[1:-1, 1:-1] = exclude
+            flat = padded.ravel()
+            coefs = [np.where(flat[self.index + o], 0.0, c) for c, o in zip(coefs, self.offsets, strict=True)]
+        self.coefs = coefs
+
+    def apply(self, x_padded: np.ndarray) -> np.ndarray:
+        """``sum_q M[p, q] x_q`` over the 4 neighbours q of every pixel p of the set."""
+        total = np.zeros(self.index.shape)
+        for coef, offset in zip(self.coefs, self.offsets, strict=True):
+            total += coef * x_padded[self.index + offset]
+        return total
+
+
+def _solve_ring(
+    system: _System, block: np.ndarray, initial: np.ndarray, tol: float, max_sweeps: int = 500
+) -> tuple[np.ndarray, int]:
+    """Block Gauss-Seidel: exact solve on ``block`` (holes + ring), red-black Gauss-Seidel on the rest.
+
+    Each outer iteration minimises the energy exactly over the block with the rest held, then relaxes the rest with
+    the block held until it settles; every step lowers the convex energy, so the iteration converges to the full
+    system's solution (for any SPD matrix; fast when the rest is diagonally dominant). Errors on the rest decay
+    geometrically away from the holes, so 2 to 5 outer iterations reach ``tol`` at ClearGrasp's weights (~15 at a
+    Gershgorin ratio of 0.9). Red-black ordering makes each half-sweep one vectorised update of a colour.
     """
-    x = initial.copy()
-    rest = ~block
-    inv_diag = 1.0 / system.diag
+    h, w = initial.shape
+    x = np.zeros((h + 2) * (w + 2))
+    inner = np.zeros((h + 2, w + 2), dtype=bool)
+    inner[1:-1, 1:-1] = True
+    x[inner.ravel()] = initial.ravel()
+    checker = (np.add.outer(np.arange(h), np.arange(w)) % 2).astype(bool)
+    colours = []
+    for colour in (~block & ~checker, ~block & checker):
+        stencil = _Stencil(system, colour)
+        colours.append((stencil, system.rhs[colour], 1.0 / system.diag[colour]))
     factor = _factorise(system.matrix(block)) if block.any() else None
-    for outer in range(1, max_outer + 1):
+    held = _Stencil(system, block, exclude=block)  # the block pixels' couplings to the held rest
+    block_rhs = system.rhs[block]
+    sweeps, outer = 0, 0
+    while True:
+        outer += 1
         block_change = 0.0
         if factor is not None:
-            held = np.where(block, 0.0, x)
-            new_block = factor.solve(system.rhs[block] - system.off_product(held)[block])
-            block_change = float(np.max(np.abs(new_block - x[block])))
-            x[block] = new_block
-        rest_change = 0.0
-        for sweep in range(max_sweeps):
-            new = (system.rhs - system.off_product(x)) * inv_diag
-            change = float(np.max(np.abs(new[rest] - x[rest]), initial=0.0))
-            x[rest] = new[rest]
-            if sweep == 0:
-                rest_change = change
+            new = factor.solve(block_rhs - held.apply(x))
+            block_change = float(np.max(np.abs(new - x[held.index])))
+            x[held.index] = new
+        first_change = None
+        while True:
+            change = 0.0
+            for stencil, rhs, inv_diag in colours:
+                new = (rhs - stencil.apply(x)) * inv_diag
+                change = max(change, float(np.max(np.abs(new - x[stencil.index]), initial=0.0)))
+                x[stencil.index] = new
+            sweeps += 1
+            first_change = change if first_change is None else first_change
             if change <= tol:
                 break
-        else:
-            raise RuntimeError("depth2depth: Jacobi sweeps did not converge; use solver='full'")
-        if outer > 1 and block_change <= tol and rest_change <= tol:
-            return x, outer
-    raise RuntimeError("depth2depth: block iteration did not converge; use solver='full'")
+            if sweeps >= max_sweeps:
+                raise _NotConverged(sweeps)
+        if outer > 1 and block_change <= tol and first_change <= tol:
+            return x.reshape(h + 2, w + 2)[1:-1, 1:-1].copy(), outer
+
+
+class _NotConverged(RuntimeError):
+    def __init__(self, sweeps: int) -> None:
+        super().__init__(f"depth2depth: ring solver did not converge in {sweeps} sweeps; use solver='full'")
 
 
 def _validate(
@@ -222,14 +277,20 @@ def _validate(
     if not np.issubdtype(raw_depth.dtype, np.number):
         raise ValueError(f"raw_depth must be numeric (float metres), got dtype {raw_depth.dtype}")
     if np.isnan(raw_depth).any():
-        raise ValueError("raw_depth contains NaN; mark missing depth with 0 (e.g. np.nan_to_num(depth, nan=0.0))")
+        raise ValueError(
+            "raw_depth contains NaN; mark missing depth with 0 (e.g. np.nan_to_num(depth, nan=0.0))"
+        )
     if not np.isfinite(raw_depth).all() or (raw_depth < 0).any():
-        raise ValueError("raw_depth must be finite and >= 0 (metres, 0 = missing); it has inf or negative values")
+        raise ValueError(
+            "raw_depth must be finite and >= 0 (metres, 0 = missing); it has inf or negative values"
+        )
     if normals.shape != (3, h, w):
         hint = " (channels last? pass normals.transpose(2, 0, 1))" if normals.shape == (h, w, 3) else ""
         raise ValueError(f"normals must have shape (3, H, W) = (3, {h}, {w}), got {normals.shape}{hint}")
     if not np.isfinite(normals).all():
-        raise ValueError("normals contain NaN or inf; pass unit normals, or zero vectors where there is no normal")
+        raise ValueError(
+            "normals contain NaN or inf; pass unit normals, or zero vectors where there is no normal"
+        )
     norm = np.sqrt(np.sum(np.asarray(normals, dtype=np.float64) ** 2, axis=0))
     given = norm > 0
     if given.any() and np.max(np.abs(norm[given] - 1.0)) > 2e-2:
@@ -284,7 +345,7 @@ def complete_depth_with_info(
     smoothness_weight: float = 0.001,
     tangent_weight: float = 1.0,
     solver: Solver = "auto",
-    ring_width: int = 3,
+    ring_width: int = 2,
     tol: float = 1e-8,
 ) -> tuple[np.ndarray, SolveInfo]:
     """:func:`complete_depth` in float64, also returning a :class:`SolveInfo` (for the CLI, benchmarks and tests).
@@ -293,7 +354,9 @@ def complete_depth_with_info(
     would move observed pixels that sit within 1e-7 of an integer step across it.
     """
     start = time.perf_counter()
-    raw_depth, normals, boundary_weight = np.asarray(raw_depth), np.asarray(normals), np.asarray(boundary_weight)
+    raw_depth = np.asarray(raw_depth)
+    normals = np.asarray(normals)
+    boundary_weight = np.asarray(boundary_weight)
     delete_mask = None if delete_mask is None else np.asarray(delete_mask)
     _validate(
         raw_depth, normals, boundary_weight, K, delete_mask, inertia_weight, smoothness_weight,
@@ -304,35 +367,50 @@ def complete_depth_with_info(
         depth[delete_mask] = 0.0
     observed = depth > 0
     if not observed.any():
-        raise ValueError("no observed depth left (all zero after delete_mask); depth2depth needs some raw depth")
+        raise ValueError(
+            "no observed depth left (all zero after delete_mask); depth2depth needs some raw depth"
+        )
     median = float(np.median(depth[observed]))
     if median > 20.0:
         raise ValueError(
             f"raw_depth looks like millimetres (median of valid depth {median:.4g} > 20); pass metres (depth / 1000)"
         )
-    system = assemble_system(
+    system = _assemble_system(
         depth, normals, boundary_weight, np.asarray(K, dtype=np.float64),
         inertia_weight, smoothness_weight, tangent_weight,
     )  # fmt: skip
 
-    block = ndimage.binary_dilation(~observed, structure=_CROSS, iterations=ring_width) if (~observed).any() else ~observed
+    missing = ~observed
+    block = (
+        ndimage.binary_dilation(missing, structure=_CROSS, iterations=ring_width)
+        if missing.any()
+        else missing
+    )
     n_block = int(np.count_nonzero(block))
+    chosen: Literal["ring", "full"] = "full" if solver == "full" else "ring"
     if solver == "auto":
-        # Jacobi on the rest converges fast only where it is strongly diagonally dominant (Gershgorin ratio);
-        # and a block covering most of the image saves nothing over one full factorisation.
-        off = _System(np.zeros_like(depth), np.abs(system.east), np.abs(system.south), system.rhs)
-        ratio = off.off_product(np.ones_like(depth))[~block] / system.diag[~block]
-        dominant = ratio.size == 0 or float(ratio.max()) < 0.5
-        solver = "ring" if dominant and n_block < 0.6 * depth.size else "full"
-
-    if solver == "ring":
-        result, outer = _solve_ring(system, block, np.where(observed, depth, 0.0), tol)
-    else:
-        result, outer, n_block = _solve_full(system), 1, depth.size
+        # Gauss-Seidel on the rest converges fast only where the data term dominates its row (Gershgorin ratio
+        # < 0.85: rate <= 0.72 per sweep); and a block covering most of the image saves nothing over one full solve.
+        absolute = _System(system.diag, np.abs(system.east), np.abs(system.south), system.rhs)
+        ratio = absolute.off_product(np.ones_like(depth))[~block] / system.diag[~block]
+        dominant = ratio.size == 0 or float(ratio.max()) < _MAX_RING_RATIO
+        chosen = "ring" if dominant and n_block <= _MAX_RING_FRACTION * depth.size else "full"
+    result, outer = None, 1
+    if chosen == "ring":
+        try:
+            result, outer = _solve_ring(system, block, np.where(observed, depth, 0.0), tol)
+        except _NotConverged:
+            if solver == "ring":
+                raise
+            chosen = "full"
+    if result is None:
+        result, n_block = _solve_full(system), depth.size
     if not np.isfinite(result).all():
-        raise ValueError("depth2depth produced non-finite depth; the system is ill-posed (check weights and normals)")
+        raise ValueError(
+            "depth2depth produced non-finite depth; the system is ill-posed (check weights and normals)"
+        )
     info = SolveInfo(
-        solver=solver,  # type: ignore[arg-type]
+        solver=chosen,
         n_pixels=depth.size,
         n_unknown=int(np.count_nonzero(~observed)),
         n_factorised=n_block,
@@ -353,7 +431,7 @@ def complete_depth(
     smoothness_weight: float = 0.001,
     tangent_weight: float = 1.0,
     solver: Solver = "auto",
-    ring_width: int = 3,
+    ring_width: int = 2,
     tol: float = 1e-8,
 ) -> np.ndarray:
     """Complete ``raw_depth`` (H, W) metres, 0 = missing, by depth2depth's global optimisation; returns float32 metres.
@@ -389,7 +467,7 @@ class SphereScene:
     normals: np.ndarray  # (3, H, W) float64, OpenCV frame, exact
     K: np.ndarray  # (3, 3)
     sphere_mask: np.ndarray  # (H, W) bool: pixels that see a sphere
-    occlusion_boundary: np.ndarray  # (H, W) bool: pixels with a 4-neighbour on the other surface
+    occlusion_boundary: np.ndarray  # (H, W) bool: both pixels of every pair across a depth jump
 
 
 def sphere_scene(
@@ -399,10 +477,13 @@ def sphere_scene(
     plane_normal: tuple[float, float, float] = (0.15, -0.45, -1.0),
     plane_point: tuple[float, float, float] = (0.0, 0.0, 1.0),
     focal: float | None = None,
+    jump: float = 0.05,
 ) -> SphereScene:
     """Ray-cast spheres ``(x, y, z, radius)`` (metres, camera frame) in front of a plane, with a centred pinhole K.
 
-    ``focal`` defaults to ``0.9 * width`` (a ~58 degree horizontal field of view, like an RGB-D sensor).
+    ``focal`` defaults to ``0.9 * width`` (a ~58 degree horizontal field of view, like an RGB-D sensor). A sphere
+    whose centre lies within its radius of the plane makes a dome: its near rim meets the plane with continuous
+    depth (a contact edge), its far rim occludes the plane (an occlusion boundary, depth jump > ``jump`` x depth).
     """
     f = 0.9 * width if focal is None else focal
     K = np.array([[f, 0.0, (width - 1) / 2.0], [0.0, f, (height - 1) / 2.0], [0.0, 0.0, 1.0]])
@@ -410,7 +491,9 @@ def sphere_scene(
     ray = np.stack([(u - K[0, 2]) / f, (v - K[1, 2]) / f, np.ones_like(u)])
     n_plane = np.asarray(plane_normal, dtype=np.float64)
     n_plane /= np.linalg.norm(n_plane)
-    depth = np.full((height, width), float(n_plane @ np.asarray(plane_point))) / np.tensordot(n_plane, ray, axes=1)
+    depth = np.full((height, width), float(n_plane @ np.asarray(plane_point))) / np.tensordot(
+        n_plane, ray, axes=1
+    )
     normals = np.broadcast_to(n_plane[:, None, None], ray.shape).copy()
     sphere_mask = np.zeros((height, width), dtype=bool)
     ray2 = np.sum(ray**2, axis=0)
@@ -423,13 +506,14 @@ def sphere_scene(
         depth[hit] = t[hit]
         normals[:, hit] = (t[hit] * ray[:, hit] - centre[:, None]) / radius
         sphere_mask |= hit
+    # Occlusion boundary: both pixels of every 4-neighbour pair whose depth jumps by more than ``jump`` (relative).
     boundary = np.zeros_like(sphere_mask)
-    for axis in (0, 1):
-        edge = np.diff(sphere_mask, axis=axis)
-        if axis == 0:
-            boundary[:-1] |= edge
-            boundary[1:] |= edge
-        else:
-            boundary[:, :-1] |= edge
-            boundary[:, 1:] |= edge
-    return SphereScene(depth=depth, normals=normals, K=K, sphere_mask=sphere_mask, occlusion_boundary=boundary)
+    jump_e = np.abs(np.diff(depth, axis=1)) > jump * np.minimum(depth[:, 1:], depth[:, :-1])
+    jump_s = np.abs(np.diff(depth, axis=0)) > jump * np.minimum(depth[1:, :], depth[:-1, :])
+    boundary[:, :-1] |= jump_e
+    boundary[:, 1:] |= jump_e
+    boundary[:-1, :] |= jump_s
+    boundary[1:, :] |= jump_s
+    return SphereScene(
+        depth=depth, normals=normals, K=K, sphere_mask=sphere_mask, occlusion_boundary=boundary
+    )

@@ -85,12 +85,13 @@ class DepthMetrics(Metric):
         self.group.append(group.reshape(-1).to(torch.long))
 
     @staticmethod
-    def _cat(state) -> torch.Tensor:
+    def _cat(state: list[torch.Tensor] | torch.Tensor) -> torch.Tensor:
+        """List states before a sync, one gathered tensor after it."""
         return torch.cat(state) if isinstance(state, list) else state
 
     def compute(self) -> dict:
         """``{"transparent": {"overall": {...}, "groups": {g: {...}}}, "all": {...}}`` with floats."""
-        if not self.values:
+        if isinstance(self.values, list) and not self.values:
             raise RuntimeError("DepthMetrics.compute() called before any update")
         values, counted = self._cat(self.values), self._cat(self.counted)
         index, group = self._cat(self.index), self._cat(self.group)

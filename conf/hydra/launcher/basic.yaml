@@ -1,2 +1,0 @@
-# One job after another in this process (Hydra's default).
-_target_: hydra._internal.core_plugins.basic_launcher.BasicLauncher

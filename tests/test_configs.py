@@ -1,0 +1,93 @@
+"""Every config composes and instantiates what it names."""
+
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+from hydra.core.hydra_config import HydraConfig
+from hydra.utils import instantiate
+from omegaconf import OmegaConf, open_dict
+
+from transdiff.cli import CONFIG_DIR
+
+CONF = Path(CONFIG_DIR)
+SWEEPS = CONF.parent / "sweeps"
+GROUPS = ("data", "model", "trainer", "callbacks", "logger", "experiment", "debug")
+
+
+def _options(group: str) -> list[str]:
+    return sorted(p.stem for p in (CONF / group).glob("*.yaml"))
+
+
+def _compose(config_name: str, overrides: list[str], config_dir: Path = CONF):
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(config_dir), version_base="1.3"):
+        cfg = compose(config_name, overrides=overrides, return_hydra_config=True)
+    # what Hydra fills in at run time
+    with open_dict(cfg):
+        cfg.hydra.runtime.output_dir = "/tmp/transdiff-compose"
+        cfg.hydra.runtime.cwd = str(CONF.parent)
+        cfg.hydra.job.num = 0
+        cfg.hydra.job.name = "compose"
+    HydraConfig.instance().set_config(cfg)
+    with open_dict(cfg):
+        del cfg["hydra"]
+    return cfg
+
+
+CASES = [(app, group, option) for app in ("train", "eval") for group in GROUPS for option in _options(group)]
+
+
+@pytest.mark.parametrize(("app", "group", "option"), CASES, ids=[f"{a}-{g}={o}" for a, g, o in CASES])
+def test_every_config_composes(app, group, option):
+    cfg = _compose(app, [f"{group}={option}"])
+    resolved = OmegaConf.to_container(cfg, resolve=True)
+    assert resolved["paths"]["output_dir"] == "/tmp/transdiff-compose"
+    assert cfg.data._target_ == "transdiff.data.datamodule.DepthDataModule"
+
+
+@pytest.mark.parametrize("option", _options("model"))
+def test_models_instantiate(option):
+    from transdiff.experiment import build_model
+
+    cfg = _compose("train", [f"model={option}"])
+    model = build_model(cfg.model)
+    assert model.model_config["_target_"] == cfg.model._target_
+
+
+@pytest.mark.parametrize("option", _options("callbacks"))
+def test_callbacks_instantiate(option):
+    from transdiff.experiment import build_callbacks
+
+    callbacks = build_callbacks(_compose("train", [f"callbacks={option}"]))
+    assert any(type(c).__name__ == "DepthMetricsLogger" for c in callbacks)
+
+
+@pytest.mark.parametrize("option", ["cpu", "ddp_cpu"])
+def test_cpu_trainers_instantiate(option):
+    trainer = instantiate(_compose("train", [f"trainer={option}", "logger=none"]).trainer, logger=False)
+    assert trainer.num_devices == (2 if option == "ddp_cpu" else 1)
+
+
+LAUNCHERS = {"basic": "BasicLauncher", "joblib": "JoblibLauncher", "submitit_slurm": "SlurmLauncher", "local": "JoblibLauncher", "slurm": "SlurmLauncher"}
+
+
+@pytest.mark.parametrize("launcher", sorted(LAUNCHERS))
+def test_launchers_compose(launcher):
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg = compose("train", overrides=[f"hydra/launcher={launcher}"], return_hydra_config=True)
+    assert cfg.hydra.launcher._target_.endswith(LAUNCHERS[launcher])
+    if launcher == "slurm":
+        assert cfg.hydra.launcher.timeout_min == 240 and cfg.hydra.launcher.max_num_timeout == 3
+
+
+@pytest.mark.parametrize("sweep", sorted(p.stem for p in SWEEPS.glob("*.yaml")))
+def test_sweeps_compose(sweep):
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(SWEEPS), version_base="1.3"):
+        cfg = compose(sweep, overrides=[f"hydra.searchpath=[file://{CONF}]"], return_hydra_config=True)
+    assert cfg.hydra.mode.name == "MULTIRUN"
+    assert cfg.hydra.sweeper.params
+    assert cfg.data._target_ and cfg.model._target_
