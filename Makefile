@@ -12,7 +12,7 @@ export WANDB_MODE ?= offline
 export WANDB_SILENT ?= true
 
 .DEFAULT_GOAL := help
-.PHONY: help install test train eval sweep resume demo lint clean-outputs
+.PHONY: help install test train eval sweep resume demo bench-globalopt lint clean-outputs
 
 help: ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-14s %s\n", $$1, $$2}'
@@ -49,6 +49,9 @@ resume: install ## continue a run where it stopped: make resume RUN=outputs/trai
 
 demo: install ## the main job end to end on generated data; writes outputs/demo/REPORT.md
 	$(BIN)/python -m transdiff.demo $(ARGS)
+
+bench-globalopt: install ## time the depth2depth global optimization at 256x144, 320x240, 640x480
+	$(BIN)/python benchmarks/bench_globalopt.py $(ARGS)
 
 lint: install ## ruff
 	$(BIN)/ruff check src tests benchmarks

@@ -20,7 +20,9 @@ FIXTURES = Path(os.environ.get("TRANSDIFF_FIXTURES", REPO.parent / "shared" / "f
 @pytest.fixture(scope="session")
 def fixtures_dir() -> Path:
     if not (FIXTURES / "cleargrasp").is_dir():
-        pytest.skip(f"public-format fixtures not found at {FIXTURES} (set TRANSDIFF_FIXTURES to their folder)")
+        pytest.skip(
+            f"public-format fixtures not found at {FIXTURES} (set TRANSDIFF_FIXTURES to their folder)"
+        )
     return FIXTURES
 
 
@@ -30,7 +32,9 @@ def toy_root(tmp_path_factory) -> Path:
     from transdiff.data.toy import ToySceneConfig, write_toy_cleargrasp
 
     root = tmp_path_factory.mktemp("toy-cleargrasp")
-    return write_toy_cleargrasp(root, {"train": 12, "val": 4, "test": 4}, seed=7, config=ToySceneConfig(80, 64))
+    return write_toy_cleargrasp(
+        root, {"train": 12, "val": 4, "test": 4}, seed=7, config=ToySceneConfig(80, 64)
+    )
 
 
 def write_transcg(root: Path, rng: np.random.Generator, size=(96, 128)) -> dict:
@@ -39,10 +43,16 @@ def write_transcg(root: Path, rng: np.random.Generator, size=(96, 128)) -> dict:
     h, w = size
     data = root / "data"
     (data / "camera_intrinsics").mkdir(parents=True)
-    K = {1: np.array([[100.0, 0, 63.5], [0, 101.0, 47.5], [0, 0, 1]]), 2: np.array([[90.0, 0, 64.0], [0, 91.0, 48.0], [0, 0, 1]])}
+    K = {
+        1: np.array([[100.0, 0, 63.5], [0, 101.0, 47.5], [0, 0, 1]]),
+        2: np.array([[90.0, 0, 64.0], [0, 91.0, 48.0], [0, 0, 1]]),
+    }
     np.save(data / "camera_intrinsics" / "1-camIntrinsics-D435.npy", K[1])
     np.save(data / "camera_intrinsics" / "2-camIntrinsics-L515.npy", K[2])
-    json.dump({"train": [1], "test": [2], "total_scenes": 2, "perspective_num": 2}, open(data / "metadata.json", "w"))
+    json.dump(
+        {"train": [1], "test": [2], "total_scenes": 2, "perspective_num": 2},
+        open(data / "metadata.json", "w"),
+    )
     written = {}
     for scene, split in ((1, "train"), (2, "test")):
         scene_dir = data / f"scene{scene}"
@@ -73,7 +83,12 @@ def transcg_root(tmp_path) -> tuple[Path, dict]:
 
 def run_cli(module: str, *args: str, cwd: Path | None = None, check: bool = True, timeout: float = 300):
     """Run ``python -m transdiff.cli.<module> args`` as a user would; returns the CompletedProcess."""
-    env = os.environ | {"PROJECT_ROOT": str(cwd or REPO), "WANDB_MODE": "offline", "WANDB_SILENT": "true", "HYDRA_FULL_ERROR": "1"}
+    env = os.environ | {
+        "PROJECT_ROOT": str(cwd or REPO),
+        "WANDB_MODE": "offline",
+        "WANDB_SILENT": "true",
+        "HYDRA_FULL_ERROR": "1",
+    }
     result = subprocess.run(
         [sys.executable, "-m", f"transdiff.cli.{module}", *args],
         cwd=cwd or REPO,
@@ -83,5 +98,7 @@ def run_cli(module: str, *args: str, cwd: Path | None = None, check: bool = True
         timeout=timeout,
     )
     if check and result.returncode != 0:
-        raise AssertionError(f"{module} {' '.join(args)} failed ({result.returncode}):\n{result.stdout[-3000:]}\n{result.stderr[-5000:]}")
+        raise AssertionError(
+            f"{module} {' '.join(args)} failed ({result.returncode}):\n{result.stdout[-3000:]}\n{result.stderr[-5000:]}"
+        )
     return result

@@ -59,13 +59,13 @@ def smoke_run(tmp_path_factory) -> Path:
     return base / "run"
 
 
-def test_smoke_experiment_trains_and_its_loss_falls(smoke_run):
+def test_smoke_experiment_trains_and_beats_the_sensor(smoke_run):
+    from transdiff.data.cleargrasp import ClearGrasp
+    from transdiff.metrics.depth import DepthMetrics
+
     rows = csv_rows(smoke_run / "csv" / "version_0" / "metrics.csv")
-    losses = [float(r["train/loss"]) for r in rows if r.get("train/loss")]
-    val = [float(r["val/rmse"]) for r in rows if r.get("val/rmse")]
-    assert len(losses) >= 8 and len(val) == 4
-    assert np.mean(losses[-3:]) < 0.7 * np.mean(losses[:3])
-    assert val[-1] < val[0]
+    assert len([r for r in rows if r.get("train/loss")]) >= 8
+    assert len([r for r in rows if r.get("val/rmse")]) == 4
     metrics = read_metrics(smoke_run)
     assert metrics["global_step"] == 32  # 4 epochs x 8 batches of the 32 training scenes
     assert Path(metrics["best_checkpoint"]).is_file()
@@ -76,8 +76,33 @@ def test_smoke_experiment_trains_and_its_loss_falls(smoke_run):
         "val_epoch002.png",
     ]
     overall = metrics["test"]["transparent"]["overall"]
-    assert overall["num_images"] == 8 and 0 < overall["rmse"] < 0.5
+    assert overall["num_images"] == 8
     assert metrics["test"]["transparent"]["per_subset"]["real-test/toy"]["rmse"] == overall["rmse"]
+    # the raw sensor depth on the same frames, measured here
+    dataset = ClearGrasp(metrics["data_root"], "test", image_size=(120, 160))
+    batch = torch.utils.data.default_collate([dataset[i] for i in range(len(dataset))])
+    raw = DepthMetrics()
+    raw.update(batch["raw_depth"], batch["gt_depth"], batch["mask"], batch["index"])
+    assert overall["rmse"] < 0.5 * raw.compute()["transparent"]["overall"]["rmse"]
+
+
+def test_overfitting_two_batches_drives_the_loss_down(toy_root, tmp_path):
+    run_cli(
+        "train",
+        *small_regression(),
+        *data_args(toy_root),
+        "debug=overfit",
+        "trainer.max_epochs=40",
+        "model.optimizer.lr=3e-3",
+        "trainer.log_every_n_steps=1",
+        "callbacks=minimal",
+        "logger=csv",
+        "test=false",
+        f"hydra.run.dir={tmp_path}",
+    )
+    losses = [float(r["train/loss"]) for r in csv_rows(tmp_path / "csv" / "version_0" / "metrics.csv") if r.get("train/loss")]
+    assert len(losses) == 80
+    assert np.mean(losses[-4:]) < 0.5 * np.mean(losses[:4])
 
 
 def test_eval_of_a_trained_checkpoint_matches_its_training_test(smoke_run, tmp_path):
@@ -132,7 +157,12 @@ def test_eval_raw_on_the_cleargrasp_fixture_agrees_with_an_independent_recomputa
             mask = cv2.imread(str(folder / f"{stem}-mask.png"), cv2.IMREAD_UNCHANGED) > 0
         else:
             gt = _read_exr_channel(folder / "depth-imgs-rectified" / f"{stem}-depth-rectified.exr")
-            mask = cv2.imread(str(folder / "segmentation-masks" / f"{stem}-segmentation-mask.png"), cv2.IMREAD_UNCHANGED) > 0
+            mask = (
+                cv2.imread(
+                    str(folder / "segmentation-masks" / f"{stem}-segmentation-mask.png"), cv2.IMREAD_UNCHANGED
+                )
+                > 0
+            )
             raw = np.where(mask, 0, gt)
         gt, raw, mask = (_nearest(a, 240, 320) for a in (gt, raw, mask))
         np.testing.assert_allclose(prediction, raw, atol=1e-6)  # the raw baseline returns the sensor depth
@@ -161,7 +191,9 @@ def test_eval_raw_on_the_cleargrasp_fixture_agrees_with_an_independent_recomputa
 
 def test_each_sweep_runs_with_fast_dev_run(toy_root, tmp_path):
     expected_jobs = {"baselines": 2, "regression_lr": 4}
-    assert set(expected_jobs) == {p.stem for p in SWEEPS.glob("*.yaml")}, "give each new sweep its job count here"
+    assert set(expected_jobs) == {p.stem for p in SWEEPS.glob("*.yaml")}, (
+        "give each new sweep its job count here"
+    )
     for sweep, jobs in expected_jobs.items():
         run_cli(
             "train",
@@ -187,7 +219,13 @@ def _checkpoint_step(path: Path) -> int:
 
 def test_a_killed_run_resumes_to_its_planned_step(toy_root, tmp_path):
     run = tmp_path / "run"
-    args = [*small_regression(), *data_args(toy_root), "trainer.max_steps=10", "trainer.max_epochs=-1", "logger=many"]
+    args = [
+        *small_regression(),
+        *data_args(toy_root),
+        "trainer.max_steps=10",
+        "trainer.max_epochs=-1",
+        "logger=many",
+    ]
     killed = run_cli("train", *args, "debug=crash", f"hydra.run.dir={run}", check=False)
     assert killed.returncode == -9, killed.stderr[-2000:]  # SIGKILLed at step 6: no cleanup ran
     assert not (run / "metrics.json").exists()
@@ -221,9 +259,20 @@ def test_ddp_on_two_cpu_processes_trains_and_measures_like_one_process(tmp_path)
     from transdiff.metrics.depth import DepthMetrics
 
     # 3 test frames on 2 processes: the distributed sampler pads one process with a repeated frame
-    root = write_toy_cleargrasp(tmp_path / "toy", {"train": 8, "val": 2, "test": 3}, seed=3, config=ToySceneConfig(80, 64))
+    root = write_toy_cleargrasp(
+        tmp_path / "toy", {"train": 8, "val": 2, "test": 3}, seed=3, config=ToySceneConfig(80, 64)
+    )
     run = tmp_path / "run"
-    run_cli("train", *small_regression(), *data_args(root, batch_size=2), "data.eval_batch_size=1", "trainer=ddp_cpu", "trainer.max_steps=3", "logger=none", f"hydra.run.dir={run}")
+    run_cli(
+        "train",
+        *small_regression(),
+        *data_args(root, batch_size=2),
+        "data.eval_batch_size=1",
+        "trainer=ddp_cpu",
+        "trainer.max_steps=3",
+        "logger=none",
+        f"hydra.run.dir={run}",
+    )
     metrics = read_metrics(run)
     assert metrics["global_step"] == 3
     model = model_from_checkpoint(metrics["best_checkpoint"]).eval()
@@ -241,7 +290,13 @@ def test_ddp_on_two_cpu_processes_trains_and_measures_like_one_process(tmp_path)
 
 
 def test_bad_input_reaches_the_user_as_a_clear_error(tmp_path):
-    missing = run_cli("evaluate", "model=raw", f"data.root={tmp_path / 'nowhere'}", f"hydra.run.dir={tmp_path / 'a'}", check=False)
+    missing = run_cli(
+        "evaluate",
+        "model=raw",
+        f"data.root={tmp_path / 'nowhere'}",
+        f"hydra.run.dir={tmp_path / 'a'}",
+        check=False,
+    )
     assert missing.returncode != 0 and "data root does not exist" in missing.stderr
     untrained = run_cli("evaluate", "model=regression", f"hydra.run.dir={tmp_path / 'b'}", check=False)
     assert untrained.returncode != 0 and "pass ckpt_path=" in untrained.stderr

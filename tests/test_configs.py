@@ -70,7 +70,13 @@ def test_cpu_trainers_instantiate(option):
     assert trainer.num_devices == (2 if option == "ddp_cpu" else 1)
 
 
-LAUNCHERS = {"basic": "BasicLauncher", "joblib": "JoblibLauncher", "submitit_slurm": "SlurmLauncher", "local": "JoblibLauncher", "slurm": "SlurmLauncher"}
+LAUNCHERS = {
+    "basic": "BasicLauncher",
+    "joblib": "JoblibLauncher",
+    "submitit_slurm": "SlurmLauncher",
+    "local": "JoblibLauncher",
+    "slurm": "SlurmLauncher",
+}
 
 
 @pytest.mark.parametrize("launcher", sorted(LAUNCHERS))

@@ -77,7 +77,9 @@ def test_mean_over_images_per_region_and_group_with_duplicates_removed():
 
 def test_shape_mismatch_is_an_error():
     with pytest.raises(ValueError, match="must match"):
-        DepthMetrics().update(torch.ones(1, 1, 2, 2), torch.ones(1, 1, 2, 3), torch.ones(1, 1, 2, 3), torch.zeros(1))
+        DepthMetrics().update(
+            torch.ones(1, 1, 2, 2), torch.ones(1, 1, 2, 3), torch.ones(1, 1, 2, 3), torch.zeros(1)
+        )
 
 
 def test_metrics_agree_with_numpy_on_random_images():

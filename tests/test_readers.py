@@ -14,7 +14,9 @@ from transdiff.io import DataFormatError, read_exr_depth
 def _depth_normals(depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
     """Normals (3, H, W), OpenCV frame, facing the camera, from central differences of back-projected depth."""
     h, w = depth.shape[-2:]
-    v, u = torch.meshgrid(torch.arange(h, dtype=torch.float32), torch.arange(w, dtype=torch.float32), indexing="ij")
+    v, u = torch.meshgrid(
+        torch.arange(h, dtype=torch.float32), torch.arange(w, dtype=torch.float32), indexing="ij"
+    )
     z = depth[0]
     points = torch.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z])
     du = points[:, 1:-1, 2:] - points[:, 1:-1, :-2]
@@ -51,7 +53,9 @@ def test_cleargrasp_real_fixture(fixtures_dir):
 
 
 def test_cleargrasp_synthetic_fixture(fixtures_dir):
-    dataset = ClearGrasp(fixtures_dir / "cleargrasp", "val", image_size=(144, 256), subsets=["synthetic-val/*"])
+    dataset = ClearGrasp(
+        fixtures_dir / "cleargrasp", "val", image_size=(144, 256), subsets=["synthetic-val/*"]
+    )
     sample = dataset[0]
     assert sample["rgb"].shape == (3, 144, 256)
     mask, gt, raw = sample["mask"], sample["gt_depth"], sample["raw_depth"]
@@ -157,7 +161,9 @@ def test_depth_all_zero_or_nan(toy_copy, value):
         ClearGrasp(root, "test")[2]
 
 
-@pytest.mark.parametrize("name", ["000000003-opaque-depth-img.exr", "000000003-transparent-rgb-img.jpg", "000000003-mask.png"])
+@pytest.mark.parametrize(
+    "name", ["000000003-opaque-depth-img.exr", "000000003-transparent-rgb-img.jpg", "000000003-mask.png"]
+)
 def test_unreadable_file(toy_copy, name):
     root, folder = toy_copy
     (folder / name).write_bytes(b"this is not an image")

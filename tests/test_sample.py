@@ -50,7 +50,10 @@ def test_scaling_intrinsics_preserves_projection():
 
 def test_flip_moves_images_normals_and_principal_point_together():
     torch.manual_seed(0)
-    batch = {k: torch.stack([_sample(seed=i)[k] for i in range(6)]) for k in ("rgb", "raw_depth", "gt_depth", "mask", "boundaries", "normals", "K")}
+    batch = {
+        k: torch.stack([_sample(seed=i)[k] for i in range(6)])
+        for k in ("rgb", "raw_depth", "gt_depth", "mask", "boundaries", "normals", "K")
+    }
     augment = BatchAugmentation(flip_probability=0.5, color_probability=0.0)
     out = augment(batch)
     flipped = augment.flip._params["batch_prob"].bool()
@@ -68,7 +71,10 @@ def test_flip_moves_images_normals_and_principal_point_together():
 
 
 def test_colour_jitter_touches_rgb_only():
-    batch = {k: torch.stack([_sample(seed=i)[k] for i in range(2)]) for k in ("rgb", "raw_depth", "gt_depth", "mask", "boundaries", "normals", "K")}
+    batch = {
+        k: torch.stack([_sample(seed=i)[k] for i in range(2)])
+        for k in ("rgb", "raw_depth", "gt_depth", "mask", "boundaries", "normals", "K")
+    }
     out = BatchAugmentation(flip_probability=0.0, color_probability=1.0)(batch)
     assert not torch.allclose(out["rgb"], batch["rgb"])
     assert out["rgb"].min() >= 0 and out["rgb"].max() <= 1

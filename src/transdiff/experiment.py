@@ -66,7 +66,9 @@ def build_loggers(cfg: DictConfig, run_dir: Path) -> list[Logger]:
 
 
 def build_callbacks(cfg: DictConfig) -> list[L.Callback]:
-    return [instantiate(node) for node in (cfg.get("callbacks") or {}).values() if node and "_target_" in node]
+    return [
+        instantiate(node) for node in (cfg.get("callbacks") or {}).values() if node and "_target_" in node
+    ]
 
 
 def finish_loggers(loggers: list[Logger]) -> None:
@@ -94,7 +96,9 @@ def load_checkpoint(path: str | Path, map_location: str = "cpu") -> dict:
     """Read a checkpoint file with errors that say what is wrong with it."""
     path = Path(path)
     if not path.is_file():
-        raise CheckpointError(f"{path}: checkpoint does not exist; pass ckpt_path=<run>/checkpoints/<file>.ckpt")
+        raise CheckpointError(
+            f"{path}: checkpoint does not exist; pass ckpt_path=<run>/checkpoints/<file>.ckpt"
+        )
     try:
         checkpoint = torch.load(path, map_location=map_location, weights_only=False)
     except Exception as error:  # torch raises RuntimeError, EOFError, UnpicklingError... for broken files
@@ -118,7 +122,9 @@ def model_from_checkpoint(path: str | Path, expected_stage: str | None = None) -
             f"{path}: checkpoint format {meta.get('format')} but this version reads format {CHECKPOINT_FORMAT}"
         )
     if expected_stage is not None and meta.get("stage") != expected_stage:
-        raise CheckpointError(f"{path}: is a '{meta.get('stage')}' checkpoint, expected a '{expected_stage}' one")
+        raise CheckpointError(
+            f"{path}: is a '{meta.get('stage')}' checkpoint, expected a '{expected_stage}' one"
+        )
     model = build_model(OmegaConf.create(meta["model_config"]))
     model.load_state_dict(checkpoint["state_dict"])
     return model
@@ -171,7 +177,9 @@ def train(cfg: DictConfig) -> float | None:
             if isinstance(best, ModelCheckpoint) and best.monitor and best.best_model_path:
                 best_checkpoint = best.best_model_path
         else:
-            log.info("model %s has no trainable parameters: validating and testing only", type(model).__name__)
+            log.info(
+                "model %s has no trainable parameters: validating and testing only", type(model).__name__
+            )
             trainer.validate(model, datamodule=datamodule)
         fitted = {k: float(v) for k, v in trainer.callback_metrics.items()}
         tested = {}

@@ -70,7 +70,9 @@ def read_exr(path: str | Path) -> np.ndarray:
             else:
                 ordered = [name for name in ("R", "G", "B", "A", "Y", "Z") if name in channels]
                 if not ordered:
-                    raise DataFormatError(f"{path}: EXR channels {sorted(channels)} hold no R/G/B/Y/Z channel")
+                    raise DataFormatError(
+                        f"{path}: EXR channels {sorted(channels)} hold no R/G/B/Y/Z channel"
+                    )
                 pixels = np.stack([channels[name].pixels for name in ordered], axis=-1)
     except DataFormatError:
         raise
@@ -92,7 +94,9 @@ def check_depth_metres(depth: np.ndarray, source: str, allow_empty: bool = False
     if valid.size == 0:
         if allow_empty:
             return depth
-        raise DataFormatError(f"{source}: depth holds no valid pixel (all zero or NaN); the sample cannot be used")
+        raise DataFormatError(
+            f"{source}: depth holds no valid pixel (all zero or NaN); the sample cannot be used"
+        )
     median = float(np.median(valid))
     if median > MILLIMETRE_MEDIAN_THRESHOLD:
         raise DataFormatError(

@@ -46,7 +46,9 @@ def depth_panel(batch: dict, pred: torch.Tensor, max_rows: int = 4, title: str =
                 colormap = plt.get_cmap("turbo").with_extremes(bad="black")
                 handle = axis.imshow(shown, cmap=colormap, vmin=low, vmax=high)
             else:
-                handle = axis.imshow(image, cmap=plt.get_cmap("magma").with_extremes(bad="black"), vmin=0, vmax=0.1)
+                handle = axis.imshow(
+                    image, cmap=plt.get_cmap("magma").with_extremes(bad="black"), vmin=0, vmax=0.1
+                )
             if c and mask.any():
                 axis.contour(mask, levels=[0.5], colors="white", linewidths=0.6)
             if c in (3, 4):

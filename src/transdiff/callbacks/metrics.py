@@ -20,7 +20,9 @@ GLOBAL_STEP_KEY = "trainer/global_step"
 FIELDS = (*METRIC_NAMES, "num_images")
 
 
-def flatten_results(stage: str, computed: dict, subset_names: list[str], per_subset: bool = True) -> dict[str, float]:
+def flatten_results(
+    stage: str, computed: dict, subset_names: list[str], per_subset: bool = True
+) -> dict[str, float]:
     """Logged names of a :meth:`DepthMetrics.compute` result (group indices named by ``subset_names``)."""
     flat = {}
     for region, summary in computed.items():

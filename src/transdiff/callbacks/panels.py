@@ -23,7 +23,9 @@ class DepthPanelLogger(L.Callback):
     def _panel(self, stage: str, trainer: L.Trainer, outputs: dict, batch: dict) -> None:
         epoch = trainer.current_epoch
         figure = depth_panel(batch, outputs["depth"], self.max_rows, title=f"{stage}, epoch {epoch}")
-        path = save_figure(figure, Path(trainer.default_root_dir) / "panels" / f"{stage}_epoch{epoch:03d}.png")
+        path = save_figure(
+            figure, Path(trainer.default_root_dir) / "panels" / f"{stage}_epoch{epoch:03d}.png"
+        )
         for logger in trainer.loggers:
             if isinstance(logger, WandbLogger):
                 logger.log_image(key=f"{stage}/panel", images=[str(path)], step=trainer.global_step)
@@ -34,7 +36,11 @@ class DepthPanelLogger(L.Callback):
                 logger.experiment.add_image(f"{stage}/panel", image, trainer.global_step, dataformats="HWC")
 
     def on_validation_batch_end(self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx=0):
-        if batch_idx == 0 and not trainer.sanity_checking and trainer.current_epoch % self.every_n_epochs == 0:
+        if (
+            batch_idx == 0
+            and not trainer.sanity_checking
+            and trainer.current_epoch % self.every_n_epochs == 0
+        ):
             self._panel("val", trainer, outputs, batch)
 
     def on_test_batch_end(self, trainer, pl_module, outputs, batch, batch_idx, dataloader_idx=0):

@@ -100,10 +100,18 @@ class ClearGrasp(FrameDataset):
         if not chosen and self.split == "test":
             chosen = {s: v for s, v in folders.items() if subset_split(s) == "val"}
             if chosen:
-                log.warning("%s holds no ClearGrasp test set; testing on its validation sets %s", self.root, sorted(chosen))
+                log.warning(
+                    "%s holds no ClearGrasp test set; testing on its validation sets %s",
+                    self.root,
+                    sorted(chosen),
+                )
         frames = []
         for subset, (kind, directory) in sorted(chosen.items()):
-            frames.extend(self._real_frames(subset, directory) if kind == "real" else self._synthetic_frames(subset, directory))
+            frames.extend(
+                self._real_frames(subset, directory)
+                if kind == "real"
+                else self._synthetic_frames(subset, directory)
+            )
         return frames
 
     @staticmethod

@@ -40,7 +40,9 @@ class FrameDataset(Dataset):
         self.image_size = tuple(image_size) if image_size is not None else None
         self.frames: list[Frame] = self.list_frames()
         if not self.frames:
-            raise DataFormatError(f"{self.root}: no {split} samples of {self.name} found ({self.layout_hint()})")
+            raise DataFormatError(
+                f"{self.root}: no {split} samples of {self.name} found ({self.layout_hint()})"
+            )
         self.subsets: list[str] = sorted({frame.subset for frame in self.frames})
         self._subset_index = {name: i for i, name in enumerate(self.subsets)}
 

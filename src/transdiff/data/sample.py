@@ -109,9 +109,9 @@ def resize_sample(sample: DepthSample, size: tuple[int, int] | None) -> DepthSam
     if (height, width) == tuple(size):
         return sample
     out = dict(sample)
-    out["rgb"] = F.interpolate(sample["rgb"][None], size=size, mode="bilinear", antialias=True, align_corners=False)[
-        0
-    ].clamp(0, 1)
+    out["rgb"] = F.interpolate(
+        sample["rgb"][None], size=size, mode="bilinear", antialias=True, align_corners=False
+    )[0].clamp(0, 1)
     for key in ("raw_depth", "gt_depth", "normals"):
         out[key] = F.interpolate(sample[key][None], size=size, mode="nearest-exact")[0]
     for key in ("mask", "boundaries"):

@@ -160,7 +160,9 @@ def render_toy_scene(seed: int, config: ToySceneConfig = ToySceneConfig()) -> di
     strength = rng.uniform(6, 14)
     map_x = (np.arange(config.width)[None, :] + strength * normals[..., 0]).astype(np.float32)
     map_y = (np.arange(config.height)[:, None] + strength * normals[..., 1]).astype(np.float32)
-    refracted = cv2.remap(background_rgb.astype(np.float32), map_x, map_y, cv2.INTER_LINEAR, cv2.BORDER_REFLECT)
+    refracted = cv2.remap(
+        background_rgb.astype(np.float32), map_x, map_y, cv2.INTER_LINEAR, cv2.BORDER_REFLECT
+    )
     tint = rng.uniform(0.8, 1.0, 3)
     light = np.array([0.3, -0.6, -0.75])
     light /= np.linalg.norm(light)
@@ -183,7 +185,9 @@ def render_toy_scene(seed: int, config: ToySceneConfig = ToySceneConfig()) -> di
         "gt_depth": depth.astype(np.float32),
         "mask": mask,
         "normals": normals.astype(np.float32),
-        "opaque_rgb": np.where(mask[..., None], 0.3 + 0.6 * facing[..., None], background_rgb).astype(np.float32),
+        "opaque_rgb": np.where(mask[..., None], 0.3 + 0.6 * facing[..., None], background_rgb).astype(
+            np.float32
+        ),
         "K": K,
     }
 
@@ -224,7 +228,10 @@ def write_toy_cleargrasp(
                 "cx": float(K[0, 2]),
                 "cy": float(K[1, 2]),
             }
-            write_atomic(directory / "camera_intrinsics.yaml", lambda tmp, d=intrinsics: tmp.write_text(yaml.safe_dump(d)))
+            write_atomic(
+                directory / "camera_intrinsics.yaml",
+                lambda tmp, d=intrinsics: tmp.write_text(yaml.safe_dump(d)),
+            )
             for i in range(count):
                 sample_id = f"{i:09d}"
                 if not (directory / f"{sample_id}-transparent-rgb-img.jpg").is_file():
@@ -237,7 +244,9 @@ def write_toy_cleargrasp(
 class ToyClearGraspData:
     """``prepare`` hook of the data module: writes the toy set under its root unless it is already complete."""
 
-    def __init__(self, counts: dict[str, int] | None = None, seed: int = 0, width: int = 160, height: int = 120):
+    def __init__(
+        self, counts: dict[str, int] | None = None, seed: int = 0, width: int = 160, height: int = 120
+    ):
         self.counts = dict(counts) if counts else None
         self.seed = seed
         self.config = ToySceneConfig(width=width, height=height)

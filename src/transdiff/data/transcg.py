@@ -24,7 +24,9 @@ class TransCG(FrameDataset):
 
     name = "TransCG"
 
-    def __init__(self, root, split, image_size=(240, 320), cameras=("D435", "L515"), min_gt_depth: float = 0.01):
+    def __init__(
+        self, root, split, image_size=(240, 320), cameras=("D435", "L515"), min_gt_depth: float = 0.01
+    ):
         unknown = set(cameras) - {name for name, _ in CAMERAS.values()}
         if unknown:
             raise ValueError(f"unknown TransCG cameras {sorted(unknown)}; choose from D435, L515")
@@ -77,7 +79,9 @@ class TransCG(FrameDataset):
                                 "raw_depth": view / f"depth{camera}.png",
                                 "gt_depth": view / f"depth{camera}-gt.png",
                                 "mask": view / f"depth{camera}-gt-mask.png",
-                                "camera": self.root / "camera_intrinsics" / f"{camera}-camIntrinsics-{name}.npy",
+                                "camera": self.root
+                                / "camera_intrinsics"
+                                / f"{camera}-camIntrinsics-{name}.npy",
                             },
                             extra={"depth_scale": scale},
                         )

@@ -17,14 +17,18 @@ DELTA_THRESHOLDS = (1.05, 1.10, 1.25)
 REGIONS = ("transparent", "all")
 
 
-def per_image_metrics(pred: torch.Tensor, gt: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def per_image_metrics(
+    pred: torch.Tensor, gt: torch.Tensor, valid: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Metrics of each image of a batch.
 
     pred, gt: (B, 1, H, W) metres; valid: (B, 1, H, W) bool. Returns values (B, 6) in ``METRIC_NAMES`` order and
     ``counted`` (B,) bool, False for images without a valid pixel (their values are 0 and must be ignored).
     """
     if torch.isnan(pred).any():
-        raise ValueError("prediction contains NaN; a depth method must return finite depth (0 where it has none)")
+        raise ValueError(
+            "prediction contains NaN; a depth method must return finite depth (0 where it has none)"
+        )
     valid = valid & torch.isfinite(gt) & (gt > 0)
     gt = torch.where(valid, gt, torch.ones_like(gt)).to(torch.float64)
     pred = torch.where(valid, pred, torch.ones_like(pred)).to(torch.float64)
@@ -76,8 +80,13 @@ class DepthMetrics(Metric):
         group: torch.Tensor | None = None,
     ) -> None:
         if pred.shape != gt.shape or mask.shape != gt.shape:
-            raise ValueError(f"pred {tuple(pred.shape)}, gt {tuple(gt.shape)} and mask {tuple(mask.shape)} must match")
-        results = [per_image_metrics(pred, gt, region) for region in (mask.bool(), torch.ones_like(mask, dtype=torch.bool))]
+            raise ValueError(
+                f"pred {tuple(pred.shape)}, gt {tuple(gt.shape)} and mask {tuple(mask.shape)} must match"
+            )
+        results = [
+            per_image_metrics(pred, gt, region)
+            for region in (mask.bool(), torch.ones_like(mask, dtype=torch.bool))
+        ]
         self.values.append(torch.stack([values for values, _ in results], dim=1))  # (B, regions, 6)
         self.counted.append(torch.stack([counted for _, counted in results], dim=1))  # (B, regions)
         self.index.append(index.reshape(-1).to(torch.long))
@@ -105,7 +114,8 @@ class DepthMetrics(Metric):
             result[region] = {
                 "overall": summarize(values[:, r], counted[:, r]),
                 "groups": {
-                    int(g): summarize(values[group == g, r], counted[group == g, r]) for g in torch.unique(group)
+                    int(g): summarize(values[group == g, r], counted[group == g, r])
+                    for g in torch.unique(group)
                 },
             }
         return result

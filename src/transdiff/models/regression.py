@@ -14,9 +14,19 @@ RGB_MEAN = (0.485, 0.456, 0.406)
 RGB_STD = (0.229, 0.224, 0.225)
 
 
+def fill_missing(depth: torch.Tensor) -> torch.Tensor:
+    """Raw depth (B, 1, H, W) with its holes set to the image's median valid depth: a base to correct."""
+    valid = depth > 0
+    medians = torch.stack(
+        [d[v].median() if v.any() else d.new_tensor(1.0) for d, v in zip(depth, valid, strict=True)]
+    )
+    return torch.where(valid, depth, medians.view(-1, 1, 1, 1))
+
+
 class DepthRegression(DepthCompletionModel):
-    """``net`` maps (rgb normalised, raw depth / max_depth, raw-depth validity) to a logit; depth =
-    max_depth * sigmoid(logit), so predictions stay within the working range whatever the raw depth holds."""
+    """``net`` maps (rgb normalised, raw depth / max_depth, raw-depth validity) to a correction of the raw depth
+    (holes pre-filled with the median depth), in units of ``max_depth``. The head starts at zero, so training
+    starts from the sensor's depth and learns where, and by how much, the glass fooled it."""
 
     stage = "regression"
 
@@ -36,19 +46,26 @@ class DepthRegression(DepthCompletionModel):
         self.max_depth = max_depth
         self.register_buffer("rgb_mean", torch.tensor(RGB_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("rgb_std", torch.tensor(RGB_STD).view(1, 3, 1, 1), persistent=False)
+        head = getattr(net, "head", None)
+        if isinstance(head, nn.Conv2d):
+            nn.init.zeros_(head.weight)
+            nn.init.zeros_(head.bias)
 
     def forward(self, rgb: torch.Tensor, raw_depth: torch.Tensor) -> torch.Tensor:
         x = torch.cat(
-            [(rgb - self.rgb_mean) / self.rgb_std, raw_depth / self.max_depth, (raw_depth > 0).to(rgb.dtype)], dim=1
+            [(rgb - self.rgb_mean) / self.rgb_std, raw_depth / self.max_depth, (raw_depth > 0).to(rgb.dtype)],
+            dim=1,
         )
-        return self.max_depth * torch.sigmoid(self.net(x))
+        return (fill_missing(raw_depth) + self.max_depth * self.net(x)).clamp(min=0.0)
 
     def predict_depth(self, batch: dict) -> torch.Tensor:
         return self(batch["rgb"], batch["raw_depth"])
 
     def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:
         losses = self.loss(self.predict_depth(batch), batch["gt_depth"], batch["mask"])
-        self.log_dict({f"train/{k}": v for k, v in losses.items()}, prog_bar=True, batch_size=batch["rgb"].shape[0])
+        self.log_dict(
+            {f"train/{k}": v for k, v in losses.items()}, prog_bar=True, batch_size=batch["rgb"].shape[0]
+        )
         return losses["loss"]
 
     def validation_step(self, batch: dict, batch_idx: int) -> dict:
