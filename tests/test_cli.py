@@ -100,7 +100,11 @@ def test_overfitting_two_batches_drives_the_loss_down(toy_root, tmp_path):
         "test=false",
         f"hydra.run.dir={tmp_path}",
     )
-    losses = [float(r["train/loss"]) for r in csv_rows(tmp_path / "csv" / "version_0" / "metrics.csv") if r.get("train/loss")]
+    losses = [
+        float(r["train/loss"])
+        for r in csv_rows(tmp_path / "csv" / "version_0" / "metrics.csv")
+        if r.get("train/loss")
+    ]
     assert len(losses) == 80
     assert np.mean(losses[-4:]) < 0.5 * np.mean(losses[:4])
 

@@ -286,7 +286,7 @@ def test_cli_converts_formats_like_the_library(small_files: dict[str, Path], tmp
         ((), {"depth": "missing.png"}, "does not exist"),
         ((), {"normals": "missing.h5"}, "normals file .* does not exist"),
         ((), {"normals": "PNG"}, "not a readable HDF5"),
-        ((), {"weight": "H5"}, "not a readable image"),
+        ((), {"weight": "H5"}, "not a readable PNG"),
         (("-xres", "40"), {}, "is 32x24 \\(width x height\\), but -xres 40"),
         (("-inertia_weight", "0"), {}, "inertia_weight must be finite and > 0"),
     ],
@@ -302,7 +302,7 @@ def test_cli_bad_input_exits_nonzero_and_writes_nothing(
     assert "transdiff-depth2depth: error:" in err
     assert re.search(message, err), err
     assert not out.exists()
-    assert [p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp")] == []
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".out.png")] == []  # no temporary left
 
 
 def test_cli_rejects_mismatched_files(small_files: dict[str, Path], tmp_path: Path, capsys) -> None:

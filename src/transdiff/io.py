@@ -28,7 +28,7 @@ class DataFormatError(ValueError):
 def _require_file(path: Path) -> Path:
     path = Path(path)
     if not path.is_file():
-        raise DataFormatError(f"{path}: file does not exist (expected by the dataset layout)")
+        raise DataFormatError(f"{path}: file does not exist")
     if path.stat().st_size == 0:
         raise DataFormatError(f"{path}: file is empty; re-download or regenerate it")
     return path

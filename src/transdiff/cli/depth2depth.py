@@ -15,12 +15,12 @@ The output is written to a temporary file beside ``output.png`` and renamed, so 
 from __future__ import annotations
 
 import argparse
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from transdiff.io import DataFormatError, read_png, write_image
 
 PROG = "transdiff-depth2depth"
 DEPTH_SCALE = 4000.0  # uint16 units per metre in ClearGrasp's depth PNGs
@@ -68,19 +68,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _read_png(path: str, what: str) -> np.ndarray:
-    import cv2
-
-    file = Path(path)
-    if not file.is_file():
-        raise InputError(f"{what} {path!r} does not exist")
-    image = cv2.imread(str(file), cv2.IMREAD_UNCHANGED)
-    if image is None:
-        raise InputError(f"{what} {path!r} is not a readable image")
-    if image.ndim != 2 or image.dtype != np.uint16:
-        raise InputError(
-            f"{what} {path!r} must be a single-channel 16-bit PNG, got {image.dtype} with shape {image.shape}"
-        )
-    return image
+    try:
+        return read_png(path, np.uint16)
+    except DataFormatError as error:
+        raise InputError(f"{what}: {error} (a single-channel 16-bit PNG)") from error
 
 
 def _read_normals(path: str, shape: tuple[int, int]) -> np.ndarray:
@@ -103,24 +94,6 @@ def _read_normals(path: str, shape: tuple[int, int]) -> np.ndarray:
         raise InputError(f"normals in {path!r} have shape {h5.shape}, expected (3, {shape[0]}, {shape[1]})")
     # The program's normal is (h5[0], h5[2], -h5[1]) with x right, y up, z toward the camera; OpenCV negates y, z.
     return np.stack([h5[0], -h5[2], h5[1]])
-
-
-def _write_png_atomically(path: Path, image: np.ndarray) -> None:
-    import cv2
-
-    ok, encoded = cv2.imencode(".png", image)
-    if not ok:
-        raise InputError(f"could not encode the output image for {str(path)!r}")
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(encoded.tobytes())
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def run(args: argparse.Namespace) -> str:
@@ -171,7 +144,7 @@ def run(args: argparse.Namespace) -> str:
         solver=args.solver,
     )
     # Truncation, like the C++ program's float-to-integer conversion.
-    _write_png_atomically(output, np.clip(np.trunc(depth * DEPTH_SCALE), 0, 65535).astype(np.uint16))
+    write_image(output, np.clip(np.trunc(depth * DEPTH_SCALE), 0, 65535).astype(np.uint16))
     return (
         f"{w}x{h}, {info.n_unknown} missing pixels, {info.solver} solve of {info.n_factorised} pixels, "
         f"{info.outer_iterations} iteration(s), {info.seconds:.3f} s -> {args.output}"
