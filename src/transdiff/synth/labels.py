@@ -1,0 +1,45 @@
+"""Ground-truth labels derived from rendered geometry: transparent mask and ClearGrasp-style boundary classes."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+BACKGROUND, OCCLUSION, CONTACT = 0, 1, 2
+
+
+def boundary_labels(
+    depth: np.ndarray,
+    instance: np.ndarray,
+    transparent_ids: list[int],
+    jump: float = 0.01,
+    thickness_px: int = 1,
+) -> np.ndarray:
+    """ClearGrasp's outline classes (H, W) uint8 for the glass objects.
+
+    1 (occlusion boundary): a glass pixel next to a pixel of something else that lies more than ``jump`` metres
+    farther away: the silhouette against what is behind it. 2 (contact edge): a glass pixel next to something else
+    at the same depth (within ``jump``): where the glass touches the table or another object. Lines are widened by
+    ``thickness_px`` pixels on each side, as ClearGrasp's outlines are drawn a few pixels wide.
+    """
+    height, width = depth.shape
+    occlusion = np.zeros((height, width), bool)
+    contact = np.zeros((height, width), bool)
+    glass = np.isin(instance, transparent_ids)
+    padded_depth = np.pad(depth, 1, mode="edge")
+    padded_instance = np.pad(instance, 1, mode="edge")
+    for dy, dx in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+        neighbour_depth = padded_depth[1 + dy : 1 + dy + height, 1 + dx : 1 + dx + width]
+        neighbour_instance = padded_instance[1 + dy : 1 + dy + height, 1 + dx : 1 + dx + width]
+        other = glass & (neighbour_instance != instance)
+        farther = (neighbour_depth <= 0) | (neighbour_depth > depth + jump)
+        occlusion |= other & farther
+        contact |= other & (np.abs(neighbour_depth - depth) <= jump) & (neighbour_depth > 0)
+    labels = np.zeros((height, width), np.uint8)
+    if thickness_px > 0:
+        kernel = np.ones((2 * thickness_px + 1, 2 * thickness_px + 1), np.uint8)
+        occlusion = cv2.dilate(occlusion.astype(np.uint8), kernel).astype(bool)
+        contact = cv2.dilate(contact.astype(np.uint8), kernel).astype(bool)
+    labels[contact] = CONTACT
+    labels[occlusion] = OCCLUSION  # a pixel that is both is an occlusion boundary: the depth jump matters more
+    return labels
