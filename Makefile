@@ -12,7 +12,7 @@ export WANDB_MODE ?= offline
 export WANDB_SILENT ?= true
 
 .DEFAULT_GOAL := help
-.PHONY: help install test train eval sweep resume demo bench-globalopt lint clean-outputs
+.PHONY: help install test train eval sweep resume data demo bench-globalopt lint clean-outputs
 
 help: ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-14s %s\n", $$1, $$2}'
@@ -46,6 +46,9 @@ resume: install ## continue a run where it stopped: make resume RUN=outputs/trai
 		echo "usage: make resume RUN=<run dir holding .hydra/config.yaml>"; exit 2; fi
 	$(BIN)/transdiff-train --config-path "$(abspath $(RUN))/.hydra" --config-name config \
 		hydra.run.dir="$(abspath $(RUN))" resume=true $(ARGS)
+
+data: install ## generate the cpu synthetic set (data/synthetic-cpu); resumable: rerun to continue
+	$(BIN)/transdiff-generate profile=cpu $(ARGS)
 
 demo: install ## the main job end to end on generated data; writes outputs/demo/REPORT.md
 	$(BIN)/python -m transdiff.demo $(ARGS)

@@ -70,3 +70,46 @@ def save_figure(figure: plt.Figure, path: str | Path, dpi: int = 90) -> Path:
         return write_atomic(path, lambda tmp: figure.savefig(tmp, dpi=dpi, format="png"))
     finally:
         plt.close(figure)
+
+
+def _colour_depth(depth: np.ndarray, low: float, high: float) -> np.ndarray:
+    shown = plt.get_cmap("turbo")(np.clip((depth - low) / (high - low), 0, 1))[..., :3]
+    return np.where(depth[..., None] > 0, shown, 0.0)
+
+
+BOUNDARY_COLOURS = np.array([[0, 0, 0], [1.0, 0.2, 0.2], [0.2, 0.6, 1.0]])
+
+
+def contact_sheet(samples: list[dict], title: str = "") -> plt.Figure:
+    """One row per sample (a DepthSample): RGB, raw depth, ground truth, transparent mask, normals, boundaries
+    (red occlusion, blue contact). Depths of a row share one colour scale; black is missing depth."""
+    columns = ("RGB", "raw depth", "ground-truth depth", "transparent mask", "normals", "boundaries")
+    figure, axes = plt.subplots(
+        len(samples), len(columns), figsize=(2.6 * len(columns), 2.1 * len(samples)), squeeze=False
+    )
+    for r, sample in enumerate(samples):
+        raw, gt = sample["raw_depth"][0].numpy(), sample["gt_depth"][0].numpy()
+        low, high = _depth_range(gt, raw)
+        normals = sample["normals"].permute(1, 2, 0).numpy()
+        boundaries = sample["boundaries"][0].numpy().clip(0, 2)
+        images = (
+            sample["rgb"].permute(1, 2, 0).numpy(),
+            _colour_depth(raw, low, high),
+            _colour_depth(gt, low, high),
+            sample["mask"][0].numpy().astype(float),
+            np.where(
+                np.linalg.norm(normals, axis=-1, keepdims=True) > 0, (normals * [1, -1, -1] + 1) / 2, 0.0
+            ),
+            BOUNDARY_COLOURS[boundaries],
+        )
+        for c, (axis, image) in enumerate(zip(axes[r], images, strict=True)):
+            axis.imshow(np.clip(image, 0, 1), cmap="gray" if image.ndim == 2 else None, vmin=0, vmax=1)
+            axis.set_xticks([])
+            axis.set_yticks([])
+            if r == 0:
+                axis.set_title(columns[c], fontsize=9)
+        axes[r][0].set_ylabel(str(sample["sample_id"])[-24:], fontsize=7)
+    if title:
+        figure.suptitle(title)
+    figure.tight_layout()
+    return figure

@@ -41,5 +41,7 @@ def boundary_labels(
         occlusion = cv2.dilate(occlusion.astype(np.uint8), kernel).astype(bool)
         contact = cv2.dilate(contact.astype(np.uint8), kernel).astype(bool)
     labels[contact] = CONTACT
-    labels[occlusion] = OCCLUSION  # a pixel that is both is an occlusion boundary: the depth jump matters more
+    labels[occlusion] = (
+        OCCLUSION  # a pixel that is both is an occlusion boundary: the depth jump matters more
+    )
     return labels

@@ -80,7 +80,9 @@ def settle(
         poses: list[np.ndarray | None] = []
         for body, body_id in zip(bodies, ids, strict=True):
             position, quaternion = pb.getBasePositionAndOrientation(body_id, physicsClientId=client)
-            on_table = abs(position[0]) < table_half_size and abs(position[1]) < table_half_size and position[2] > 0
+            on_table = (
+                abs(position[0]) < table_half_size and abs(position[1]) < table_half_size and position[2] > 0
+            )
             poses.append(_pose_from_bullet(position, quaternion, body.centre_of_mass) if on_table else None)
         return poses
     finally:

@@ -1,0 +1,16 @@
+# Our synthetic set (make data): splits train, val, and test = test-known + test-novel (reported per subset).
+_target_: transdiff.data.datamodule.DepthDataModule
+root: ${paths.data_dir}/synthetic-cpu
+image_size: [240, 320]
+batch_size: 8
+eval_batch_size: 8
+num_workers: 2
+pin_memory: false
+dataset:
+  _target_: transdiff.data.synthetic.SyntheticGlass
+  _partial_: true
+augment:
+  _target_: transdiff.data.augment.BatchAugmentation
+  flip_probability: 0.5
+  color_probability: 0.8
+prepare: null

@@ -1,0 +1,419 @@
+"""The synthetic-data generator: plan scenes, build and render each in a worker process, write complete samples.
+
+A dataset folder holds ``manifest.json`` and ``samples/<id>/``. A sample folder is written under a temporary name
+and renamed when complete, so the folder never lists a half-written sample; a rerun skips the samples that exist,
+so an interrupted run continues where it stopped. Scene ``i`` depends only on (seed, i) and the config: any
+shard or rerun produces the same data. Shards (``shard_index`` of ``num_shards``) split the scene list for Hydra
+multirun or a cluster; each shard rewrites the manifest from what is on disk when it finishes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import shutil
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+import trimesh
+from tqdm import tqdm
+
+from transdiff.io import write_atomic, write_exr, write_image
+from transdiff.synth import glassware
+from transdiff.synth.appearance import environment_map, table_texture
+from transdiff.synth.labels import boundary_labels
+from transdiff.synth.physics import Body, settle
+from transdiff.synth.scene import (
+    Camera,
+    GlassMaterial,
+    Light,
+    OpaqueMaterial,
+    PlacedObject,
+    Scene,
+    Table,
+    look_at,
+)
+from transdiff.synth.sensor import SensorConfig, simulate_depth
+
+log = logging.getLogger(__name__)
+
+GENERATOR_VERSION = "1.0"
+SPLITS = ("train", "val", "test-known", "test-novel")
+SAMPLE_FILES = (
+    "rgb.png",
+    "depth.exr",
+    "raw_depth.exr",
+    "normals.exr",
+    "mask.png",
+    "boundaries.png",
+    "instance.png",
+)
+
+
+@dataclass
+class SceneConfig:
+    min_glasses: int = 1
+    max_glasses: int = 5
+    max_distractors: int = 2
+    #: chance that a glass is dropped lying on its side
+    side_probability: float = 0.25
+    #: objects are dropped within this half-width (m) of the table centre
+    spread: float = 0.14
+    #: proportions drawn per shape: a scene picks one of this many variants (each variant's convex decomposition
+    #: is computed by the first scene that needs it and cached in <out_dir>/.cache)
+    variants_per_shape: int = 6
+    min_distance: float = 0.4
+    max_distance: float = 0.9
+    min_elevation_deg: float = 35.0
+    max_elevation_deg: float = 90.0
+    horizontal_fov_deg: float = 60.0
+
+
+@dataclass
+class GeneratorConfig:
+    out_dir: str
+    num_scenes: int = 20
+    width: int = 320
+    height: int = 240
+    spp: int = 32
+    seed: int = 0
+    shard_index: int = 0
+    num_shards: int = 1
+    #: worker processes (None: every core)
+    workers: int | None = None
+    variant: str = "auto"
+    split_fractions: dict[str, float] = field(
+        default_factory=lambda: {"train": 0.7, "val": 0.1, "test-known": 0.1, "test-novel": 0.1}
+    )
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    sensor: SensorConfig = field(default_factory=SensorConfig)
+    boundary_jump: float = 0.01
+    boundary_thickness_px: int = 1
+    profile: str = "custom"
+    #: where convex decompositions are cached (None: <out_dir>/.cache); sets may share one
+    cache_dir: str | None = None
+
+    @property
+    def cache(self) -> Path:
+        return Path(self.cache_dir) if self.cache_dir else Path(self.out_dir) / ".cache"
+
+
+def intrinsics(config: GeneratorConfig) -> np.ndarray:
+    """One pinhole camera for the whole set (like one sensor model): square pixels, centred principal point."""
+    fx = config.width / (2 * np.tan(np.radians(config.scene.horizontal_fov_deg) / 2))
+    return np.array([[fx, 0, (config.width - 1) / 2], [0, fx, (config.height - 1) / 2], [0, 0, 1.0]])
+
+
+def plan(config: GeneratorConfig) -> list[tuple[str, str, int]]:
+    """(sample id, split, scene seed) of every scene of the set, fixed by the seed and the number of scenes."""
+    fractions = np.array([config.split_fractions.get(s, 0.0) for s in SPLITS], dtype=float)
+    counts = np.floor(fractions / fractions.sum() * config.num_scenes).astype(int)
+    if config.num_scenes >= (fractions > 0).sum():  # even a small set has every split it asks for
+        counts = np.where(fractions > 0, np.maximum(counts, 1), 0)
+    counts[0] += config.num_scenes - counts.sum()
+    order = np.random.default_rng(config.seed).permutation(config.num_scenes)
+    split_of = np.empty(config.num_scenes, dtype=object)
+    split_of[order] = np.repeat(SPLITS, counts)
+    seeds = np.random.SeedSequence(config.seed).spawn(config.num_scenes)
+    return [
+        (f"{i:06d}", str(split_of[i]), int(seeds[i].generate_state(1)[0])) for i in range(config.num_scenes)
+    ]
+
+
+def _glass_variant(name: str, variant: int) -> trimesh.Trimesh:
+    """Variant ``variant`` of a shape: fixed proportions, so its convex decomposition is computed once."""
+    return glassware.make_glass(name, np.random.default_rng([list(glassware.SHAPES).index(name), variant]))
+
+
+def _glass_material(name: str, rng: np.random.Generator) -> GlassMaterial:
+    """The shape's substance with a little spread: near-neutral tints, now and then a slightly rough surface."""
+    base = glassware.SHAPES[name].material
+    tint = np.clip(rng.uniform(0.88, 1.0) * rng.uniform(0.94, 1.0, 3), 0, 1)
+    roughness = float(rng.uniform(0.02, 0.08)) if rng.random() < 0.15 else 0.0
+    return GlassMaterial(
+        ior=base.ior + float(rng.uniform(-0.01, 0.01)), tint=tuple(tint.tolist()), roughness=roughness
+    )
+
+
+def _distractor(rng: np.random.Generator) -> trimesh.Trimesh:
+    if rng.random() < 0.5:
+        extents = rng.uniform([0.03, 0.03, 0.03], [0.09, 0.09, 0.12])
+        mesh = trimesh.creation.box(extents=extents)
+    else:
+        mesh = trimesh.creation.cylinder(
+            radius=rng.uniform(0.02, 0.045), height=rng.uniform(0.04, 0.14), sections=32
+        )
+    mesh.apply_translation([0, 0, -mesh.bounds[0, 2]])
+    return mesh
+
+
+def _convex_obj(mesh: trimesh.Trimesh, cache_dir: Path) -> Path:
+    """A convex mesh's own OBJ (distractors need no decomposition)."""
+    digest = hashlib.sha1(mesh.vertices.tobytes() + mesh.faces.tobytes()).hexdigest()[:16]
+    path = cache_dir / f"convex-{digest}.obj"
+    if not path.is_file():
+        write_atomic(path, lambda tmp: mesh.export(tmp, file_type="obj"))
+    return path
+
+
+def _drop_pose(rng: np.random.Generator, mesh: trimesh.Trimesh, spread: float, height: float, side: bool):
+    yaw = rng.uniform(0, 2 * np.pi)
+    rotation = trimesh.transformations.rotation_matrix(yaw, [0, 0, 1])
+    lift = 0.0
+    if side:
+        tilt = trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0])
+        rotation = rotation @ tilt
+        lift = float(np.max(np.linalg.norm(mesh.vertices[:, :2], axis=1)))
+    rotation[:3, 3] = [rng.uniform(-spread, spread), rng.uniform(-spread, spread), height + lift]
+    return rotation
+
+
+def build_scene(config: GeneratorConfig, split: str, seed: int, cache_dir: Path) -> Scene:
+    """Sample, drop and settle one scene; retried with the next random draws if every glass fell off."""
+    rng = np.random.default_rng(seed)
+    scene_config = config.scene
+    shapes = glassware.NOVEL_SHAPES if split == "test-novel" else glassware.KNOWN_SHAPES
+    for _ in range(10):
+        count = int(rng.integers(scene_config.min_glasses, scene_config.max_glasses + 1))
+        objects, bodies = [], []
+        for index in range(count + int(rng.integers(0, scene_config.max_distractors + 1))):
+            glass = index < count
+            if glass:
+                name = str(shapes[rng.integers(len(shapes))])
+                variant = int(rng.integers(scene_config.variants_per_shape))
+                mesh = _glass_variant(name, variant)
+                collision = glassware.collision_obj(mesh, cache_dir)
+                material = _glass_material(name, rng)
+            else:
+                name, variant = "distractor", -1
+                mesh = _distractor(rng)
+                collision = _convex_obj(mesh, cache_dir)
+                material = OpaqueMaterial(tuple(rng.uniform(0.05, 0.9, 3)), float(rng.uniform(0.2, 0.8)))
+            side = glass and rng.random() < scene_config.side_probability
+            pose = _drop_pose(rng, mesh, scene_config.spread, 0.01 + 0.12 * index, side)
+            objects.append(PlacedObject(f"{name}#{variant}", mesh, pose, material, index + 1))
+            bodies.append(Body(collision, float(mesh.volume * 1500), pose, mesh.center_mass))
+        table = Table(table_texture(rng))
+        poses = settle(bodies, table.size / 2)
+        objects = [
+            PlacedObject(o.name, o.mesh, p, o.material, o.instance_id)
+            for o, p in zip(objects, poses, strict=True)
+            if p is not None
+        ]
+        if any(o.transparent for o in objects):
+            break
+    else:
+        raise RuntimeError(f"scene seed {seed}: every glass fell off the table in 10 tries")
+    centre = np.mean([o.pose[:3, 3] for o in objects], axis=0) + np.append(rng.normal(0, 0.02, 2), 0.03)
+    elevation = np.radians(rng.uniform(scene_config.min_elevation_deg, scene_config.max_elevation_deg))
+    azimuth = rng.uniform(0, 2 * np.pi)
+    distance = rng.uniform(scene_config.min_distance, scene_config.max_distance)
+    direction = np.array(
+        [np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth), np.sin(elevation)]
+    )
+    camera = Camera(
+        intrinsics(config), config.width, config.height, look_at(centre + distance * direction, centre)
+    )
+    lights = [
+        Light(
+            "area",
+            (float(rng.uniform(-0.6, 0.6)), float(rng.uniform(-0.6, 0.6)), float(rng.uniform(1.0, 1.8))),
+            tuple(float(v) for v in rng.uniform(8, 20) * rng.uniform(0.85, 1.0, 3)),
+            size=float(rng.uniform(0.3, 0.8)),
+        )
+    ]
+    if rng.random() < 0.5:
+        lights.append(Light("point", tuple(rng.uniform([-1, -1, 0.4], [1, 1, 1.2])), (2.0, 2.0, 2.0)))
+    return Scene(objects, table, camera, lights, environment_map(rng), seed=seed)
+
+
+def _write_sample(folder: Path, frame: dict[str, np.ndarray], meta: dict) -> None:
+    temporary = folder.parent / f".{folder.name}.tmp-{os.getpid()}"
+    shutil.rmtree(temporary, ignore_errors=True)
+    temporary.mkdir(parents=True)
+    write_image(temporary / "rgb.png", frame["rgb"])
+    write_exr(temporary / "depth.exr", frame["depth"], half=False)
+    write_exr(temporary / "raw_depth.exr", frame["raw_depth"], half=False)
+    write_exr(temporary / "normals.exr", frame["normals"])
+    write_image(temporary / "mask.png", frame["mask"].astype(np.uint8) * 255)
+    write_image(temporary / "boundaries.png", frame["boundaries"])
+    write_image(temporary / "instance.png", frame["instance"].astype(np.uint16))
+    write_image(temporary / "sensor_outcome.png", frame["outcome"])
+    (temporary / "meta.json").write_text(json.dumps(meta, indent=1))
+    os.replace(temporary, folder)
+
+
+def generate_sample(config: GeneratorConfig, sample_id: str, split: str, seed: int, threads: int = 1) -> str:
+    """Build, render, label and write one sample; returns its id (the unit of work of a worker process)."""
+    from transdiff.synth.render import render
+
+    root = Path(config.out_dir)
+    started = time.perf_counter()
+    scene = build_scene(config, split, seed, config.cache)
+    rendered = render(scene, spp=config.spp, variant=config.variant, threads=threads)
+    glass_ids = [o.instance_id for o in scene.glass]
+    rng = np.random.default_rng([seed, 1])
+    raw, outcome, fractions = simulate_depth(
+        rendered.depth, rendered.depth_behind, rendered.instance, glass_ids, rendered.rgb, rng, config.sensor
+    )
+    frame = {
+        "rgb": rendered.rgb,
+        "depth": rendered.depth,
+        "raw_depth": raw,
+        "normals": rendered.normals,
+        "mask": np.isin(rendered.instance, glass_ids),
+        "boundaries": boundary_labels(
+            rendered.depth, rendered.instance, glass_ids, config.boundary_jump, config.boundary_thickness_px
+        ),
+        "instance": np.clip(rendered.instance, 0, None),
+        "outcome": outcome,
+    }
+    meta = {
+        "sample_id": sample_id,
+        "split": split,
+        "seed": seed,
+        "K": scene.camera.K.tolist(),
+        "world_from_camera": scene.camera.world_from_camera.tolist(),
+        "objects": [
+            {
+                "name": o.name,
+                "instance_id": o.instance_id,
+                "transparent": o.transparent,
+                "pose": o.pose.tolist(),
+                "material": {"kind": type(o.material).__name__} | asdict(o.material),
+            }
+            for o in scene.objects
+        ],
+        "sensor_fractions": {str(k): v for k, v in fractions.items()},
+        "seconds": round(time.perf_counter() - started, 3),
+    }
+    _write_sample(root / "samples" / sample_id, frame, meta)
+    return sample_id
+
+
+def write_manifest(config: GeneratorConfig) -> dict:
+    """``manifest.json`` from the samples on disk: splits, seeds, intrinsics, generator version, completeness."""
+    root = Path(config.out_dir)
+    planned = plan(config)
+    present = {p.name for p in (root / "samples").glob("[0-9]*") if (p / "meta.json").is_file()}
+    splits: dict[str, list[str]] = {s: [] for s in SPLITS}
+    seeds = {}
+    for sample_id, split, seed in planned:
+        if sample_id in present:
+            splits[split].append(sample_id)
+            seeds[sample_id] = seed
+    manifest = {
+        "generator_version": GENERATOR_VERSION,
+        "profile": config.profile,
+        "seed": config.seed,
+        "num_scenes": config.num_scenes,
+        "complete": len(seeds) == len(planned),
+        "width": config.width,
+        "height": config.height,
+        "K": intrinsics(config).tolist(),
+        "known_shapes": list(glassware.KNOWN_SHAPES),
+        "novel_shapes": list(glassware.NOVEL_SHAPES),
+        "splits": splits,
+        "seeds": seeds,
+        "files": list(SAMPLE_FILES),
+        "config": _content_config(config),
+    }
+    write_atomic(root / "manifest.json", lambda tmp: tmp.write_text(json.dumps(manifest, indent=1)))
+    return manifest
+
+
+def _content_config(config: GeneratorConfig) -> dict:
+    """The settings that decide the data (not where it goes or how many processes make it)."""
+    where = ("out_dir", "shard_index", "num_shards", "workers", "cache_dir")
+    return {k: v for k, v in asdict(config).items() if k not in where}
+
+
+def _check_compatible(config: GeneratorConfig) -> None:
+    """Refuse to extend a folder made with other settings: mixing them would make the set irreproducible."""
+    path = Path(config.out_dir) / "manifest.json"
+    if not path.is_file():
+        return
+    previous = json.loads(path.read_text())
+    if (
+        previous.get("config") != json.loads(json.dumps(_content_config(config)))
+        or previous.get("generator_version") != GENERATOR_VERSION
+    ):
+        raise ValueError(
+            f"{path}: this folder was generated with other settings or generator version; "
+            "choose another out_dir or delete the folder to regenerate it"
+        )
+
+
+def generate(config: GeneratorConfig) -> dict:
+    """Generate this shard's missing samples with every core, then rewrite the manifest."""
+    _check_compatible(config)
+    root = Path(config.out_dir)
+    (root / "samples").mkdir(parents=True, exist_ok=True)
+    for stale in (root / "samples").glob(".*.tmp-*"):
+        shutil.rmtree(stale, ignore_errors=True)  # left by a killed run: never listed, safe to drop
+    todo = [
+        (sample_id, split, seed)
+        for i, (sample_id, split, seed) in enumerate(plan(config))
+        if i % config.num_shards == config.shard_index and not (root / "samples" / sample_id).is_dir()
+    ]
+    workers = max(1, min(config.workers or os.cpu_count() or 1, len(todo) or 1))
+    threads = max(1, (os.cpu_count() or 1) // workers)
+    log.info("%d scenes to generate in %s with %d workers", len(todo), root, workers)
+    if todo:
+        with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+            futures = [pool.submit(generate_sample, config, *task, threads) for task in todo]
+            for future in tqdm(
+                as_completed(futures), total=len(futures), desc=f"scenes -> {root}", unit="scene"
+            ):
+                future.result()
+    return write_manifest(config)
+
+
+def config_from_hydra(cfg) -> GeneratorConfig:
+    """The dataclass config from a composed Hydra config (lists become the tuples the dataclasses hold)."""
+    from omegaconf import OmegaConf
+
+    plain = OmegaConf.to_container(cfg, resolve=True)
+    fields = set(GeneratorConfig.__dataclass_fields__)
+    sensor = {k: tuple(v) if isinstance(v, list) else v for k, v in plain["sensor"].items()}
+    values = {k: v for k, v in plain.items() if k in fields and k not in ("scene", "sensor")}
+    return GeneratorConfig(**values, scene=SceneConfig(**plain["scene"]), sensor=SensorConfig(**sensor))
+
+
+def write_contact_sheet(root: Path, per_split: int = 2) -> Path:
+    """``<root>/contact_sheet.png``: the first samples of every split, with all their labels."""
+    from transdiff.data.synthetic import SyntheticGlass
+    from transdiff.io import DataFormatError
+    from transdiff.visualize import contact_sheet, save_figure
+
+    samples = []
+    for split in ("train", "val", "test"):
+        try:
+            dataset = SyntheticGlass(root, split, image_size=None)
+        except DataFormatError:  # a small set may have no sample in some split
+            continue
+        samples += [dataset[i] for i in range(min(per_split, len(dataset)))]
+    return save_figure(contact_sheet(samples, title=str(root)), root / "contact_sheet.png", dpi=110)
+
+
+def generate_from_config(cfg) -> dict:
+    config = config_from_hydra(cfg)
+    started = time.perf_counter()
+    manifest = generate(config)
+    counts = {split: len(ids) for split, ids in manifest["splits"].items()}
+    log.info(
+        "%s: %s in %.0f s (complete: %s)",
+        config.out_dir,
+        counts,
+        time.perf_counter() - started,
+        manifest["complete"],
+    )
+    if cfg.get("contact_sheet") and manifest["complete"]:
+        log.info("contact sheet: %s", write_contact_sheet(Path(config.out_dir)))
+    return manifest

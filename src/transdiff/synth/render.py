@@ -1,0 +1,432 @@
+"""Physically based rendering of a synthetic :class:`~transdiff.synth.scene.Scene` with Mitsuba 3, plus exact
+per-pixel geometry (depth, normals, instance ids) in front of and behind the glass.
+
+Why Mitsuba: its ``dielectric`` BSDFs give true refraction and reflection, which is what makes a transparent
+object visible (and learnable) in RGB; the same scene answers exact ray queries, so the labels cannot drift from
+the picture.
+
+Conventions (shared with the rest of the project):
+
+* Pixel centres. The integer pixel index (u, v) *is* the pixel centre: its ray is ``K^-1 [u, v, 1]`` in the
+  camera frame, so ``depth`` back-projects with ``K`` as it stands (``transdiff.geometry.camera`` keeps the same
+  convention when it rescales K). Mitsuba's film pixel u covers the continuous range [u, u + 1) with its centre at
+  u + 0.5, so the sensor's principal point is shifted by half a pixel to put the RGB on the same rays.
+* Depth is z in the camera frame (OpenCV axes: x right, y down, z forward), 0 where the ray hits nothing.
+* Normals are the shading normals (interpolated over smooth regions of the mesh, the tessellated surface's best
+  guess at the real one) in the camera frame, flipped to face the camera; 0 where nothing is hit.
+* Colours: the table texture and :class:`OpaqueMaterial` colours are sRGB-encoded display colours, as in a
+  photograph, and are linearised before rendering; glass ``tint``, light intensities and the environment are
+  linear radiometric quantities.
+* Environment: an equirectangular radiance map seen from inside: row 0 is the zenith (+z), the last row the
+  nadir; the left edge looks along +x and moving right in the image turns clockwise seen from above
+  (+x, -y, -x, +y), as when one stands in the room and turns right.
+* Table texture: it covers the table top with row 0 along the +y edge and column 0 along the -x edge, i.e. the
+  texture as displayed is the table seen from above with x to the right.
+* Output RGB: linear radiance times ``exposure``, clipped to [0, 1], then sRGB-encoded (IEC 61966-2-1). Linear
+  exposure with a hard clip is deliberate: glass highlights saturate as they do on a real camera, and the mapping
+  is trivially invertible below the clip.
+
+Variants and processes: :func:`choose_variant` prefers ``llvm_ad_rgb`` (vectorised, ~3x faster) and falls back to
+``scalar_rgb`` when no usable LLVM is found. The caller renders one scene per worker process; importing this
+module touches no Mitsuba state, and the variant is set on the first render in each process (whose first LLVM
+render also compiles its kernels, about 0.8 s; Dr.Jit caches them in memory and on disk). Both ``spawn`` and
+``fork`` workers were tested here, the latter also after the parent had rendered.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import os
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+import trimesh
+
+from transdiff.synth.scene import Camera, GlassMaterial, Light, OpaqueMaterial, PlacedObject, Scene, Table
+
+#: Debian 12's default LLVM (14) is too old for Dr.Jit; Debian's ``libllvm19`` package installs this one.
+DEBIAN_LLVM = Path("/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1")
+VECTOR_VARIANT = "llvm_ad_rgb"
+SCALAR_VARIANT = "scalar_rgb"
+
+#: Meshes are flat-shaded across edges sharper than this and smooth-shaded elsewhere, so that a tessellated
+#: cylinder refracts like a cylinder while its rim stays a rim.
+SMOOTH_ANGLE = math.radians(30.0)
+#: Below this roughness a glass is rendered with the exact smooth ``dielectric`` rather than ``roughdielectric``.
+SMOOTH_GLASS_ROUGHNESS = 1e-3
+
+_thread_count: int | None = None
+
+
+@dataclass
+class RenderOutput:
+    """One rendered view. Geometry is exact per pixel centre; ``*_behind`` is what a depth sensor sees through
+    the glass (the first non-transparent surface along the same straight ray)."""
+
+    rgb: np.ndarray  # (H, W, 3) float32 in [0, 1], sRGB-encoded
+    depth: np.ndarray  # (H, W) float32, camera z of the first surface (glass included), 0 = no hit
+    normals: np.ndarray  # (H, W, 3) float32, unit, camera frame, facing the camera; 0 = no hit
+    instance: np.ndarray  # (H, W) int32, instance_id of the first hit; 0 table; -1 no hit
+    depth_behind: np.ndarray  # (H, W) float32, camera z of the first non-transparent surface
+    instance_behind: np.ndarray  # (H, W) int32
+    variant: str  # the Mitsuba variant that rendered it
+
+
+@functools.cache
+def _llvm_usable() -> bool:
+    """Whether Dr.Jit can start its LLVM backend (asked once per process: the answer cannot change). The library
+    path must be set before the backend first initialises, which is why this runs before any LLVM variant is
+    selected."""
+    if "DRJIT_LIBLLVM_PATH" not in os.environ and DEBIAN_LLVM.exists():
+        os.environ["DRJIT_LIBLLVM_PATH"] = str(DEBIAN_LLVM)
+    return bool(dr.has_backend(dr.JitBackend.LLVM))
+
+
+def choose_variant(preferred: str = "auto", threads: int | None = None) -> str:
+    """Select (once per process, and again only if a different one is asked for) and return the Mitsuba variant.
+
+    ``preferred`` is "auto" (LLVM when usable, else scalar), ``llvm_ad_rgb`` (falls back to scalar with a warning
+    when LLVM is missing, so a machine without it still renders) or ``scalar_rgb``. ``threads`` caps Dr.Jit's
+    thread pool, which runs both the LLVM kernels and Mitsuba's scalar render loop: with one worker process per
+    core, each worker should ask for 1.
+    """
+    global _thread_count
+    if preferred not in ("auto", VECTOR_VARIANT, SCALAR_VARIANT):
+        raise ValueError(
+            f"unsupported variant {preferred!r}: use 'auto', {VECTOR_VARIANT!r} or {SCALAR_VARIANT!r}"
+        )
+    variant = preferred
+    if preferred in ("auto", VECTOR_VARIANT) and not _llvm_usable():
+        if preferred == VECTOR_VARIANT:
+            warnings.warn(
+                "Dr.Jit found no usable LLVM; rendering with scalar_rgb", RuntimeWarning, stacklevel=2
+            )
+        variant = SCALAR_VARIANT
+    elif preferred == "auto":
+        variant = VECTOR_VARIANT
+    if mi.variant() != variant:
+        mi.set_variant(variant)
+    if threads is not None and threads != _thread_count:
+        dr.set_thread_count(max(1, int(threads)))
+        _thread_count = threads
+    return variant
+
+
+def render(
+    scene: Scene,
+    spp: int = 64,
+    variant: str = "auto",
+    max_depth: int = 12,
+    threads: int | None = None,
+    exposure: float = 1.0,
+) -> RenderOutput:
+    """Render ``scene`` and its exact geometry.
+
+    The RGB is a path-traced image (``max_depth`` bounces; glass needs >= 8 for a ray to get in and out of two
+    walls and still see the room); ``exposure`` scales the linear radiance before the clip and sRGB encoding.
+    The Mitsuba scene is rebuilt from ``scene`` on every call (scenes differ per task); what is reused across
+    calls in a process is the variant, the thread pool and Dr.Jit's compiled kernels.
+    """
+    chosen = choose_variant(variant, threads)
+    cam = scene.camera
+    table_shapes = _table_shapes(scene.table)
+    object_shapes = {f"object_{o.instance_id}": _object_shape(o) for o in scene.objects}
+
+    mi_scene = mi.load_dict(
+        {
+            "type": "scene",
+            "integrator": {"type": "path", "max_depth": int(max_depth)},
+            "sensor": _sensor_dict(cam, spp),
+            "environment": _environment_dict(scene.environment),
+            **{f"light_{i}": _light_dict(light) for i, light in enumerate(scene.lights)},
+            **table_shapes,
+            **object_shapes,
+        }
+    )
+    linear = np.asarray(mi.render(mi_scene, seed=int(scene.seed), spp=int(spp)), dtype=np.float32)[..., :3]
+    rgb = _srgb_encode(np.clip(np.nan_to_num(linear * exposure, nan=0.0, posinf=1.0), 0.0, 1.0))
+
+    # Geometry is asked of scenes that hold only the table and the objects, so the emitters' rectangles never
+    # count as surfaces; the shapes themselves are shared with the render scene rather than rebuilt.
+    instance_of = {"table_top": 0, "table_sides": 0} | {
+        f"object_{o.instance_id}": o.instance_id for o in scene.objects
+    }
+    origin, dirs_world, dir_z = _pixel_rays(cam)
+    t, normals_world, instance = _cast(
+        mi.load_dict({"type": "scene", **table_shapes, **object_shapes}), origin, dirs_world, instance_of
+    )
+    # Where the first hit is opaque, removing the glass cannot change it, so only rays that start on glass are
+    # cast again, against the opaque shapes alone (this halves the scalar variant's per-pixel loop).
+    t_behind, instance_behind = t.copy(), instance.copy()
+    through = np.isin(instance, [o.instance_id for o in scene.glass])
+    if through.any():
+        opaque = {
+            f"object_{o.instance_id}": object_shapes[f"object_{o.instance_id}"]
+            for o in scene.objects
+            if not o.transparent
+        }
+        t_behind[through], _, instance_behind[through] = _cast(
+            mi.load_dict({"type": "scene", **table_shapes, **opaque}),
+            origin,
+            dirs_world[through],
+            instance_of,
+        )
+
+    h, w = cam.height, cam.width
+    rotation = cam.world_from_camera[:3, :3]
+    normals = normals_world @ rotation  # rows are R^T n: camera frame
+    normals *= np.where(np.sum(normals * (dirs_world @ rotation), axis=1, keepdims=True) > 0.0, -1.0, 1.0)
+    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
+    normals[instance < 0] = 0.0
+
+    def depth_of(distance: np.ndarray) -> np.ndarray:
+        return np.where(np.isfinite(distance), distance * dir_z, 0.0).astype(np.float32).reshape(h, w)
+
+    return RenderOutput(
+        rgb=rgb,
+        depth=depth_of(t),
+        normals=normals.astype(np.float32).reshape(h, w, 3),
+        instance=instance.reshape(h, w),
+        depth_behind=depth_of(t_behind),
+        instance_behind=instance_behind.reshape(h, w),
+        variant=chosen,
+    )
+
+
+# ----------------------------------------------------------------------------------------------------- colours
+
+
+def _srgb_encode(linear: np.ndarray) -> np.ndarray:
+    return np.where(linear <= 0.0031308, 12.92 * linear, 1.055 * np.power(linear, 1.0 / 2.4) - 0.055).astype(
+        np.float32
+    )
+
+
+def _srgb_decode(encoded: np.ndarray) -> np.ndarray:
+    encoded = np.clip(np.asarray(encoded, dtype=np.float32), 0.0, 1.0)
+    return np.where(encoded <= 0.04045, encoded / 12.92, ((encoded + 0.055) / 1.055) ** 2.4).astype(
+        np.float32
+    )
+
+
+def _rgb(value: tuple[float, float, float] | np.ndarray) -> dict:
+    return {"type": "rgb", "value": [float(c) for c in value]}
+
+
+# ------------------------------------------------------------------------------------------------ camera, rays
+
+
+def _sensor_dict(camera: Camera, spp: int) -> dict:
+    """A ``perspective`` sensor on the rays of ``camera.K``. The vertical field of view comes from fy (pixels are
+    taken as square); the principal point becomes an offset, in film fractions, from the film centre, which for
+    Mitsuba is the continuous point (W/2, H/2) and for K the pixel index ((W - 1)/2, (H - 1)/2)."""
+    K, w, h = camera.K, camera.width, camera.height
+    fov_y = math.degrees(2.0 * math.atan(h / (2.0 * float(K[1, 1]))))
+    # Mitsuba's camera looks along +z with x left and y up; OpenCV's has x right and y down.
+    to_world = camera.world_from_camera @ np.diag([-1.0, -1.0, 1.0, 1.0])
+    return {
+        "type": "perspective",
+        "fov": fov_y,
+        "fov_axis": "y",
+        "principal_point_offset_x": (w / 2.0 - (float(K[0, 2]) + 0.5)) / w,
+        "principal_point_offset_y": (h / 2.0 - (float(K[1, 2]) + 0.5)) / h,
+        "near_clip": 1e-3,
+        "to_world": mi.ScalarTransform4f(to_world.tolist()),
+        "sampler": {"type": "independent", "sample_count": int(spp)},
+        "film": {
+            "type": "hdrfilm",
+            "width": int(w),
+            "height": int(h),
+            "pixel_format": "rgb",
+            "component_format": "float32",
+            "rfilter": {"type": "gaussian"},
+        },
+    }
+
+
+def _pixel_rays(camera: Camera) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Camera centre (3,), unit world directions (H*W, 3) through K^-1 [u, v, 1] in row-major pixel order, and
+    each direction's camera-frame z, which turns a ray distance t into depth."""
+    v, u = np.mgrid[0 : camera.height, 0 : camera.width]
+    pixels = np.stack([u.ravel(), v.ravel(), np.ones(u.size)], axis=1).astype(np.float64)
+    dirs_cam = pixels @ np.linalg.inv(camera.K).T
+    dirs_cam /= np.linalg.norm(dirs_cam, axis=1, keepdims=True)
+    dirs_world = dirs_cam @ camera.world_from_camera[:3, :3].T
+    return camera.world_from_camera[:3, 3].astype(np.float64), dirs_world, dirs_cam[:, 2]
+
+
+def _cast(
+    mi_scene: mi.Scene, origin: np.ndarray, dirs: np.ndarray, instance_of: dict[str, int]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """First hit of each ray: distance t (inf on a miss), world shading normal (N, 3) and instance id (-1 on a
+    miss), as float64/int32 numpy arrays. Vectorised in a JIT variant; a Python loop in scalar_rgb, where one
+    ``ray_intersect`` costs a few microseconds (about 0.5 s for 320x240)."""
+    shapes = list(mi_scene.shapes())
+    ids = np.array([instance_of[s.id()] for s in shapes] + [-1], dtype=np.int32)
+    n = len(dirs)
+    if mi.variant() == SCALAR_VARIANT:
+        t = np.full(n, np.inf)
+        normal = np.zeros((n, 3))
+        slot = np.full(n, len(shapes), dtype=np.int64)
+        index_of = {s.id(): i for i, s in enumerate(shapes)}
+        o = mi.Point3f(*origin)
+        for i, d in enumerate(dirs.tolist()):
+            si = mi_scene.ray_intersect(mi.Ray3f(o, mi.Vector3f(*d)))
+            if si.is_valid():
+                t[i] = si.t
+                normal[i] = si.sh_frame.n
+                slot[i] = index_of[si.shape.id()]
+        return t, normal, ids[slot]
+    dirs32 = np.ascontiguousarray(dirs.T, dtype=np.float32)
+    ray = mi.Ray3f(
+        mi.Point3f(*(np.full(n, c, dtype=np.float32) for c in origin)),
+        mi.Vector3f(dirs32[0], dirs32[1], dirs32[2]),
+    )
+    si = mi_scene.ray_intersect(ray)
+    valid = si.is_valid()
+    slot_dr = mi.UInt32(len(shapes))
+    for i, shape in enumerate(shapes):
+        slot_dr = dr.select(valid & (si.shape == mi.ShapePtr(shape)), i, slot_dr)
+    t = np.where(np.asarray(valid), np.asarray(si.t, dtype=np.float64), np.inf)
+    normal = np.asarray(si.sh_frame.n, dtype=np.float64).T
+    return t, normal, ids[np.asarray(slot_dr, dtype=np.int64)]
+
+
+# ------------------------------------------------------------------------------------------------------ shapes
+
+
+def _mesh(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    bsdf: dict,
+    normals: np.ndarray | None = None,
+    uvs: np.ndarray | None = None,
+) -> mi.Mesh:
+    """An in-memory Mitsuba mesh (no temporary files, so workers share no disk state)."""
+    props = mi.Properties()
+    props["bsdf"] = mi.load_dict(bsdf)
+    mesh = mi.Mesh(
+        "mesh",
+        len(vertices),
+        len(faces),
+        props=props,
+        has_vertex_normals=normals is not None,
+        has_vertex_texcoords=uvs is not None,
+    )
+    params = mi.traverse(mesh)
+    params["vertex_positions"] = np.ascontiguousarray(vertices, dtype=np.float32).ravel()
+    params["faces"] = np.ascontiguousarray(faces, dtype=np.uint32).ravel()
+    if normals is not None:
+        params["vertex_normals"] = np.ascontiguousarray(normals, dtype=np.float32).ravel()
+    if uvs is not None:
+        params["vertex_texcoords"] = np.ascontiguousarray(uvs, dtype=np.float32).ravel()
+    params.update()
+    return mesh
+
+
+def _bsdf(material: GlassMaterial | OpaqueMaterial) -> dict:
+    """Glass is a ``dielectric`` (``roughdielectric`` when rough) with its tint as the specular transmittance;
+    opaque objects are ``principled``. Roughness is perceptual everywhere (GGX alpha = roughness^2), as in
+    ``principled``, so that one number means the same look on glass and on plastic."""
+    if isinstance(material, GlassMaterial):
+        glass = {
+            "int_ior": float(material.ior),
+            "ext_ior": 1.000277,
+            "specular_transmittance": _rgb(material.tint),
+        }
+        if material.roughness < SMOOTH_GLASS_ROUGHNESS:
+            return {"type": "dielectric", **glass}
+        return {
+            "type": "roughdielectric",
+            "distribution": "ggx",
+            "alpha": float(material.roughness) ** 2,
+            **glass,
+        }
+    return {
+        "type": "principled",
+        "base_color": _rgb(_srgb_decode(np.asarray(material.color))),
+        "roughness": float(material.roughness),
+    }
+
+
+def _object_shape(obj: PlacedObject) -> mi.Mesh:
+    """The object's mesh, smooth-shaded within smooth regions and placed in the world by its pose. Normals go
+    through the inverse transpose so that a pose with scale still gives correct normals."""
+    shaded = trimesh.graph.smooth_shade(obj.mesh, angle=SMOOTH_ANGLE)
+    pose = np.asarray(obj.pose, dtype=np.float64)
+    vertices = shaded.vertices @ pose[:3, :3].T + pose[:3, 3]
+    normals = shaded.vertex_normals @ np.linalg.inv(pose[:3, :3])
+    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
+    return _mesh(vertices, shaded.faces, _bsdf(obj.material), normals=normals)
+
+
+def _table_shapes(table: Table) -> dict[str, mi.Mesh]:
+    """The table as a slab: a textured top quad at z = 0 (kept separate so that its texture coordinates are
+    exactly the table's extent) and untextured sides and bottom in the texture's mean colour."""
+    half, thick = table.size / 2.0, table.thickness
+    texture = _srgb_decode(np.asarray(table.texture)[..., :3])
+    top_vertices = np.array([[-half, half, 0.0], [half, half, 0.0], [half, -half, 0.0], [-half, -half, 0.0]])
+    top_uvs = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    top_faces = np.array([[0, 3, 2], [0, 2, 1]])  # counter-clockwise seen from above: normal +z
+    top_bsdf = {
+        "type": "principled",
+        "base_color": {
+            "type": "bitmap",
+            "bitmap": mi.Bitmap(np.ascontiguousarray(texture)),
+            "wrap_mode": "clamp",
+        },
+        "roughness": float(table.roughness),
+    }
+    slab = trimesh.creation.box(extents=(table.size, table.size, thick))
+    slab.apply_translation((0.0, 0.0, -thick / 2.0))
+    sides = slab.faces[slab.face_normals[:, 2] < 0.5]
+    side_bsdf = {
+        "type": "principled",
+        "base_color": _rgb(texture.reshape(-1, 3).mean(axis=0)),
+        "roughness": 0.8,
+    }
+    return {
+        "table_top": _mesh(top_vertices, top_faces, top_bsdf, uvs=top_uvs),
+        "table_sides": _mesh(slab.vertices, sides, side_bsdf),
+    }
+
+
+# ------------------------------------------------------------------------------------------------------ lights
+
+
+def _light_dict(light: Light) -> dict:
+    """A point emitter, or a one-sided square area emitter of side ``size`` turned to face the table centre."""
+    position = np.asarray(light.position, dtype=np.float64)
+    if light.kind == "point":
+        return {"type": "point", "position": position.tolist(), "intensity": _rgb(light.intensity)}
+    if light.kind != "area":
+        raise ValueError(f"unknown light kind {light.kind!r}: use 'point' or 'area'")
+    target = np.zeros(3)
+    forward = target - position
+    up = [0.0, 1.0, 0.0] if abs(forward[2]) > 0.99 * np.linalg.norm(forward) else [0.0, 0.0, 1.0]
+    to_world = mi.ScalarTransform4f().look_at(origin=position.tolist(), target=target.tolist(), up=up)
+    return {
+        "type": "rectangle",
+        "to_world": to_world @ mi.ScalarTransform4f().scale([light.size / 2.0, light.size / 2.0, 1.0]),
+        "emitter": {"type": "area", "radiance": _rgb(light.intensity)},
+    }
+
+
+#: Mitsuba's envmap maps a local direction v to (atan2(v.x, -v.z) / 2pi, acos(v.y) / pi): its up is +y and its
+#: u = 0 looks along -z. This rotation puts its up on the world's +z and u = 0 on +x, with u growing clockwise
+#: seen from above (see the module docstring).
+_ENVMAP_TO_WORLD = [[0.0, 0.0, -1.0, 0.0], [-1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
+
+
+def _environment_dict(environment: np.ndarray) -> dict:
+    radiance = np.ascontiguousarray(np.asarray(environment, dtype=np.float32)[..., :3])
+    return {
+        "type": "envmap",
+        "bitmap": mi.Bitmap(radiance),
+        "to_world": mi.ScalarTransform4f(_ENVMAP_TO_WORLD),
+    }

@@ -1,0 +1,233 @@
+"""The synthetic-data generator end to end: exact geometry, labels on edges, sensor fractions, determinism,
+resume after a kill, and the reader."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import REPO
+from raycast import cast, pixel_rays
+from transdiff.data.synthetic import SyntheticGlass
+from transdiff.io import read_exr, read_exr_depth, read_png, read_rgb
+from transdiff.synth import glassware
+from transdiff.synth.sensor import HOLE, SEE_THROUGH, depth_edges
+
+SMALL = [
+    "profile=smoke",
+    "num_scenes=6",
+    "width=64",
+    "height=48",
+    "spp=4",
+    "seed=5",
+    "scene.variants_per_shape=1",
+    "scene.max_glasses=2",
+    "scene.max_distractors=1",
+]
+
+
+def generate_command(out: Path, cache: Path, *extra: str) -> list[str]:
+    return [
+        sys.executable,
+        "-m",
+        "transdiff.cli.generate",
+        *SMALL,
+        f"out_dir={out}",
+        f"cache_dir={cache}",
+        f"hydra.run.dir={out}-run",
+        *extra,
+    ]
+
+
+def _env():
+    return os.environ | {"PROJECT_ROOT": str(REPO), "HYDRA_FULL_ERROR": "1"}
+
+
+@pytest.fixture(scope="session")
+def cache_dir(tmp_path_factory) -> Path:
+    return tmp_path_factory.mktemp("vhacd-cache")
+
+
+@pytest.fixture(scope="session")
+def generated(tmp_path_factory, cache_dir) -> Path:
+    """The reference set: 6 scenes, 2 worker processes, uninterrupted."""
+    out = tmp_path_factory.mktemp("synthetic") / "set"
+    result = subprocess.run(
+        generate_command(out, cache_dir, "workers=2"), env=_env(), capture_output=True, text=True, timeout=600
+    )
+    assert result.returncode == 0, result.stderr[-4000:]
+    return out
+
+
+def _meta(root: Path, sample_id: str) -> dict:
+    return json.loads((root / "samples" / sample_id / "meta.json").read_text())
+
+
+def test_manifest_lists_every_sample_with_its_split(generated):
+    manifest = json.loads((generated / "manifest.json").read_text())
+    assert manifest["complete"] and manifest["generator_version"]
+    ids = sorted(i for split in manifest["splits"].values() for i in split)
+    assert ids == [f"{i:06d}" for i in range(6)]
+    assert set(manifest["splits"]) == {"train", "val", "test-known", "test-novel"}
+    assert manifest["K"][0][0] == pytest.approx(32 / np.tan(np.radians(30)))
+    for split, sample_ids in manifest["splits"].items():
+        for sample_id in sample_ids:
+            meta = _meta(generated, sample_id)
+            assert meta["split"] == split and meta["seed"] == manifest["seeds"][sample_id]
+            shapes = {o["name"].split("#")[0] for o in meta["objects"] if o["transparent"]}
+            allowed = glassware.NOVEL_SHAPES if split == "test-novel" else glassware.KNOWN_SHAPES
+            assert shapes and shapes <= set(allowed)
+    assert (generated / "contact_sheet.png").is_file()
+    assert not list((generated / "samples").glob(".*"))  # no temporary folder left
+
+
+def _glass_meshes(meta: dict):
+    from transdiff.synth.generate import _glass_variant
+
+    meshes = []
+    for o in meta["objects"]:
+        if o["transparent"]:
+            name, variant = o["name"].split("#")
+            meshes.append(
+                (_glass_variant(name, int(variant)).apply_transform(np.array(o["pose"])), o["instance_id"])
+            )
+    return meshes
+
+
+def test_ground_truth_depth_at_glass_pixels_matches_a_ray_cast(generated):
+    checked = 0
+    for sample_id in ("000000", "000001", "000002"):
+        folder = generated / "samples" / sample_id
+        meta = _meta(generated, sample_id)
+        depth = read_exr_depth(folder / "depth.exr")
+        instance = read_png(folder / "instance.png")
+        glass_ids = [o["instance_id"] for o in meta["objects"] if o["transparent"]]
+        v, u = np.nonzero(np.isin(instance, glass_ids))
+        origin, dirs = pixel_rays(
+            np.array(meta["K"]), np.array(meta["world_from_camera"]), np.column_stack([u, v])
+        )
+        t, ids = cast(origin, dirs, _glass_meshes(meta))
+        assert (ids == instance[v, u]).mean() > 0.99
+        agree = ids == instance[v, u]
+        assert np.abs(t[agree] - depth[v, u][agree]).max() < 1e-3
+        checked += len(v)
+    assert checked > 50
+
+
+def test_normals_agree_with_depth_on_the_table(generated):
+    folder = generated / "samples" / "000000"
+    K = np.array(_meta(generated, "000000")["K"])
+    depth = read_exr_depth(folder / "depth.exr")
+    normals = read_exr(folder / "normals.exr")[..., :3]
+    instance = read_png(folder / "instance.png")
+    v, u = np.mgrid[0 : depth.shape[0], 0 : depth.shape[1]]
+    points = np.stack([(u - K[0, 2]) / K[0, 0] * depth, (v - K[1, 2]) / K[1, 1] * depth, depth], -1)
+    derived = np.cross(points[1:-1, 2:] - points[1:-1, :-2], points[2:, 1:-1] - points[:-2, 1:-1])
+    derived /= np.linalg.norm(derived, axis=-1, keepdims=True) + 1e-12
+    derived *= -np.sign(derived[..., 2:3])  # facing the camera
+    flat = (instance[1:-1, 1:-1] == 0) & (depth[1:-1, 1:-1] > 0) & ~depth_edges(depth, 0.005)[1:-1, 1:-1]
+    cosine = (derived * normals[1:-1, 1:-1]).sum(-1)[flat]
+    assert flat.sum() > 500 and np.degrees(np.arccos(np.median(cosine).clip(-1, 1))) < 3.0
+
+
+def test_boundary_labels_lie_on_depth_edges(generated):
+    import cv2
+
+    for sample_id in ("000000", "000001"):
+        folder = generated / "samples" / sample_id
+        depth = read_exr_depth(folder / "depth.exr")
+        boundaries = read_png(folder / "boundaries.png")
+        near_edge = cv2.dilate(depth_edges(depth, 0.01).astype(np.uint8), np.ones((5, 5), np.uint8)).astype(
+            bool
+        )
+        assert (boundaries == 1).any()
+        assert near_edge[boundaries == 1].all()  # thickness 1 on each side of the jump
+
+
+def test_sensor_fractions_fall_in_the_configured_ranges(generated):
+    for sample_id in ("000000", "000001", "000002", "000003"):
+        folder = generated / "samples" / sample_id
+        meta = _meta(generated, sample_id)
+        outcome = read_png(folder / "sensor_outcome.png")
+        instance = read_png(folder / "instance.png")
+        raw = read_exr_depth(folder / "raw_depth.exr")
+        for instance_id, drawn in meta["sensor_fractions"].items():
+            pixels = instance == int(instance_id)
+            assert 0.2 <= drawn["hole"] <= 0.6 and 0.2 <= min(drawn["see_through"], 0.5) <= 0.5
+            assert np.mean(outcome[pixels] == HOLE) == pytest.approx(
+                drawn["hole"], abs=1.0 / pixels.sum() + 1e-6
+            )
+            assert np.mean(outcome[pixels] == SEE_THROUGH) == pytest.approx(
+                drawn["see_through"], abs=1.0 / pixels.sum() + 1e-6
+            )
+        assert (raw[outcome == HOLE] == 0).all()
+
+
+def _arrays(root: Path, sample_id: str) -> list[np.ndarray]:
+    folder = root / "samples" / sample_id
+    return [
+        read_rgb(folder / "rgb.png"),
+        read_exr_depth(folder / "depth.exr"),
+        read_exr_depth(folder / "raw_depth.exr"),
+        read_png(folder / "boundaries.png"),
+    ]
+
+
+def test_a_killed_run_resumes_to_the_same_set_with_one_worker(generated, cache_dir, tmp_path):
+    out = tmp_path / "set"
+    process = subprocess.Popen(
+        generate_command(out, cache_dir, "workers=1"),
+        env=_env(),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    deadline = time.time() + 300
+    while (
+        time.time() < deadline and len(list((out / "samples").glob("[0-9]*"))) < 2 and process.poll() is None
+    ):
+        time.sleep(0.2)
+    os.killpg(process.pid, signal.SIGKILL)
+    process.wait()
+    written = len(list((out / "samples").glob("[0-9]*")))
+    assert 0 < written < 6, "the run was not interrupted mid-way"
+    result = subprocess.run(
+        generate_command(out, cache_dir, "workers=1"), env=_env(), capture_output=True, text=True, timeout=600
+    )
+    assert result.returncode == 0, result.stderr[-4000:]
+    assert json.loads((out / "manifest.json").read_text()) == json.loads(
+        (generated / "manifest.json").read_text()
+    )
+    for sample_id in (f"{i:06d}" for i in range(6)):  # same seed, same data, whatever the number of workers
+        for ours, reference in zip(_arrays(out, sample_id), _arrays(generated, sample_id), strict=True):
+            np.testing.assert_array_equal(ours, reference)
+
+
+def test_other_settings_in_the_same_folder_are_refused(generated, cache_dir):
+    result = subprocess.run(
+        generate_command(generated, cache_dir, "spp=8"),
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert result.returncode != 0 and "generated with other settings" in result.stderr
+
+
+def test_the_reader_yields_the_sample_contract_with_known_and_novel_subsets(generated):
+    test = SyntheticGlass(generated, "test", image_size=(48, 64))
+    assert set(test.subsets) <= {"test-known", "test-novel"}
+    sample = SyntheticGlass(generated, "train", image_size=(24, 32))[0]
+    assert sample["rgb"].shape == (3, 24, 32) and sample["gt_depth"].shape == (1, 24, 32)
+    assert sample["mask"].any() and set(sample["boundaries"].unique().tolist()) <= {0, 1, 2}
+    assert sample["K"][0, 0].item() == pytest.approx(16 / np.tan(np.radians(30)), rel=1e-3)
+    norms = sample["normals"].norm(dim=0)
+    assert ((norms - 1).abs() < 1e-2)[sample["gt_depth"][0] > 0].float().mean() > 0.99

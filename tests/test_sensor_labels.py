@@ -1,0 +1,88 @@
+"""The depth-sensor model and the boundary labels, on scenes whose answer is known."""
+
+import numpy as np
+import pytest
+
+from transdiff.synth.labels import CONTACT, OCCLUSION, boundary_labels
+from transdiff.synth.sensor import (
+    EDGE_DROPOUT,
+    HOLE,
+    NOISY_SURFACE,
+    OBSERVED,
+    SEE_THROUGH,
+    SensorConfig,
+    depth_edges,
+    simulate_depth,
+)
+
+
+def _scene(h=120, w=160):
+    """A table at 0.8 m; glass 1 floats in front (0.6 m); glass 2 stands on the table (its depth meets the table's
+    along its lower edge); an opaque box (3) at 0.7 m."""
+    depth = np.full((h, w), 0.8)
+    behind = depth.copy()
+    instance = np.zeros((h, w), np.int32)
+    instance[20:60, 20:60], depth[20:60, 20:60] = 1, 0.6
+    rows = np.arange(30, 90)[:, None]
+    instance[30:90, 90:130] = 2
+    depth[30:90, 90:130] = 0.8 - 0.002 * (89 - rows)  # touches the table (0.8) at its bottom row
+    instance[95:115, 10:40], depth[95:115, 10:40], behind[95:115, 10:40] = 3, 0.7, 0.7
+    rgb = np.full((h, w, 3), 0.4)
+    rgb[40, 40] = 1.0  # a highlight on glass 1
+    return depth, behind, instance, rgb
+
+
+def test_sensor_fractions_fall_in_their_configured_ranges():
+    depth, behind, instance, rgb = _scene()
+    config = SensorConfig(hole_fraction=(0.3, 0.5), see_through_fraction=(0.2, 0.3))
+    for seed in range(5):
+        raw, outcome, fractions = simulate_depth(
+            depth, behind, instance, [1, 2], rgb, np.random.default_rng(seed), config
+        )
+        for instance_id in (1, 2):
+            pixels = instance == instance_id
+            hole = np.mean(outcome[pixels] == HOLE)
+            through = np.mean(outcome[pixels] == SEE_THROUGH)
+            assert 0.3 - 1e-3 <= hole <= 0.5 + 1e-3
+            assert 0.2 - 1e-3 <= through <= 0.3 + 1e-3
+            assert hole == pytest.approx(fractions[instance_id]["hole"], abs=1e-3)
+        glass = np.isin(instance, [1, 2])
+        assert (raw[outcome == HOLE] == 0).all()
+        # see-through pixels return the table behind the glass (to within noise and quantisation)
+        through = outcome == SEE_THROUGH
+        assert np.abs(raw[through] - behind[through]).max() < 0.006
+        surface = outcome == NOISY_SURFACE
+        assert surface[glass].any() and np.abs(raw[surface] - depth[surface]).std() > 0.004
+        # the silhouette band and the highlight are surface hits
+        assert outcome[40, 40] == NOISY_SURFACE
+        assert np.mean(outcome[20, 20:60] == NOISY_SURFACE) > 0.8
+        # off the glass: depth-dependent noise, quantised to 1 mm, edge dropouts
+        observed = outcome == OBSERVED
+        assert np.allclose(raw[observed] * 1000, np.round(raw[observed] * 1000), atol=1e-3)
+        assert 0.0002 < np.std(raw[observed & (instance == 0)] - 0.8) < 0.005
+        assert (outcome == EDGE_DROPOUT).any() and (outcome[instance == 0] != HOLE).all()
+
+
+def test_sensor_is_deterministic_for_a_seed():
+    depth, behind, instance, rgb = _scene()
+    first = simulate_depth(depth, behind, instance, [1, 2], rgb, np.random.default_rng(3))[0]
+    second = simulate_depth(depth, behind, instance, [1, 2], rgb, np.random.default_rng(3))[0]
+    np.testing.assert_array_equal(first, second)
+
+
+def test_boundary_labels_lie_on_depth_edges_and_contacts():
+    depth, _, instance, _ = _scene()
+    labels = boundary_labels(depth, instance, [1, 2], jump=0.01, thickness_px=0)
+    edges = depth_edges(depth, 0.01)
+    assert (labels == OCCLUSION).any() and (labels == CONTACT).any()
+    assert edges[labels == OCCLUSION].all()  # every occlusion pixel sits on a depth jump
+    # the floating glass has only occlusion boundaries, all around
+    assert not (labels[instance == 1] == CONTACT).any()
+    assert (labels[20, 20:60] == OCCLUSION).all() and (labels[59, 20:60] == OCCLUSION).all()
+    # the standing glass touches the table along its bottom row: a contact edge there, no jump
+    assert (labels[89, 91:129] == CONTACT).all()
+    assert (labels[30, 90:130] == OCCLUSION).all()
+    # nothing is labelled on the opaque box or inside the glasses
+    assert (labels[instance == 3] == 0).all() and (labels[30:50, 30:50] == 0).all()
+    thick = boundary_labels(depth, instance, [1, 2], jump=0.01, thickness_px=2)
+    assert (thick > 0).sum() > 2 * (labels > 0).sum()
