@@ -97,3 +97,15 @@ def test_sweeps_compose(sweep):
     assert cfg.hydra.mode.name == "MULTIRUN"
     assert cfg.hydra.sweeper.params
     assert cfg.data._target_ and cfg.model._target_
+
+
+@pytest.mark.parametrize("profile", _options("profile"))
+def test_generator_profiles_compose_into_the_generator_config(profile):
+    from transdiff.synth.generate import GeneratorConfig, config_from_hydra, plan
+
+    cfg = _compose("generate", [f"profile={profile}"])
+    config = config_from_hydra(cfg)
+    assert isinstance(config, GeneratorConfig) and config.profile == profile
+    assert config.out_dir.endswith(f"synthetic-{profile}")
+    assert isinstance(config.sensor.hole_fraction, tuple)
+    assert len(plan(config)) == config.num_scenes

@@ -1,7 +1,9 @@
-"""``make demo``: the platform end to end on data it makes itself, in a few minutes on a laptop CPU.
+"""``make demo``: the platform end to end on data it makes itself, within minutes on a laptop CPU.
 
-Writes a toy set in ClearGrasp's layout, trains the regression baseline, evaluates it and the raw sensor depth
-on the test split, and writes ``outputs/demo/REPORT.md`` with the metrics table and a picture of predictions.
+Generates a small synthetic set (physically based glass renders, simulated sensor depth), trains the regression
+baseline, evaluates it and the raw sensor depth on test-known and test-novel, and writes
+``outputs/demo/REPORT.md`` with the metrics tables, a contact sheet of the data and a picture of predictions.
+Later stages add their methods here.
 """
 
 from __future__ import annotations
@@ -23,52 +25,53 @@ def _run(module: str, *overrides: str) -> None:
     subprocess.run(command, check=True)
 
 
+def _tables(runs: dict[str, dict]) -> str:
+    sections = []
+    for subset, title in (("test-known", "shapes seen in training"), ("test-novel", "shapes never seen")):
+        sections.append(f"### {subset} ({title}), transparent pixels\n\n{metrics_table(runs, subset=subset)}")
+    sections.append(f"### all test frames, every pixel with ground truth\n\n{metrics_table(runs, region='all')}")
+    return "\n".join(sections)
+
+
 def main(argv: list[str] | None = None) -> Path:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument(
-        "--out", type=Path, default=Path("outputs/demo"), help="demo folder (default outputs/demo)"
-    )
+    parser.add_argument("--out", type=Path, default=Path("outputs/demo"), help="demo folder (default outputs/demo)")
+    parser.add_argument("--scenes", type=int, default=120, help="synthetic scenes to generate")
     parser.add_argument("--epochs", type=int, default=15, help="training epochs of the regression baseline")
     args = parser.parse_args(argv)
     out = args.out.resolve()
     started = time.perf_counter()
-    data = ["data=toy", f"data.root={out / 'data'}"]
+    data_dir = out / "data"
+    _run("generate", "profile=demo", f"num_scenes={args.scenes}", f"out_dir={data_dir}", f"hydra.run.dir={out / 'generate'}")
+    generated = time.perf_counter()
+    data = [f"data.root={data_dir}"]
     for run in ("regression", "raw"):
         shutil.rmtree(out / run, ignore_errors=True)  # a demo run starts clean; the generated data is kept
-    _run(
-        "train",
-        "experiment=smoke",
-        *data,
-        f"trainer.max_epochs={args.epochs}",
-        f"hydra.run.dir={out / 'regression'}",
-    )
-    _run("evaluate", "model=raw", *data, f"hydra.run.dir={out / 'raw'}")
-    runs = {
-        "raw sensor depth": read_metrics(out / "raw"),
-        "regression (UNet)": read_metrics(out / "regression"),
-    }
-    panel = sorted((out / "regression" / "panels").glob("test_*.png"))[-1]
-    shutil.copyfile(panel, out / "predictions.png")
-    seconds = time.perf_counter() - started
+    _run("train", "experiment=demo", *data, f"trainer.max_epochs={args.epochs}", f"hydra.run.dir={out / 'regression'}")
+    _run("evaluate", "model=raw", "data=synthetic", "data.image_size=[120,160]", *data, f"hydra.run.dir={out / 'raw'}")
+    runs = {"raw sensor depth": read_metrics(out / "raw"), "regression (UNet)": read_metrics(out / "regression")}
+    shutil.copyfile(sorted((out / "regression" / "panels").glob("test_*.png"))[-1], out / "predictions.png")
+    shutil.copyfile(data_dir / "contact_sheet.png", out / "samples.png")
+    finished = time.perf_counter()
     report = f"""# TransDiff platform demo
 
-Data: {runs["raw sensor depth"]["test"]["transparent"]["overall"]["num_images"]} toy test frames in ClearGrasp's
-layout under `{out / "data"}` (analytic glass shapes on a table, sensor failures on glass).
-Took {seconds:.0f} s on this machine.
+{args.scenes} synthetic scenes generated under `{data_dir}` in {generated - started:.0f} s (glassware dropped on a
+table by PyBullet, rendered with Mitsuba 3, depth from a simulated sensor), then training and evaluation at 160x120
+in {finished - generated:.0f} s. Metres for RMSE/REL/MAE, percent for δ.
 
-## Test split, transparent pixels (metres; δ in %)
+{_tables(runs)}
+## The data
 
-{metrics_table(runs, region="transparent")}
-## Test split, all pixels with ground truth
+RGB, raw sensor depth, ground truth, transparent mask, normals and boundaries (red occlusion, blue contact):
 
-{metrics_table(runs, region="all")}
+![samples](samples.png)
+
 ## Predictions of the regression baseline
-
-RGB, raw depth, prediction, ground truth and error on the first test frames:
 
 ![predictions](predictions.png)
 
-Runs: `regression/` (training run: checkpoints, CSV log, panels, metrics.json) and `raw/` (evaluation run).
+Runs: `regression/` (training: checkpoints, CSV log, panels, metrics.json), `raw/` (evaluation), `data/` (the set,
+with its `manifest.json`).
 """
     path = write_atomic(out / "REPORT.md", lambda tmp: tmp.write_text(report))
     print(report)

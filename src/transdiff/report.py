@@ -25,12 +25,16 @@ def read_metrics(run_dir: str | Path) -> dict:
     return json.loads(path.read_text())
 
 
-def metrics_table(runs: Mapping[str, dict], stage: str = "test", region: str = "transparent") -> str:
-    """One row per method: RMSE, REL, MAE (metres, 3 decimals) and the deltas (percent, 2 decimals)."""
+def metrics_table(
+    runs: Mapping[str, dict], stage: str = "test", region: str = "transparent", subset: str | None = None
+) -> str:
+    """One row per method: RMSE, REL, MAE (metres, 3 decimals) and the deltas (percent, 2 decimals), overall or
+    on one dataset subset."""
     header = "| method | " + " | ".join(HEADERS[m] for m in METRIC_NAMES) + " | images |"
     lines = [header, "|" + "---|" * (len(METRIC_NAMES) + 2)]
     for name, metrics in runs.items():
-        overall = metrics[stage][region]["overall"]
+        results = metrics[stage][region]
+        overall = results["overall"] if subset is None else results["per_subset"][subset]
         cells = [
             f"{overall[m]:.3f}" if m in ("rmse", "rel", "mae") else f"{overall[m]:.2f}" for m in METRIC_NAMES
         ]

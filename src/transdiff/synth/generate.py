@@ -398,7 +398,9 @@ def write_contact_sheet(root: Path, per_split: int = 2) -> Path:
             dataset = SyntheticGlass(root, split, image_size=None)
         except DataFormatError:  # a small set may have no sample in some split
             continue
-        samples += [dataset[i] for i in range(min(per_split, len(dataset)))]
+        for subset in dataset.subsets:  # test-known and test-novel both
+            indices = [i for i, frame in enumerate(dataset.frames) if frame.subset == subset][:per_split]
+            samples += [dataset[i] for i in indices]
     return save_figure(contact_sheet(samples, title=str(root)), root / "contact_sheet.png", dpi=110)
 
 

@@ -32,7 +32,8 @@ from transdiff.synth.scene import GlassMaterial
 
 #: sweep points per quarter turn: 48 sections around a round glass, 52 around a square one
 ARC_POINTS = 12
-#: pybullet.vhacd settings: 10^5 voxels resolve a 1-2 mm wall and keep the cavity open at ~1-3 s per glass
+#: pybullet.vhacd settings (its defaults): they keep every open cavity open at 1-6 s per glass (bowls are slowest);
+#: coarser or finer voxels barely change the split, and the hulls are refit to the glass afterwards anyway
 VHACD_PARAMS: dict[str, float | int] = {
     "resolution": 100_000,
     "depth": 20,

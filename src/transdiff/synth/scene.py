@@ -96,11 +96,14 @@ class Scene:
         return [o for o in self.objects if o.transparent]
 
 
-def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0.0, 0.0, 1.0])) -> np.ndarray:
+WORLD_UP = (0.0, 0.0, 1.0)
+
+
+def look_at(eye: np.ndarray, target: np.ndarray, up: tuple[float, float, float] = WORLD_UP) -> np.ndarray:
     """world_from_camera (4, 4) of an OpenCV camera at ``eye`` looking at ``target`` (image 'up' toward ``up``)."""
     forward = target - eye
     forward = forward / np.linalg.norm(forward)
-    right = np.cross(forward, up)
+    right = np.cross(forward, np.asarray(up))
     if np.linalg.norm(right) < 1e-6:  # looking straight down: any horizontal right vector will do
         right = np.cross(forward, np.array([0.0, 1.0, 0.0]))
     right = right / np.linalg.norm(right)

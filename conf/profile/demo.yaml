@@ -1,0 +1,9 @@
+# @package _global_
+# the small set of `make demo` (about 2 minutes on 2 cores)
+profile: demo
+num_scenes: 120
+width: 160
+height: 120
+spp: 16
+scene:
+  variants_per_shape: 2
