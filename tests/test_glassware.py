@@ -63,6 +63,14 @@ def proper_crossings(loop: np.ndarray) -> int:
     return int(cross.sum())
 
 
+def distance_to_polygon(points: np.ndarray, polygon: np.ndarray) -> np.ndarray:
+    """Distance from each point to the boundary of a closed polygon."""
+    a, b = polygon, np.roll(polygon, -1, axis=0)
+    ab = b - a
+    t = np.clip(np.einsum("pij,ij->pi", points[:, None] - a, ab) / np.einsum("ij,ij->i", ab, ab), 0, 1)
+    return np.linalg.norm(points[:, None] - (a + t[..., None] * ab), axis=2).min(axis=1)
+
+
 def test_registry_and_split_are_fixed():
     assert len(SHAPES) >= 12
     assert KNOWN_SHAPES == (
@@ -109,8 +117,9 @@ def test_every_draw_is_a_valid_realistic_solid(name):
         for loop in profile.loops:
             assert proper_crossings(loop[:, :2]) == 0, what  # the meridian does not fold over itself
             assert np.all(loop[:, 0] - loop[:, 2] >= -1e-12), what  # corner radius w - q never negative
-        for void in profile.loops[1:]:
-            assert PolygonPath(outer[:, :2]).contains_points(void[:, :2], radius=-1e-9).all(), what
+        for void in profile.loops[1:]:  # off the axis, a sealed void lies inside the outer surface
+            off_axis = void[void[:, 0] > 0, :2]
+            assert PolygonPath(outer[:, :2]).contains_points(off_axis).all(), what
 
         if spec.graspable:  # a 1 cm band somewhere narrower than 7.5 cm, for a Panda's 8 cm opening
             top = mesh.bounds[1, 2]
@@ -179,7 +188,8 @@ def test_convex_parts_keep_the_cup_open_and_fit_it(decomposed):
     meridian = SHAPES["tumbler"].build(SHAPES["tumbler"].params()).loops[0][:, :2]
     points = np.vstack([part.vertices for part in parts])
     rz = np.column_stack((np.linalg.norm(points[:, :2], axis=1), points[:, 2]))
-    assert PolygonPath(meridian).contains_points(rz, radius=-1e-3).all()  # a 0.5 mm margin (radius is 2x)
+    outside = rz[~PolygonPath(meridian).contains_points(rz)]
+    assert distance_to_polygon(outside, meridian).max(initial=0) < 0.0005
     assert points[:, 2].min() > -1e-6
     # ... and together they cover the glass
     samples = mesh.sample(5000, seed=1)

@@ -174,6 +174,16 @@ def _drop_pose(rng: np.random.Generator, mesh: trimesh.Trimesh, spread: float, h
     return rotation
 
 
+def _onto_table(mesh: trimesh.Trimesh, pose: np.ndarray, margin: float = 0.004) -> np.ndarray:
+    """PyBullet rests bodies on its contact margin, about 1 mm above the table: put a resting object down on it,
+    so that depth and contact edges show a glass touching the table."""
+    lowest = float((mesh.vertices @ pose[:3, :3].T + pose[:3, 3])[:, 2].min())
+    if 0.0 < lowest < margin:
+        pose = pose.copy()
+        pose[2, 3] -= lowest
+    return pose
+
+
 def build_scene(config: GeneratorConfig, split: str, seed: int, cache_dir: Path) -> Scene:
     """Sample, drop and settle one scene; retried with the next random draws if every glass fell off."""
     rng = np.random.default_rng(seed)
@@ -202,7 +212,7 @@ def build_scene(config: GeneratorConfig, split: str, seed: int, cache_dir: Path)
         table = Table(table_texture(rng))
         poses = settle(bodies, table.size / 2)
         objects = [
-            PlacedObject(o.name, o.mesh, p, o.material, o.instance_id)
+            PlacedObject(o.name, o.mesh, _onto_table(o.mesh, p), o.material, o.instance_id)
             for o, p in zip(objects, poses, strict=True)
             if p is not None
         ]

@@ -76,6 +76,7 @@ class ShapeSpec:
     ranges: dict[str, tuple[float, float]]
     #: default optical material (copy it with dataclasses.replace before changing it)
     material: GlassMaterial
+    #: what it is made of: "soda-lime glass", "borosilicate glass" or "PET"
     substance: str
     #: every draw has a band of body, neck or stem less than 7.5 cm across: a Panda (8 cm opening) can close on it
     graspable: bool
@@ -337,6 +338,8 @@ def _capped(p: dict[str, float]) -> Profile:
 # --- the registry --------------------------------------------------------------------------------------------
 
 
+# refractive indices: soda-lime (table) glass 1.52, borosilicate (lab) glass 1.47, PET (bottles, cups) 1.575;
+# a fresh instance per shape, since GlassMaterial is mutable
 def _soda_lime() -> GlassMaterial:
     return GlassMaterial(ior=1.52)
 
@@ -349,12 +352,21 @@ def _pet() -> GlassMaterial:
     return GlassMaterial(ior=1.575)
 
 
-_GLASS_WALL = (0.002, 0.0035)
-_PLASTIC_WALL = (0.0008, 0.0012)
-_LAB_WALL = (0.0015, 0.0025)
+_GLASS_WALL = (0.002, 0.0035)  # tableware glass
+_PLASTIC_WALL = (0.0008, 0.0012)  # PET bottles and cups
+_LAB_WALL = (0.0015, 0.0025)  # beakers and flasks
 
 
-def _spec(name, build, material, substance, graspable=True, is_open=True, **ranges) -> ShapeSpec:
+def _spec(
+    name: str,
+    build: Callable[[dict[str, float]], Profile],
+    material: GlassMaterial,
+    substance: str,
+    graspable: bool = True,
+    is_open: bool = True,
+    **ranges: tuple[float, float],
+) -> ShapeSpec:
+    """A ShapeSpec with its ranges as keywords, so that the registry below reads as a table."""
     return ShapeSpec(name, build, ranges, material, substance, graspable, is_open)
 
 
@@ -376,7 +388,7 @@ SHAPES: dict[str, ShapeSpec] = {
         ),
         _spec(
             "bottle", _necked, _soda_lime(), "soda-lime glass",
-            height=(0.18, 0.25), body_radius=(0.028, 0.037), neck_radius=(0.011, 0.015),
+            height=(0.18, 0.245), body_radius=(0.028, 0.037), neck_radius=(0.011, 0.015),
             shoulder_height=(0.03, 0.05), neck_height=(0.04, 0.07), base_fillet=(0.004, 0.008),
             shoulder_fillet=(0.015, 0.03), neck_fillet=(0.008, 0.02), wall=(0.0025, 0.0035), floor=(0.005, 0.01),
             lip_width=(0.0015, 0.0025), lip_height=(0.006, 0.012),
@@ -397,7 +409,7 @@ SHAPES: dict[str, ShapeSpec] = {
         ),
         _spec(
             "bowl", _bowl, _soda_lime(), "soda-lime glass", graspable=False,
-            rim_radius=(0.055, 0.075), height=(0.045, 0.07), base_fraction=(0.4, 0.55), wall=(0.003, 0.004),
+            rim_radius=(0.055, 0.075), height=(0.05, 0.075), base_fraction=(0.4, 0.55), wall=(0.003, 0.004),
             floor=(0.0045, 0.007),
         ),
         _spec(
@@ -438,13 +450,13 @@ SHAPES: dict[str, ShapeSpec] = {
         ),
         _spec(
             "vase", _bulb, _soda_lime(), "soda-lime glass",
-            height=(0.15, 0.25), base_radius=(0.028, 0.038), belly_radius=(0.042, 0.055),
+            height=(0.15, 0.245), base_radius=(0.028, 0.038), belly_radius=(0.042, 0.055),
             belly_fraction=(0.25, 0.4), neck_radius=(0.016, 0.024), neck_fraction=(0.72, 0.85),
             rim_radius=(0.022, 0.034), base_fillet=(0.004, 0.008), wall=(0.0025, 0.004), floor=(0.008, 0.015),
         ),
         _spec(
             "carafe", _bulb, _soda_lime(), "soda-lime glass",
-            height=(0.18, 0.25), base_radius=(0.04, 0.048), belly_radius=(0.046, 0.055),
+            height=(0.18, 0.245), base_radius=(0.04, 0.048), belly_radius=(0.046, 0.055),
             belly_fraction=(0.1, 0.2), neck_radius=(0.017, 0.022), neck_fraction=(0.6, 0.72),
             rim_radius=(0.021, 0.028), base_fillet=(0.006, 0.01), wall=(0.0025, 0.0035), floor=(0.006, 0.01),
         ),
