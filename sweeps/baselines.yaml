@@ -8,4 +8,4 @@ hydra:
   mode: MULTIRUN
   sweeper:
     params:
-      model: raw,regression
+      model: raw,regression,cleargrasp_oracle

@@ -194,7 +194,7 @@ def test_eval_raw_on_the_cleargrasp_fixture_agrees_with_an_independent_recomputa
 
 
 def test_each_sweep_runs_with_fast_dev_run(toy_root, tmp_path):
-    expected_jobs = {"baselines": 2, "regression_lr": 4}
+    expected_jobs = {"baselines": 3, "regression_lr": 4}
     assert set(expected_jobs) == {p.stem for p in SWEEPS.glob("*.yaml")}, (
         "give each new sweep its job count here"
     )

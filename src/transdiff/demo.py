@@ -29,27 +29,53 @@ def _tables(runs: dict[str, dict]) -> str:
     sections = []
     for subset, title in (("test-known", "shapes seen in training"), ("test-novel", "shapes never seen")):
         sections.append(f"### {subset} ({title}), transparent pixels\n\n{metrics_table(runs, subset=subset)}")
-    sections.append(f"### all test frames, every pixel with ground truth\n\n{metrics_table(runs, region='all')}")
+    sections.append(
+        f"### all test frames, every pixel with ground truth\n\n{metrics_table(runs, region='all')}"
+    )
     return "\n".join(sections)
 
 
 def main(argv: list[str] | None = None) -> Path:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--out", type=Path, default=Path("outputs/demo"), help="demo folder (default outputs/demo)")
+    parser.add_argument(
+        "--out", type=Path, default=Path("outputs/demo"), help="demo folder (default outputs/demo)"
+    )
     parser.add_argument("--scenes", type=int, default=120, help="synthetic scenes to generate")
     parser.add_argument("--epochs", type=int, default=15, help="training epochs of the regression baseline")
     args = parser.parse_args(argv)
     out = args.out.resolve()
     started = time.perf_counter()
     data_dir = out / "data"
-    _run("generate", "profile=demo", f"num_scenes={args.scenes}", f"out_dir={data_dir}", f"hydra.run.dir={out / 'generate'}")
+    _run(
+        "generate",
+        "profile=demo",
+        f"num_scenes={args.scenes}",
+        f"out_dir={data_dir}",
+        f"hydra.run.dir={out / 'generate'}",
+    )
     generated = time.perf_counter()
     data = [f"data.root={data_dir}"]
     for run in ("regression", "raw"):
         shutil.rmtree(out / run, ignore_errors=True)  # a demo run starts clean; the generated data is kept
-    _run("train", "experiment=demo", *data, f"trainer.max_epochs={args.epochs}", f"hydra.run.dir={out / 'regression'}")
-    _run("evaluate", "model=raw", "data=synthetic", "data.image_size=[120,160]", *data, f"hydra.run.dir={out / 'raw'}")
-    runs = {"raw sensor depth": read_metrics(out / "raw"), "regression (UNet)": read_metrics(out / "regression")}
+    _run(
+        "train",
+        "experiment=demo",
+        *data,
+        f"trainer.max_epochs={args.epochs}",
+        f"hydra.run.dir={out / 'regression'}",
+    )
+    _run(
+        "evaluate",
+        "model=raw",
+        "data=synthetic",
+        "data.image_size=[120,160]",
+        *data,
+        f"hydra.run.dir={out / 'raw'}",
+    )
+    runs = {
+        "raw sensor depth": read_metrics(out / "raw"),
+        "regression (UNet)": read_metrics(out / "regression"),
+    }
     shutil.copyfile(sorted((out / "regression" / "panels").glob("test_*.png"))[-1], out / "predictions.png")
     shutil.copyfile(data_dir / "contact_sheet.png", out / "samples.png")
     finished = time.perf_counter()

@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import logging
 import uuid
+from collections.abc import Mapping
 from pathlib import Path
 
 import lightning as L
@@ -21,7 +22,8 @@ from omegaconf import DictConfig, OmegaConf
 from transdiff.callbacks.metrics import GLOBAL_STEP_KEY, DepthMetricsLogger, nest_results
 from transdiff.callbacks.predictions import SavePredictions
 from transdiff.io import write_atomic
-from transdiff.models.base import CHECKPOINT_FORMAT, DepthCompletionModel
+from transdiff.metrics.priors import priors_results
+from transdiff.models.base import CHECKPOINT_FORMAT, PlatformModel
 
 log = logging.getLogger(__name__)
 
@@ -84,10 +86,10 @@ def finish_loggers(loggers: list[Logger]) -> None:
         wandb.finish()
 
 
-def build_model(cfg_model: DictConfig) -> DepthCompletionModel:
+def build_model(cfg_model: DictConfig) -> PlatformModel:
     model = instantiate(cfg_model)
-    if not isinstance(model, DepthCompletionModel):
-        raise TypeError(f"model config builds {type(model).__name__}, which is not a DepthCompletionModel")
+    if not isinstance(model, PlatformModel):
+        raise TypeError(f"model config builds {type(model).__name__}, which is not a transdiff PlatformModel")
     model.model_config = OmegaConf.to_container(cfg_model, resolve=True)
     return model
 
@@ -111,7 +113,7 @@ def load_checkpoint(path: str | Path, map_location: str = "cpu") -> dict:
     return checkpoint
 
 
-def model_from_checkpoint(path: str | Path, expected_stage: str | None = None) -> DepthCompletionModel:
+def model_from_checkpoint(path: str | Path, expected_stage: str | None = None) -> PlatformModel:
     """Rebuild a model from the config stored in its checkpoint and load its weights."""
     checkpoint = load_checkpoint(path)
     meta = checkpoint.get("transdiff")
@@ -149,6 +151,15 @@ def resume_checkpoint(cfg: DictConfig, run_dir: Path) -> str | None:
 def _require_metrics_callback(callbacks: list[L.Callback]) -> None:
     if not any(isinstance(callback, DepthMetricsLogger) for callback in callbacks):
         raise ValueError("the callbacks config must include transdiff.callbacks.metrics.DepthMetricsLogger")
+
+
+def priors_sections(logged: dict[str, Mapping[str, float]]) -> dict[str, dict[str, float]]:
+    """``{"<loop>_priors": {...}}`` for each loop (val, test) that logged geometry-priors metrics."""
+    return {
+        f"{loop}_priors": results
+        for loop, values in logged.items()
+        if (results := priors_results(loop, values))
+    }
 
 
 @rank_zero_only
@@ -194,7 +205,7 @@ def train(cfg: DictConfig) -> float | None:
             "run_id": run_id(run_dir) if loggers else None,
             "val": nest_results("val", fitted),
             "test": nest_results("test", tested),
-        }
+        } | priors_sections({"val": fitted, "test": tested})
         write_metrics(run_dir, payload)
     finally:
         finish_loggers(loggers)
@@ -229,7 +240,7 @@ def evaluate(cfg: DictConfig) -> dict:
             "checkpoint": cfg.get("ckpt_path"),
             "data_root": str(cfg.data.root),
             "test": nest_results("test", tested),
-        }
+        } | priors_sections({"test": tested})
         write_metrics(run_dir, payload)
     finally:
         finish_loggers(loggers)

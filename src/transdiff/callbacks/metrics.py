@@ -14,6 +14,7 @@ from collections.abc import Mapping
 import lightning as L
 from lightning.pytorch.utilities import rank_zero_info
 
+from transdiff.callbacks.panels import has_depth
 from transdiff.metrics.depth import METRIC_NAMES, DepthMetrics
 
 GLOBAL_STEP_KEY = "trainer/global_step"
@@ -71,7 +72,9 @@ class DepthMetricsLogger(L.Callback):
         self.per_subset = per_subset
         self.metrics = {"val": DepthMetrics(), "test": DepthMetrics()}
 
-    def _update(self, stage: str, pl_module: L.LightningModule, outputs: dict, batch: dict) -> None:
+    def _update(self, stage: str, pl_module: L.LightningModule, outputs: dict | None, batch: dict) -> None:
+        if not has_depth(outputs):
+            return  # a stage that predicts no depth (the geometry priors) has no depth metrics
         metric = self.metrics[stage].to(pl_module.device)
         metric.update(
             outputs["depth"].detach(), batch["gt_depth"], batch["mask"], batch["index"], batch["subset_index"]

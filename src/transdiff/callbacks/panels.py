@@ -11,6 +11,11 @@ from lightning.pytorch.utilities import rank_zero_only
 from transdiff.visualize import depth_panel, save_figure
 
 
+def has_depth(outputs) -> bool:
+    """Whether an evaluation step returned a depth prediction (the geometry-priors stage returns none)."""
+    return isinstance(outputs, dict) and "depth" in outputs
+
+
 class DepthPanelLogger(L.Callback):
     """Writes ``<run>/panels/<stage>_epoch<NNN>.png`` and sends it to wandb / TensorBoard when they log."""
 

@@ -41,8 +41,12 @@ SYNTHETIC_FILES = {
 
 
 def opengl_to_opencv_normals(normals: np.ndarray) -> np.ndarray:
-    """ClearGrasp stores normals with y up and z toward the camera; the platform uses y down, z forward."""
-    return normals * np.array([1.0, -1.0, -1.0], dtype=np.float32)
+    """ClearGrasp stores normals with y up and z toward the camera; the platform uses y down, z forward.
+
+    Pixels without a normal hold a non-unit marker in ClearGrasp's files (length sqrt(3) in the real sets): they
+    become 0, the platform's "unknown"."""
+    unit = np.abs(np.linalg.norm(normals, axis=-1, keepdims=True) - 1.0) < 0.05
+    return np.where(unit, normals * np.array([1.0, -1.0, -1.0], dtype=np.float32), 0.0).astype(np.float32)
 
 
 def subset_split(subset: str) -> str | None:

@@ -48,6 +48,15 @@ def per_image_metrics(
     return torch.stack(values, dim=1), count > 0
 
 
+def first_occurrences(index: torch.Tensor) -> torch.Tensor:
+    """Positions of the first row of each dataset index: what is left once a padded DistributedSampler's
+    repeated samples are dropped."""
+    order = torch.argsort(index, stable=True)
+    first = torch.ones_like(order, dtype=torch.bool)
+    first[1:] = index[order][1:] != index[order][:-1]
+    return order[first]
+
+
 def summarize(values: torch.Tensor, counted: torch.Tensor) -> dict[str, float]:
     """Mean over counted images of (N, 6) per-image values, with the number of images."""
     n = int(counted.sum())
@@ -104,10 +113,7 @@ class DepthMetrics(Metric):
             raise RuntimeError("DepthMetrics.compute() called before any update")
         values, counted = self._cat(self.values), self._cat(self.counted)
         index, group = self._cat(self.index), self._cat(self.group)
-        order = torch.argsort(index, stable=True)
-        first = torch.ones_like(order, dtype=torch.bool)
-        first[1:] = index[order][1:] != index[order][:-1]
-        keep = order[first]
+        keep = first_occurrences(index)
         values, counted, group = values[keep], counted[keep], group[keep]
         result = {}
         for r, region in enumerate(REGIONS):

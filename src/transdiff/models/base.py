@@ -1,10 +1,14 @@
-"""What every depth-completion method is to the platform: a LightningModule that predicts depth for a batch.
+"""What a model is to the platform.
 
-Metrics, image panels and saved predictions are callbacks that read ``{"depth": ...}`` from the evaluation
-steps, so a method only has to say how it predicts (and, if it learns, how it trains).
+:class:`PlatformModel` is what ``transdiff-train`` fits and checkpoints: trainable when it has parameters, its
+optimizer from the config's factories, and a checkpoint payload from which :func:`transdiff.experiment.
+model_from_checkpoint` rebuilds it. :class:`DepthCompletionModel` is a method that predicts depth for a batch;
+metrics, image panels and saved predictions are callbacks reading ``{"depth": ...}`` from its evaluation steps.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import lightning as L
 import torch
@@ -12,23 +16,63 @@ import torch
 #: Version of the platform's checkpoint payload; bump when its layout changes.
 CHECKPOINT_FORMAT = 1
 
+RGB_MEAN = (0.485, 0.456, 0.406)
+RGB_STD = (0.229, 0.224, 0.225)
 
-class DepthCompletionModel(L.LightningModule):
+
+def network_input(rgb: torch.Tensor, raw_depth: torch.Tensor | None, max_depth: float) -> torch.Tensor:
+    """Normalised RGB, then (when given) raw depth / max_depth and its validity: (B, 3 or 5, H, W)."""
+    mean = rgb.new_tensor(RGB_MEAN).view(1, 3, 1, 1)
+    std = rgb.new_tensor(RGB_STD).view(1, 3, 1, 1)
+    x = (rgb - mean) / std
+    if raw_depth is None:
+        return x
+    return torch.cat([x, raw_depth / max_depth, (raw_depth > 0).to(rgb.dtype)], dim=1)
+
+
+class PlatformModel(L.LightningModule):
     #: The pipeline stage a checkpoint of this class belongs to (checked when a checkpoint is loaded).
-    stage = "depth"
+    stage = "model"
 
-    def __init__(self):
+    def __init__(
+        self,
+        optimizer: Callable[..., torch.optim.Optimizer] | None = None,
+        scheduler: Callable[..., torch.optim.lr_scheduler.LRScheduler] | None = None,
+    ):
         super().__init__()
         #: The model's config node (a plain dict), stored in checkpoints so that eval can rebuild the model.
         self.model_config: dict | None = None
-
-    def predict_depth(self, batch: dict) -> torch.Tensor:
-        """Completed depth (B, 1, H, W) in metres for a batch of :class:`~transdiff.data.sample.DepthSample`."""
-        raise NotImplementedError
+        self.optimizer_factory = optimizer
+        self.scheduler_factory = scheduler
 
     @property
     def is_trainable(self) -> bool:
         return any(p.requires_grad for p in self.parameters())
+
+    def configure_optimizers(self):
+        if self.optimizer_factory is None:
+            raise ValueError(f"{type(self).__name__} has no optimizer in its config (model.optimizer)")
+        optimizer = self.optimizer_factory(params=[p for p in self.parameters() if p.requires_grad])
+        if self.scheduler_factory is None:
+            return optimizer
+        scheduler = self.scheduler_factory(optimizer=optimizer)
+        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "step"}}
+
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        checkpoint["transdiff"] = {
+            "format": CHECKPOINT_FORMAT,
+            "stage": self.stage,
+            "class": f"{type(self).__module__}.{type(self).__qualname__}",
+            "model_config": self.model_config,
+        }
+
+
+class DepthCompletionModel(PlatformModel):
+    stage = "depth"
+
+    def predict_depth(self, batch: dict) -> torch.Tensor:
+        """Completed depth (B, 1, H, W) in metres for a batch of :class:`~transdiff.data.sample.DepthSample`."""
+        raise NotImplementedError
 
     def validation_step(self, batch: dict, batch_idx: int) -> dict:
         return {"depth": self.predict_depth(batch)}
@@ -38,11 +82,3 @@ class DepthCompletionModel(L.LightningModule):
 
     def predict_step(self, batch: dict, batch_idx: int) -> dict:
         return {"depth": self.predict_depth(batch), "sample_id": batch["sample_id"]}
-
-    def on_save_checkpoint(self, checkpoint: dict) -> None:
-        checkpoint["transdiff"] = {
-            "format": CHECKPOINT_FORMAT,
-            "stage": self.stage,
-            "class": f"{type(self).__module__}.{type(self).__qualname__}",
-            "model_config": self.model_config,
-        }

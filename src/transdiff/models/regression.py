@@ -7,11 +7,8 @@ from collections.abc import Callable
 import torch
 from torch import nn
 
-from transdiff.models.base import DepthCompletionModel
+from transdiff.models.base import DepthCompletionModel, network_input
 from transdiff.models.losses import MaskedL1GradientLoss
-
-RGB_MEAN = (0.485, 0.456, 0.406)
-RGB_STD = (0.229, 0.224, 0.225)
 
 
 def fill_missing(depth: torch.Tensor) -> torch.Tensor:
@@ -38,24 +35,17 @@ class DepthRegression(DepthCompletionModel):
         loss: nn.Module | None = None,
         max_depth: float = 3.0,
     ):
-        super().__init__()
+        super().__init__(optimizer, scheduler)
         self.net = net
-        self.optimizer_factory = optimizer
-        self.scheduler_factory = scheduler
         self.loss = loss or MaskedL1GradientLoss()
         self.max_depth = max_depth
-        self.register_buffer("rgb_mean", torch.tensor(RGB_MEAN).view(1, 3, 1, 1), persistent=False)
-        self.register_buffer("rgb_std", torch.tensor(RGB_STD).view(1, 3, 1, 1), persistent=False)
         head = getattr(net, "head", None)
         if isinstance(head, nn.Conv2d):
             nn.init.zeros_(head.weight)
             nn.init.zeros_(head.bias)
 
     def forward(self, rgb: torch.Tensor, raw_depth: torch.Tensor) -> torch.Tensor:
-        x = torch.cat(
-            [(rgb - self.rgb_mean) / self.rgb_std, raw_depth / self.max_depth, (raw_depth > 0).to(rgb.dtype)],
-            dim=1,
-        )
+        x = network_input(rgb, raw_depth, self.max_depth)
         return (fill_missing(raw_depth) + self.max_depth * self.net(x)).clamp(min=0.0)
 
     def predict_depth(self, batch: dict) -> torch.Tensor:
@@ -73,10 +63,3 @@ class DepthRegression(DepthCompletionModel):
         losses = self.loss(depth, batch["gt_depth"], batch["mask"])
         self.log("val/loss", losses["loss"], sync_dist=True, batch_size=batch["rgb"].shape[0])
         return {"depth": depth}
-
-    def configure_optimizers(self):
-        optimizer = self.optimizer_factory(params=self.parameters())
-        if self.scheduler_factory is None:
-            return optimizer
-        scheduler = self.scheduler_factory(optimizer=optimizer)
-        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "step"}}

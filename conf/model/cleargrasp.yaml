@@ -1,0 +1,18 @@
+# ClearGrasp: priors from a GeometryPriors checkpoint, raw depth deleted on the (dilated) predicted mask, then
+# depth2depth's global optimisation. Nothing to train: transdiff-eval / transdiff-train only evaluate it.
+#   make eval ARGS='model=cleargrasp model.priors_checkpoint=<run>/checkpoints/<file>.ckpt data.root=...'
+_target_: transdiff.models.cleargrasp.ClearGraspBaseline
+# a checkpoint of `transdiff-train experiment=priors` (required unless oracle)
+priors_checkpoint: null
+# true: ground-truth mask, boundaries and normals from the batch (model=cleargrasp_oracle)
+oracle: false
+mask_dilation_px: 2
+# floor of B = (1 - P(occlusion boundary))^3. At 0 a glass ringed by boundaries is cut off from the scene and its
+# depth collapses. ClearGrasp's PNG floors B at 0.001, but its predicted P rarely nears 1 ((1 - 0.8)^3 = 0.008);
+# with the hard 0/1 labels of the oracle, 0.01 keeps the glass coupled (see transdiff.models.cleargrasp)
+min_boundary_weight: 0.01
+# depth2depth weights (ClearGrasp's: -inertia_weight 1000 -smoothness_weight 0.001 -tangent_weight 1)
+inertia_weight: 1000.0
+smoothness_weight: 0.001
+tangent_weight: 1.0
+solver: auto

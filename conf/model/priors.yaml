@@ -1,0 +1,26 @@
+# Geometry priors from RGB (transparent mask, boundaries, normals): first stage of ClearGrasp and TransDiff.
+# Train it with `make train ARGS='experiment=priors data.root=...'` (that also picks callbacks=priors: it logs
+# val/priors/*, not depth metrics).
+_target_: transdiff.models.priors.GeometryPriors
+# also feed the raw depth and its validity (ClearGrasp: RGB only)
+use_raw_depth: false
+max_depth: 3.0
+net:
+  _target_: transdiff.models.priors.PriorsNet
+  _partial_: true  # GeometryPriors passes in_channels (3, or 5 with use_raw_depth)
+  # true: one UNet, three 1x1 heads; false: one UNet per task, as ClearGrasp
+  shared: true
+  widths: [32, 64, 128, 256]
+optimizer:
+  _target_: torch.optim.AdamW
+  _partial_: true
+  lr: 1.0e-3
+  weight_decay: 1.0e-4
+scheduler: null
+loss:
+  _target_: transdiff.models.priors.PriorsLoss
+  mask_weight: 1.0
+  boundary_weight: 1.0
+  normals_weight: 1.0
+  # background, occlusion boundary, contact edge (ClearGrasp's weights)
+  boundary_class_weights: [1.0, 5.0, 3.0]

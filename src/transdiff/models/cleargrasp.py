@@ -1,0 +1,141 @@
+"""ClearGrasp (Sajjan et al. 2020) as a depth method: geometry priors, then depth2depth's global optimisation.
+
+Per frame: the raw depth inside the predicted transparent mask (dilated by ``mask_dilation_px``, so the wrong
+depths at the glass's silhouette go too) is deleted, and
+:func:`~transdiff.geometry.depth2depth.complete_depth` fills it from the predicted normals, cut at predicted
+occlusion boundaries by ``B = (1 - P(occlusion))^3``, floored at ``min_boundary_weight`` (default 0.01; ClearGrasp
+stores B x 1000 in a PNG clamped to 1..999, so its B is never below 0.001, and its predicted probabilities rarely
+near 1: (1 - 0.8)^3 = 0.008). The floor matters with hard labels: a glass fully ringed by
+B = 0 has no data term inside and nothing ties it to the scene, so its depth collapses towards 0 (ground-truth
+outlines of ClearGrasp's synthetic sample at 320x240: transparent RMSE 0.37 m with no floor, 0.30 m at 0.001,
+0.03 m at 0.01, 0.08 m without any cut).
+
+``model=cleargrasp`` takes the priors from a :class:`~transdiff.models.priors.GeometryPriors` checkpoint;
+``model=cleargrasp_oracle`` from the ground truth of the batch, which bounds what better priors could give.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping
+from dataclasses import asdict
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from transdiff.experiment import model_from_checkpoint
+from transdiff.geometry.depth2depth import Depth2DepthConfig, Solver, complete_depth
+from transdiff.metrics.priors import OCCLUSION, known_normals
+from transdiff.models.base import DepthCompletionModel
+from transdiff.models.priors import HEADS, GeometryPriors
+
+log = logging.getLogger(__name__)
+
+
+def oracle_priors(batch: Mapping) -> dict[str, torch.Tensor]:
+    """The priors a perfect network would predict, from the batch's labels, in ``predict_priors``' format.
+
+    Unlabelled boundaries (-1) count as background, so B = 1 there (the surface is never cut); unknown normals
+    stay 0 (no tangent term there).
+    """
+    labels = batch["boundaries"][:, 0].clamp(min=0)
+    return {
+        "mask_prob": batch["mask"].to(torch.float32),
+        "boundary_prob": F.one_hot(labels, HEADS["boundary"]).permute(0, 3, 1, 2).to(torch.float32),
+        "normals": F.normalize(batch["normals"], dim=1) * known_normals(batch["normals"]),
+    }
+
+
+class ClearGraspBaseline(DepthCompletionModel):
+    """Priors -> delete the raw depth on glass -> global optimisation; nothing of its own to train.
+
+    The priors network of ``priors_checkpoint`` is loaded when a loop starts (or at the first prediction), so
+    the config composes without one; ``oracle=True`` uses the batch's labels instead. The solve runs per frame on
+    the CPU (scipy), wherever the batch lives.
+    """
+
+    stage = "cleargrasp"
+
+    def __init__(
+        self,
+        priors_checkpoint: str | None = None,
+        oracle: bool = False,
+        mask_dilation_px: int = 2,
+        min_boundary_weight: float = 0.01,
+        inertia_weight: float = 1000.0,
+        smoothness_weight: float = 0.001,
+        tangent_weight: float = 1.0,
+        solver: Solver = "auto",
+    ):
+        super().__init__()
+        if oracle and priors_checkpoint:
+            raise ValueError(
+                "cleargrasp: oracle=true takes the priors from the ground truth; drop priors_checkpoint"
+            )
+        if mask_dilation_px < 0:
+            raise ValueError(f"cleargrasp: mask_dilation_px must be >= 0, got {mask_dilation_px}")
+        if not 0.0 <= min_boundary_weight <= 1.0:
+            raise ValueError(f"cleargrasp: min_boundary_weight must be in [0, 1], got {min_boundary_weight}")
+        self.priors_checkpoint = priors_checkpoint
+        self.oracle = oracle
+        self.mask_dilation_px = mask_dilation_px
+        self.min_boundary_weight = min_boundary_weight
+        self.depth2depth = Depth2DepthConfig(
+            inertia_weight=inertia_weight,
+            smoothness_weight=smoothness_weight,
+            tangent_weight=tangent_weight,
+            solver=solver,
+        )
+        self.priors: GeometryPriors | None = None
+
+    def _priors_model(self) -> GeometryPriors:
+        if self.priors is None:
+            if not self.priors_checkpoint:
+                raise ValueError(
+                    "model=cleargrasp needs model.priors_checkpoint=<run>/checkpoints/<file>.ckpt of a "
+                    "priors run (transdiff-train experiment=priors), or use model=cleargrasp_oracle"
+                )
+            priors = model_from_checkpoint(self.priors_checkpoint, expected_stage=GeometryPriors.stage)
+            self.priors = priors.eval().requires_grad_(False).to(self.device)
+        return self.priors
+
+    def setup(self, stage: str) -> None:
+        """Load the priors network before the loop starts, so a bad checkpoint fails at once."""
+        if not self.oracle:
+            self._priors_model()
+
+    def predict_priors(self, batch: Mapping) -> dict[str, torch.Tensor]:
+        """Mask, boundary and normal priors of a batch, in :meth:`GeometryPriors.predict_priors`' format."""
+        return oracle_priors(batch) if self.oracle else self._priors_model().predict_priors(batch)
+
+    def predict_depth(self, batch: dict) -> torch.Tensor:
+        priors = self.predict_priors(batch)
+        r = self.mask_dilation_px
+        # max-pooling P(transparent) then thresholding dilates the thresholded mask by r pixels (a square)
+        delete = F.max_pool2d(priors["mask_prob"], 2 * r + 1, stride=1, padding=r) > 0.5
+        occlusion = priors["boundary_prob"][:, OCCLUSION : OCCLUSION + 1]
+        weight = ((1.0 - occlusion) ** 3).clamp(min=self.min_boundary_weight)
+        # a normal facing away from the camera is never seen, and depth2depth ignores it: zero it, so the
+        # solver's frame check still guards against a wrong convention
+        normals = priors["normals"] * (priors["normals"][:, 2:3] < 0)
+        raw, normals, weight, K = (
+            t.detach().to("cpu", torch.float32).numpy()
+            for t in (batch["raw_depth"], normals, weight, batch["K"])
+        )
+        delete = delete.cpu().numpy()
+        depth = [
+            self._complete(raw[i, 0], normals[i], weight[i, 0], K[i], delete[i, 0]) for i in range(len(raw))
+        ]
+        return torch.from_numpy(np.stack(depth))[:, None].to(batch["raw_depth"].device)
+
+    def _complete(
+        self, raw: np.ndarray, normals: np.ndarray, weight: np.ndarray, K: np.ndarray, delete: np.ndarray
+    ) -> np.ndarray:
+        if not (raw[~delete] > 0).any():
+            # nothing left to anchor the surface to: the frame keeps its raw depth (and is scored as such)
+            log.warning(
+                "cleargrasp: the predicted mask covers all raw depth of a frame; keeping its raw depth"
+            )
+            return raw
+        return complete_depth(raw, normals, weight, K, delete, **asdict(self.depth2depth))

@@ -1,0 +1,180 @@
+"""Geometry priors from RGB: transparent mask, boundaries and surface normals, the first stage of ClearGrasp
+and TransDiff (design brief, section 2.1).
+
+Not a depth method: it trains and tests through the same ``transdiff-train`` flow, but logs its own losses and
+metrics under ``<stage>/priors/...`` (``metrics.json``: ``val_priors`` / ``test_priors``) and returns no
+depth, so it is trained with ``experiment=priors`` (callbacks that checkpoint on ``val/priors/loss`` and draw
+no depth panels). Later stages call :meth:`GeometryPriors.predict_priors`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from transdiff.callbacks.panels import DepthPanelLogger
+from transdiff.data.sample import UNLABELLED
+from transdiff.metrics.priors import LOG_GROUP, PriorsMetrics, known_normals
+from transdiff.models.base import PlatformModel, network_input
+from transdiff.models.unet import UNet
+
+#: Output channels of each task: mask logits (background, transparent), boundary logits (background,
+#: occlusion, contact), normals (x, y, z before normalisation).
+HEADS = {"mask": 2, "boundary": 3, "normals": 3}
+
+
+class PriorsNet(nn.Module):
+    """The three tasks' maps from an image, as one shared UNet or one UNet per task.
+
+    ``shared``: one encoder-decoder whose 1x1 head has the 2 + 3 + 3 outputs, which is exactly three 1x1 heads
+    on the shared features (cheap, the tasks help each other). Otherwise one UNet per task, as ClearGrasp
+    trains one network per task.
+    """
+
+    def __init__(self, in_channels: int, widths: Sequence[int] = (32, 64, 128, 256), shared: bool = True):
+        super().__init__()
+        self.shared = shared
+        if shared:
+            self.nets = nn.ModuleDict({"shared": UNet(in_channels, sum(HEADS.values()), widths)})
+        else:
+            self.nets = nn.ModuleDict({task: UNet(in_channels, n, widths) for task, n in HEADS.items()})
+
+    def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        if self.shared:
+            return dict(zip(HEADS, self.nets["shared"](x).split(list(HEADS.values()), dim=1), strict=True))
+        return {task: net(x) for task, net in self.nets.items()}
+
+
+class PriorsLoss(nn.Module):
+    """ClearGrasp's losses: cross-entropy for the mask, class-weighted cross-entropy for the boundaries
+    (unlabelled pixels ignored), ``1 - cos`` for the normals on pixels with a known normal; weighted sum."""
+
+    def __init__(
+        self,
+        mask_weight: float = 1.0,
+        boundary_weight: float = 1.0,
+        normals_weight: float = 1.0,
+        boundary_class_weights: Sequence[float] = (1.0, 5.0, 3.0),
+    ):
+        super().__init__()
+        self.weights = {"mask": mask_weight, "boundary": boundary_weight, "normals": normals_weight}
+        self.register_buffer(
+            "boundary_class_weights",
+            torch.tensor(boundary_class_weights, dtype=torch.float32),
+            persistent=False,
+        )
+
+    def forward(self, logits: Mapping[str, torch.Tensor], batch: Mapping) -> dict[str, torch.Tensor]:
+        mask = F.cross_entropy(logits["mask"], batch["mask"][:, 0].long())
+        labels = batch["boundaries"][:, 0]
+        boundary = logits["boundary"].sum() * 0.0  # a batch without outline labels teaches nothing here
+        if (labels != UNLABELLED).any():
+            boundary = F.cross_entropy(
+                logits["boundary"], labels, weight=self.boundary_class_weights, ignore_index=UNLABELLED
+            )
+        known = known_normals(batch["normals"]).to(logits["normals"].dtype)
+        cosine = F.cosine_similarity(logits["normals"], batch["normals"], dim=1, eps=1e-6)[:, None]
+        normals = ((1.0 - cosine) * known).sum() / known.sum().clamp(min=1.0)
+        parts = {"mask": mask, "boundary": boundary, "normals": normals}
+        total = sum(self.weights[k] * v for k, v in parts.items())
+        return {"loss": total} | {f"{k}_loss": v for k, v in parts.items()}
+
+
+class GeometryPriors(PlatformModel):
+    """Predicts the priors from the RGB image (and, with ``use_raw_depth``, the raw depth and its validity).
+
+    ``net`` builds the network from its number of input channels (a partial of :class:`PriorsNet` in the
+    config), so the input flag and the network cannot disagree.
+    """
+
+    #: The pipeline stage its checkpoints belong to (the ClearGrasp baseline loads only these).
+    stage = "priors"
+
+    def __init__(
+        self,
+        net: Callable[..., nn.Module],
+        optimizer: Callable[..., torch.optim.Optimizer],
+        scheduler: Callable[..., torch.optim.lr_scheduler.LRScheduler] | None = None,
+        loss: PriorsLoss | None = None,
+        use_raw_depth: bool = False,
+        max_depth: float = 3.0,
+    ):
+        super().__init__(optimizer, scheduler)
+        self.use_raw_depth = use_raw_depth
+        self.max_depth = max_depth
+        self.net = net(in_channels=5 if use_raw_depth else 3)
+        self.loss = loss or PriorsLoss()
+        self.metrics = nn.ModuleDict({"val": PriorsMetrics(), "test": PriorsMetrics()})
+
+    def forward(self, rgb: torch.Tensor, raw_depth: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Logits of the mask and boundaries and unnormalised normals, each (B, C, H, W)."""
+        return self.net(network_input(rgb, raw_depth if self.use_raw_depth else None, self.max_depth))
+
+    @staticmethod
+    def probabilities(logits: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """``mask_prob`` (B, 1, H, W) = P(transparent), ``boundary_prob`` (B, 3, H, W), unit ``normals``
+        (B, 3, H, W)."""
+        return {
+            "mask_prob": logits["mask"].softmax(1)[:, 1:],
+            "boundary_prob": logits["boundary"].softmax(1),
+            "normals": F.normalize(logits["normals"], dim=1),
+        }
+
+    def predict_priors(self, batch: Mapping) -> dict[str, torch.Tensor]:
+        """The priors of a batch of :class:`~transdiff.data.sample.DepthSample`, see :meth:`probabilities`."""
+        return self.probabilities(self(batch["rgb"], batch["raw_depth"]))
+
+    def setup(self, stage: str) -> None:
+        """Fail before the first epoch, not after it, when callbacks expect what this module does not log."""
+        for callback in self.trainer.callbacks:
+            monitor = getattr(callback, "monitor", None)
+            if isinstance(callback, DepthPanelLogger):
+                problem = "draws predicted depth"
+            elif stage == "fit" and monitor and not monitor.startswith(("train/", f"val/{LOG_GROUP}/")):
+                problem = f"monitors {monitor!r}"
+            else:
+                continue
+            raise ValueError(
+                f"{type(callback).__name__} {problem}, but GeometryPriors predicts no depth and logs train/* "
+                f"and val/{LOG_GROUP}/*: train it with experiment=priors, evaluate it with callbacks=priors"
+            )
+
+    def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:
+        losses = self.loss(self(batch["rgb"], batch["raw_depth"]), batch)
+        self.log_dict(
+            {f"train/{k}": v for k, v in losses.items()}, prog_bar=True, batch_size=len(batch["rgb"])
+        )
+        return losses["loss"]
+
+    def _evaluation_step(self, stage: str, batch: dict) -> dict[str, torch.Tensor]:
+        logits = self(batch["rgb"], batch["raw_depth"])
+        losses = self.loss(logits, batch)
+        self.log_dict(
+            {f"{stage}/{LOG_GROUP}/{k}": v for k, v in losses.items()},
+            sync_dist=True,
+            batch_size=len(batch["rgb"]),
+        )
+        priors = self.probabilities(logits)
+        self.metrics[stage].update(priors, batch)
+        return priors
+
+    def _log_metrics(self, stage: str) -> None:
+        metric = self.metrics[stage]
+        if metric.update_count:
+            self.log_dict({f"{stage}/{LOG_GROUP}/{k}": v for k, v in metric.compute().items()})
+            metric.reset()
+
+    def validation_step(self, batch: dict, batch_idx: int) -> dict[str, torch.Tensor]:
+        return self._evaluation_step("val", batch)
+
+    def test_step(self, batch: dict, batch_idx: int) -> dict[str, torch.Tensor]:
+        return self._evaluation_step("test", batch)
+
+    def on_validation_epoch_end(self) -> None:
+        self._log_metrics("val")
+
+    def on_test_epoch_end(self) -> None:
+        self._log_metrics("test")

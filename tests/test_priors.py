@@ -1,0 +1,288 @@
+"""Geometry priors (mask, boundaries, normals) and the ClearGrasp baseline built on them."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import lightning as L
+import numpy as np
+import pytest
+import torch
+from hydra.utils import instantiate
+from lightning.pytorch.callbacks import ModelCheckpoint
+from omegaconf import OmegaConf
+from torch.utils.data import DataLoader
+
+from conftest import run_cli
+from test_cli import data_args
+from transdiff.callbacks.predictions import safe_name
+from transdiff.cli import CONFIG_DIR
+from transdiff.data.sample import build_sample
+from transdiff.data.toy import ToySceneConfig, render_toy_scene
+from transdiff.metrics.priors import (
+    PER_IMAGE_NAMES,
+    PriorsMetrics,
+    angular_error_deg,
+    boundary_f1,
+    mask_iou,
+    normal_errors,
+    per_image_priors_metrics,
+)
+from transdiff.models.cleargrasp import ClearGraspBaseline
+from transdiff.models.priors import GeometryPriors, PriorsLoss, PriorsNet
+from transdiff.synth.labels import boundary_labels
+
+#: An in-process Trainer that prints nothing and writes nothing.
+QUIET = {"accelerator": "cpu", "logger": False, "enable_progress_bar": False, "enable_model_summary": False}
+
+
+def _row(values, dtype=torch.float32) -> torch.Tensor:
+    """A (1, 1, 1, N) map of one image."""
+    return torch.tensor(values, dtype=dtype).view(1, 1, 1, -1)
+
+
+def _normals_at(angles_deg) -> torch.Tensor:
+    """(1, 3, 1, N) normals tilted from (0, 0, -1) about the x axis, scaled by 2 (lengths must not matter)."""
+    a = torch.deg2rad(torch.tensor(angles_deg, dtype=torch.float64))
+    return 2.0 * torch.stack([torch.zeros_like(a), torch.sin(a), -torch.cos(a)]).view(1, 3, 1, -1)
+
+
+def test_mask_iou_and_boundary_f1_by_hand():
+    pred = torch.tensor([[1, 1, 0, 0], [0, 0, 0, 0]], dtype=torch.bool).view(2, 1, 1, 4)
+    gt = torch.tensor([[1, 0, 1, 0], [0, 0, 0, 0]], dtype=torch.bool).view(2, 1, 1, 4)
+    values, counted = mask_iou(pred, gt)
+    assert values[0].item() == pytest.approx(1 / 3) and counted.tolist() == [True, False]
+
+    labels = torch.tensor([[0, 1, 1, 2, -1, -1], [-1] * 6]).view(2, 1, 1, 6)
+    predicted = torch.tensor([[1, 1, 0, 2, 1, 2], [1] * 6]).view(2, 1, 1, 6)
+    # class 1: predicted on 2 labelled pixels (the unlabelled one does not count), true on 2, 1 in common
+    f1, counted = boundary_f1(predicted, labels, 1)
+    assert f1[0].item() == pytest.approx(2 * 1 / (2 + 2)) and counted.tolist() == [True, False]
+    f1, _ = boundary_f1(predicted, labels, 2)
+    assert f1[0].item() == pytest.approx(1.0)
+
+
+def test_normal_errors_by_hand():
+    gt = _normals_at([0, 0, 0, 0]) / 2
+    error = angular_error_deg(_normals_at([0, 10, 20, 45]), gt)
+    np.testing.assert_allclose(error.flatten().numpy(), [0, 10, 20, 45], atol=1e-9)
+    values, counted = normal_errors(error, torch.ones_like(error, dtype=torch.bool))
+    # mean, median (midpoint of 10 and 20), % below 11.25, 22.5, 30
+    np.testing.assert_allclose(values[0].numpy(), [18.75, 15.0, 50.0, 75.0, 75.0], atol=1e-9)
+    assert counted.tolist() == [True]
+
+
+def test_per_image_metrics_regions_and_unknown_normals():
+    gt_normals = _normals_at([0, 0, 0, 0, 0]) / 2
+    gt_normals[..., 3] = 0.0  # unknown
+    gt_normals[..., 4] = torch.tensor([-1.0, 1.0, 1.0]).view(1, 3, 1)  # ClearGrasp's "no depth" marker
+    gt_mask = _row([1, 1, 0, 0, 0]).bool()
+    values, counted = per_image_priors_metrics(
+        mask_prob=_row([0.9, 0.6, 0.2, 0.7, 0.1]),
+        boundary_prob=torch.nn.functional.one_hot(torch.tensor([0, 1, 1, 0, 0]), 3)
+        .T.reshape(1, 3, 1, 5)
+        .float(),
+        normals=_normals_at([0, 10, 20, 80, 80]),
+        gt_mask=gt_mask,
+        gt_boundaries=_row([0, 1, 0, 0, -1], torch.int64),
+        gt_normals=gt_normals,
+    )
+    got = dict(zip(PER_IMAGE_NAMES, values[0].tolist(), strict=True))
+    # no contact edge in prediction or ground truth: its F1 is undefined, the rest are defined
+    assert counted[0].tolist() == [name != "boundary_f1_contact" for name in PER_IMAGE_NAMES]
+    assert got["mask_iou"] == pytest.approx(2 / 3)  # predicted {0, 1, 3}, true {0, 1}
+    assert got["boundary_f1_occlusion"] == pytest.approx(2 / 3)  # predicted {1, 2}, true {1}
+    assert got["normals_mean_deg"] == pytest.approx(5.0) and got["normals_within_11.25"] == pytest.approx(
+        100.0
+    )
+    assert got["all/normals_mean_deg"] == pytest.approx(10.0)  # pixels 0-2: unknown and marker left out
+    assert got["all/normals_within_11.25"] == pytest.approx(200 / 3)
+
+
+def test_priors_metric_means_over_images_once_each():
+    metric = PriorsMetrics()
+    batch = {
+        "mask": torch.ones(2, 1, 1, 2, dtype=torch.bool),
+        "boundaries": torch.tensor([[1, 2], [-1, -1]]).view(2, 1, 1, 2),
+        "normals": _normals_at([0, 0]).repeat(2, 1, 1, 1) / 2,
+        "index": torch.tensor([0, 1]),
+    }
+    priors = {
+        "mask_prob": torch.tensor([[1.0, 1.0], [1.0, 0.0]]).view(2, 1, 1, 2),
+        "boundary_prob": torch.tensor([0.0, 1.0, 0.0]).view(1, 3, 1, 1).expand(2, 3, 1, 2),
+        "normals": torch.cat([_normals_at([10, 10]), _normals_at([30, 30])]),
+    }
+    metric.update(priors, batch)
+    metric.update(
+        {k: v[1:] for k, v in priors.items()}, {k: v[1:] for k, v in batch.items()}
+    )  # padding repeat
+    result = metric.compute()
+    assert result["mask_iou"] == pytest.approx((1.0 + 0.5) / 2)
+    assert result["normals_mean_deg"] == pytest.approx(20.0) and result["normals_within_22.5"] == 50.0
+    # image 1 is unlabelled: F1 of image 0 only; class 2 predicted nowhere, true once: F1 0
+    assert result["boundary_f1_occlusion"] == pytest.approx(2 / 3) and result["boundary_f1_contact"] == 0.0
+    assert result["boundary_f1_mean"] == pytest.approx(1 / 3)
+    metric.reset()
+    metric.update(priors, {**batch, "boundaries": torch.full_like(batch["boundaries"], -1)})
+    assert "boundary_f1_mean" not in metric.compute()  # undefined on a set without outline labels
+
+
+def labelled_toy_batches(count: int = 8, batch_size: int = 4) -> list[dict]:
+    """Toy frames with boundary labels (the toy ClearGrasp layout has none), collated into batches."""
+    config = ToySceneConfig(64, 48)
+    samples = []
+    for i in range(count):
+        scene = render_toy_scene(100 + i, config)
+        boundaries = boundary_labels(scene["gt_depth"], scene["mask"].astype(np.int32), [1])
+        samples.append(
+            build_sample(
+                **{k: scene[k] for k in ("rgb", "raw_depth", "gt_depth", "mask", "normals", "K")},
+                boundaries=boundaries,
+                sample_id=f"toy/{i}",
+                subset="toy",
+                index=i,
+            )
+        )
+    collate = torch.utils.data.default_collate
+    return [collate(samples[i : i + batch_size]) for i in range(0, count, batch_size)]
+
+
+def small_priors(shared: bool = True, use_raw_depth: bool = False, lr: float = 3e-3) -> GeometryPriors:
+    cfg = OmegaConf.load(Path(CONFIG_DIR) / "model" / "priors.yaml")
+    cfg.net.widths, cfg.net.shared, cfg.use_raw_depth, cfg.optimizer.lr = [8, 16], shared, use_raw_depth, lr
+    return instantiate(cfg)
+
+
+def _mean_losses(model: GeometryPriors, batches: list[dict]) -> dict[str, float]:
+    model.eval()
+    with torch.no_grad():
+        losses = [model.loss(model(b["rgb"], b["raw_depth"]), b) for b in batches]
+    return {k: float(np.mean([float(x[k]) for x in losses])) for k in losses[0]}
+
+
+@pytest.mark.parametrize("shared", [True, False], ids=["shared", "separate"])
+def test_overfitting_two_batches_lowers_every_loss(shared):
+    torch.manual_seed(0)
+    batches = labelled_toy_batches()
+    assert all((b["boundaries"] == 1).any() and (b["boundaries"] == 2).any() for b in batches)
+    model = small_priors(shared)
+    before = _mean_losses(model, batches)
+    model.train()
+    trainer = L.Trainer(max_steps=30, enable_checkpointing=False, **QUIET)
+    trainer.fit(model, train_dataloaders=DataLoader(batches, batch_size=None))
+    after = _mean_losses(model, batches)
+    for name in ("mask_loss", "boundary_loss", "normals_loss"):
+        assert after[name] < 0.8 * before[name], (name, before[name], after[name])
+
+
+def test_predicted_priors_are_probabilities_and_unit_normals():
+    model = small_priors(use_raw_depth=True).eval()
+    batch = labelled_toy_batches(2, 2)[0]
+    with torch.no_grad():
+        priors = model.predict_priors(batch)
+    assert priors["mask_prob"].shape == (2, 1, 48, 64) and priors["boundary_prob"].shape == (2, 3, 48, 64)
+    assert ((priors["mask_prob"] >= 0) & (priors["mask_prob"] <= 1)).all()
+    torch.testing.assert_close(priors["boundary_prob"].sum(1), torch.ones(2, 48, 64))
+    torch.testing.assert_close(priors["normals"].norm(dim=1), torch.ones(2, 48, 64))
+    assert PriorsNet(5, [8, 16], shared=False).nets["normals"].encoders[0][0].in_channels == 5
+
+
+def test_a_priors_loss_without_outline_labels_is_zero_not_nan():
+    batch = labelled_toy_batches(2, 2)[0]
+    batch["boundaries"] = torch.full_like(batch["boundaries"], -1)
+    model = small_priors()
+    losses = PriorsLoss()(model(batch["rgb"], batch["raw_depth"]), batch)
+    assert losses["boundary_loss"].item() == 0.0 and torch.isfinite(losses["loss"])
+
+
+def test_depth_callbacks_are_refused_with_a_hint():
+    trainer = L.Trainer(max_steps=1, callbacks=[ModelCheckpoint(monitor="val/rmse")], **QUIET)
+    with pytest.raises(ValueError, match="experiment=priors"):
+        trainer.fit(small_priors(), train_dataloaders=DataLoader(labelled_toy_batches(2, 2), batch_size=None))
+
+
+@pytest.fixture(scope="module")
+def priors_run(toy_root, tmp_path_factory) -> Path:
+    """`transdiff-train experiment=priors` for one short epoch on the toy set."""
+    run = tmp_path_factory.mktemp("priors-run")
+    run_cli(
+        "train",
+        "experiment=priors",
+        "model.net.widths=[8,16]",
+        *data_args(toy_root),
+        "trainer.max_epochs=1",
+        "logger=none",
+        f"hydra.run.dir={run}",
+    )
+    return run
+
+
+def test_a_priors_run_writes_priors_metrics_and_a_priors_checkpoint(priors_run):
+    metrics = json.loads((priors_run / "metrics.json").read_text())
+    assert metrics["val"] == {} and metrics["test"] == {}  # no depth: no depth metrics
+    for loop in ("val_priors", "test_priors"):
+        assert {"loss", "mask_iou", "normals_mean_deg", "all/normals_median_deg"} <= set(metrics[loop])
+        assert all(math.isfinite(v) for v in metrics[loop].values())
+    checkpoint = torch.load(metrics["best_checkpoint"], map_location="cpu", weights_only=False)
+    assert checkpoint["transdiff"]["stage"] == "priors"
+
+
+def test_cleargrasp_with_trained_priors_runs_through_eval(priors_run, toy_root, tmp_path):
+    checkpoint = json.loads((priors_run / "metrics.json").read_text())["best_checkpoint"]
+    run_cli(
+        "evaluate",
+        "model=cleargrasp",
+        f"model.priors_checkpoint={checkpoint}",
+        *data_args(toy_root),
+        f"hydra.run.dir={tmp_path}",
+    )
+    overall = json.loads((tmp_path / "metrics.json").read_text())["test"]["transparent"]["overall"]
+    assert overall["num_images"] == 4 and math.isfinite(overall["rmse"])
+
+
+def test_missing_and_wrong_priors_checkpoints_are_clear_errors(tmp_path):
+    from transdiff.experiment import CheckpointError
+    from transdiff.models.base import CHECKPOINT_FORMAT
+
+    batch = labelled_toy_batches(2, 2)[0]
+    with pytest.raises(ValueError, match="needs model.priors_checkpoint="):
+        ClearGraspBaseline().predict_depth(batch)
+    with pytest.raises(CheckpointError, match="does not exist"):
+        ClearGraspBaseline(priors_checkpoint=str(tmp_path / "none.ckpt")).predict_depth(batch)
+    other = tmp_path / "regression.ckpt"
+    meta = {"format": CHECKPOINT_FORMAT, "stage": "regression", "model_config": {"_target_": "x"}}
+    torch.save({"state_dict": {}, "transdiff": meta}, other)
+    with pytest.raises(CheckpointError, match="is a 'regression' checkpoint, expected a 'priors' one"):
+        ClearGraspBaseline(priors_checkpoint=str(other)).predict_depth(batch)
+    with pytest.raises(ValueError, match="drop priors_checkpoint"):
+        ClearGraspBaseline(priors_checkpoint=str(other), oracle=True)
+
+
+def test_cleargrasp_oracle_fills_the_glass_and_beats_the_sensor_on_the_real_fixture(fixtures_dir, tmp_path):
+    from transdiff.data.cleargrasp import ClearGrasp
+    from transdiff.metrics.depth import DepthMetrics
+
+    root = fixtures_dir / "cleargrasp"
+    run_cli(
+        "evaluate",
+        "model=cleargrasp_oracle",
+        "data=cleargrasp",
+        f"data.root={root}",
+        "save_predictions=true",
+        f"hydra.run.dir={tmp_path}",
+    )
+    metrics = json.loads((tmp_path / "metrics.json").read_text())["test"]["transparent"]
+    for values in metrics["per_subset"].values():
+        assert all(math.isfinite(v) for v in values.values())
+    dataset = ClearGrasp(root, "val", image_size=(240, 320))
+    real = next(s for s in dataset if s["subset"] == "real-val/d435")
+    batch = torch.utils.data.default_collate([real])
+    raw = DepthMetrics()
+    raw.update(batch["raw_depth"], batch["gt_depth"], batch["mask"], batch["index"])
+    raw_rmse = raw.compute()["transparent"]["overall"]["rmse"]
+    oracle_rmse = metrics["per_subset"]["real-val/d435"]["rmse"]
+    assert oracle_rmse < 0.1 * raw_rmse, (oracle_rmse, raw_rmse)  # 0.014 vs 0.484 m
+    prediction = np.load(tmp_path / "predictions" / f"{safe_name(real['sample_id'])}.npy")
+    assert (prediction[real["mask"][0].numpy()] > 0).all()  # every glass pixel has depth now
