@@ -48,15 +48,6 @@ def per_image_metrics(
     return torch.stack(values, dim=1), count > 0
 
 
-def first_occurrences(index: torch.Tensor) -> torch.Tensor:
-    """Positions of the first row of each dataset index: what is left once a padded DistributedSampler's
-    repeated samples are dropped."""
-    order = torch.argsort(index, stable=True)
-    first = torch.ones_like(order, dtype=torch.bool)
-    first[1:] = index[order][1:] != index[order][:-1]
-    return order[first]
-
-
 def summarize(values: torch.Tensor, counted: torch.Tensor) -> dict[str, float]:
     """Mean over counted images of (N, 6) per-image values, with the number of images."""
     n = int(counted.sum())
@@ -64,8 +55,8 @@ def summarize(values: torch.Tensor, counted: torch.Tensor) -> dict[str, float]:
     return {name: float(v) for name, v in zip(METRIC_NAMES, means, strict=True)} | {"num_images": n}
 
 
-class DepthMetrics(Metric):
-    """Accumulates per-image metrics over a loop, per pixel region and per dataset subset.
+class PerImageRows(Metric):
+    """Per-image rows (``values``, ``counted``, ``index`` and any ``extra`` columns) accumulated over a loop.
 
     Rows are gathered across processes (``cat``) and de-duplicated by dataset index, so a DistributedSampler that
     pads the last batch with repeated samples does not count them twice.
@@ -73,12 +64,31 @@ class DepthMetrics(Metric):
 
     full_state_update = False
 
-    def __init__(self, **kwargs):
+    def __init__(self, extra: tuple[str, ...] = (), **kwargs):
         super().__init__(**kwargs)
-        self.add_state("values", default=[], dist_reduce_fx="cat")
-        self.add_state("counted", default=[], dist_reduce_fx="cat")
-        self.add_state("index", default=[], dist_reduce_fx="cat")
-        self.add_state("group", default=[], dist_reduce_fx="cat")
+        self.columns = ("values", "counted", "index", *extra)
+        for name in self.columns:
+            self.add_state(name, default=[], dist_reduce_fx="cat")
+
+    def rows(self) -> list[torch.Tensor]:
+        """Every column, gathered (a list state before a sync, one tensor after it) and de-duplicated."""
+        if isinstance(self.values, list) and not self.values:
+            raise RuntimeError(f"{type(self).__name__}.compute() called before any update")
+        columns = [
+            torch.cat(c) if isinstance(c, list) else c for c in (getattr(self, n) for n in self.columns)
+        ]
+        index = columns[2]
+        order = torch.argsort(index, stable=True)
+        first = torch.ones_like(order, dtype=torch.bool)
+        first[1:] = index[order][1:] != index[order][:-1]
+        return [column[order[first]] for column in columns]
+
+
+class DepthMetrics(PerImageRows):
+    """Accumulates per-image depth metrics over a loop, per pixel region and per dataset subset."""
+
+    def __init__(self, **kwargs):
+        super().__init__(extra=("group",), **kwargs)
 
     def update(
         self,
@@ -102,19 +112,9 @@ class DepthMetrics(Metric):
         group = torch.zeros_like(index) if group is None else group
         self.group.append(group.reshape(-1).to(torch.long))
 
-    @staticmethod
-    def _cat(state: list[torch.Tensor] | torch.Tensor) -> torch.Tensor:
-        """List states before a sync, one gathered tensor after it."""
-        return torch.cat(state) if isinstance(state, list) else state
-
     def compute(self) -> dict:
         """``{"transparent": {"overall": {...}, "groups": {g: {...}}}, "all": {...}}`` with floats."""
-        if isinstance(self.values, list) and not self.values:
-            raise RuntimeError("DepthMetrics.compute() called before any update")
-        values, counted = self._cat(self.values), self._cat(self.counted)
-        index, group = self._cat(self.index), self._cat(self.group)
-        keep = first_occurrences(index)
-        values, counted, group = values[keep], counted[keep], group[keep]
+        values, counted, _, group = self.rows()
         result = {}
         for r, region in enumerate(REGIONS):
             result[region] = {

@@ -19,10 +19,9 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import torch
-from torchmetrics import Metric
 
 from transdiff.data.sample import UNLABELLED
-from transdiff.metrics.depth import first_occurrences
+from transdiff.metrics.depth import PerImageRows
 
 OCCLUSION, CONTACT = 1, 2
 ANGLE_THRESHOLDS = (11.25, 22.5, 30.0)
@@ -145,17 +144,8 @@ def priors_results(stage: str, logged: Mapping[str, float]) -> dict[str, float]:
     return {key.removeprefix(prefix): float(value) for key, value in logged.items() if key.startswith(prefix)}
 
 
-class PriorsMetrics(Metric):
-    """Accumulates :func:`per_image_priors_metrics` over a loop; rows are gathered across processes and
-    de-duplicated by dataset index, so a DistributedSampler's padding does not count a frame twice."""
-
-    full_state_update = False
-
-    def __init__(self, **kwargs):
-        super().__init__(**kwargs)
-        self.add_state("values", default=[], dist_reduce_fx="cat")
-        self.add_state("counted", default=[], dist_reduce_fx="cat")
-        self.add_state("index", default=[], dist_reduce_fx="cat")
+class PriorsMetrics(PerImageRows):
+    """Accumulates :func:`per_image_priors_metrics` over a loop (gathered and de-duplicated like depth)."""
 
     def update(self, priors: Mapping[str, torch.Tensor], batch: Mapping[str, torch.Tensor]) -> None:
         """``priors`` from :meth:`GeometryPriors.predict_priors`, ``batch`` with the labels and ``index``."""
@@ -168,10 +158,5 @@ class PriorsMetrics(Metric):
         self.index.append(batch["index"].reshape(-1).to(torch.long))
 
     def compute(self) -> dict[str, float]:
-        if isinstance(self.values, list) and not self.values:
-            raise RuntimeError("PriorsMetrics.compute() called before any update")
-        values, counted, index = (
-            torch.cat(s) if isinstance(s, list) else s for s in (self.values, self.counted, self.index)
-        )
-        keep = first_occurrences(index)
-        return summarize_priors(values[keep], counted[keep])
+        values, counted, _ = self.rows()
+        return summarize_priors(values, counted)
