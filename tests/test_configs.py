@@ -109,3 +109,10 @@ def test_generator_profiles_compose_into_the_generator_config(profile):
     assert config.out_dir.endswith(f"synthetic-{profile}")
     assert isinstance(config.sensor.hole_fraction, tuple)
     assert len(plan(config)) == config.num_scenes
+
+
+@pytest.mark.parametrize("model", ["cleargrasp", "cleargrasp_oracle"])
+def test_refine_config_composes(model):
+    cfg = _compose("refine", [f"model={model}"])
+    assert cfg.model.oracle == (model == "cleargrasp_oracle")
+    assert OmegaConf.to_container(cfg, resolve=True)["out_dir"].endswith("/refined")

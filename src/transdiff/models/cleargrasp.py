@@ -109,7 +109,9 @@ class ClearGraspBaseline(DepthCompletionModel):
         """Mask, boundary and normal priors of a batch, in :meth:`GeometryPriors.predict_priors`' format."""
         return oracle_priors(batch) if self.oracle else self._priors_model().predict_priors(batch)
 
-    def predict_depth(self, batch: dict) -> torch.Tensor:
+    def refine(self, batch: dict) -> dict[str, torch.Tensor]:
+        """The priors of a batch and the depth the global optimization completes from them: ``depth``
+        (B, 1, H, W) metres, ``mask_prob``, ``boundary_prob``, ``normals`` (what the refined-depth cache stores)."""
         priors = self.predict_priors(batch)
         r = self.mask_dilation_px
         # max-pooling P(transparent) then thresholding dilates the thresholded mask by r pixels (a square)
@@ -127,7 +129,10 @@ class ClearGraspBaseline(DepthCompletionModel):
         depth = [
             self._complete(raw[i, 0], normals[i], weight[i, 0], K[i], delete[i, 0]) for i in range(len(raw))
         ]
-        return torch.from_numpy(np.stack(depth))[:, None].to(batch["raw_depth"].device)
+        return priors | {"depth": torch.from_numpy(np.stack(depth))[:, None].to(batch["raw_depth"].device)}
+
+    def predict_depth(self, batch: dict) -> torch.Tensor:
+        return self.refine(batch)["depth"]
 
     def _complete(
         self, raw: np.ndarray, normals: np.ndarray, weight: np.ndarray, K: np.ndarray, delete: np.ndarray

@@ -1,0 +1,28 @@
+"""``transdiff-refine``: cache the initially refined depth (priors + global optimization) of a dataset."""
+
+import hydra
+from omegaconf import DictConfig
+
+from transdiff.cli import CONFIG_DIR
+
+
+@hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="refine")
+def main(cfg: DictConfig) -> dict:
+    import logging
+
+    from hydra.utils import instantiate
+
+    from transdiff.data.refined_cache import build_cache
+    from transdiff.experiment import build_model
+
+    model = build_model(cfg.model)
+    datamodule = instantiate(cfg.data)
+    counts = build_cache(
+        model, [datamodule.split(s) for s in cfg.splits], cfg.out_dir, cfg.batch_size, cfg.overwrite
+    )
+    logging.getLogger(__name__).info("refined-depth cache %s: %s", cfg.out_dir, counts)
+    return counts
+
+
+if __name__ == "__main__":
+    main()

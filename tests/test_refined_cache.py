@@ -1,0 +1,78 @@
+"""The refined-depth cache: what it stores, resuming, and refusing a cache made by other priors or settings."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import run_cli
+from transdiff.callbacks.predictions import safe_name
+from transdiff.data.cleargrasp import ClearGrasp
+from transdiff.data.refined_cache import (
+    RefinedDepthCache,
+    StaleCacheError,
+    build_cache,
+    cache_key,
+    file_sha256,
+)
+from transdiff.models.cleargrasp import ClearGraspBaseline
+
+
+def _oracle(**settings) -> ClearGraspBaseline:
+    return ClearGraspBaseline(oracle=True, **settings)
+
+
+def test_cache_holds_the_refined_depth_and_priors_and_resumes(toy_root, tmp_path):
+    dataset = ClearGrasp(toy_root, "test", image_size=(64, 80))
+    model = _oracle()
+    counts = build_cache(model, [dataset], tmp_path / "cache", batch_size=3)
+    assert counts == {"computed": 4, "skipped": 0}
+    cache = RefinedDepthCache(tmp_path / "cache", cache_key(model, (64, 80)))
+    batch = torch.utils.data.default_collate([dataset[i] for i in range(len(dataset))])
+    expected = model.refine(batch)
+    for i, sample_id in enumerate(batch["sample_id"]):
+        stored = cache[sample_id]
+        np.testing.assert_allclose(stored["depth"], expected["depth"][i, 0].numpy(), atol=1e-6)
+        assert stored["boundary_prob"].shape == (3, 64, 80) and stored["normals"].shape == (3, 64, 80)
+        # the glass got depth back: the raw holes on the mask are filled
+        glass = batch["mask"][i, 0].numpy() & (batch["gt_depth"][i, 0].numpy() > 0)
+        assert (stored["depth"][glass] > 0).all()
+    (tmp_path / "cache" / f"{safe_name(batch['sample_id'][0])}.npz").unlink()  # as if interrupted
+    assert build_cache(model, [dataset], tmp_path / "cache") == {"computed": 1, "skipped": 3}
+    with pytest.raises(KeyError, match="not in the refined-depth cache"):
+        cache["no/such/sample"]
+
+
+def test_a_cache_made_with_other_settings_or_priors_is_refused(toy_root, tmp_path):
+    dataset = ClearGrasp(toy_root, "val", image_size=(64, 80))
+    build_cache(_oracle(), [dataset], tmp_path / "cache")
+    other = _oracle(min_boundary_weight=0.05)
+    with pytest.raises(StaleCacheError, match="other min_boundary_weight"):
+        RefinedDepthCache(tmp_path / "cache", cache_key(other, (64, 80)))
+    with pytest.raises(StaleCacheError, match="overwrite=true"):
+        build_cache(other, [dataset], tmp_path / "cache")
+    assert build_cache(other, [dataset], tmp_path / "cache", overwrite=True)["computed"] == len(dataset)
+    RefinedDepthCache(tmp_path / "cache", cache_key(other, (64, 80)))
+    with pytest.raises(StaleCacheError, match="other image_size"):
+        RefinedDepthCache(tmp_path / "cache", cache_key(other, (32, 40)))
+    # learned priors are keyed by the checkpoint's content: a retrained file under the same name is another key
+    checkpoint = tmp_path / "priors.ckpt"
+    checkpoint.write_bytes(b"weights one")
+    first = file_sha256(checkpoint)
+    checkpoint.write_bytes(b"weights two")
+    assert file_sha256(checkpoint) != first
+
+
+def test_the_refine_command_builds_a_cache(toy_root, tmp_path):
+    run_cli(
+        "refine",
+        "model=cleargrasp_oracle",
+        "data=cleargrasp",
+        f"data.root={toy_root}",
+        "data.image_size=[64,80]",
+        "splits=[val]",
+        f"out_dir={tmp_path / 'cache'}",
+        f"hydra.run.dir={tmp_path / 'run'}",
+    )
+    assert len(list((tmp_path / "cache").glob("*.npz"))) == 4 and (tmp_path / "cache" / "key.json").is_file()
