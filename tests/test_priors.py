@@ -242,6 +242,24 @@ def test_cleargrasp_with_trained_priors_runs_through_eval(priors_run, toy_root, 
     assert overall["num_images"] == 4 and math.isfinite(overall["rmse"])
 
 
+def test_the_whole_baseline_runs_on_the_real_cleargrasp_fixture(priors_run, fixtures_dir, tmp_path):
+    checkpoint = json.loads((priors_run / "metrics.json").read_text())["best_checkpoint"]
+    run_cli(
+        "evaluate",
+        "model=cleargrasp",
+        f"model.priors_checkpoint={checkpoint}",
+        "data=cleargrasp",
+        f"data.root={fixtures_dir / 'cleargrasp'}",
+        "data.dataset.subsets=[real-val/*]",
+        f"hydra.run.dir={tmp_path}",
+    )
+    metrics = json.loads((tmp_path / "metrics.json").read_text())["test"]
+    for region in ("transparent", "all"):
+        overall = metrics[region]["overall"]
+        assert overall["num_images"] == 1
+        assert all(math.isfinite(overall[name]) for name in ("rmse", "rel", "mae", "delta1.05", "delta1.25"))
+
+
 def test_missing_and_wrong_priors_checkpoints_are_clear_errors(tmp_path):
     from transdiff.experiment import CheckpointError
     from transdiff.models.base import CHECKPOINT_FORMAT
