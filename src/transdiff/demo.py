@@ -1,7 +1,8 @@
 """``make demo``: the platform end to end on data it makes itself, within minutes on a laptop CPU.
 
 Generates a small synthetic set (physically based glass renders, simulated sensor depth), trains the regression
-baseline, evaluates it and the raw sensor depth on test-known and test-novel, and writes
+baseline, evaluates it, the raw sensor depth and the ClearGrasp global optimization with ground-truth priors on
+test-known and test-novel, and writes
 ``outputs/demo/REPORT.md`` with the metrics tables, a contact sheet of the data and a picture of predictions.
 Later stages add their methods here.
 """
@@ -55,7 +56,7 @@ def main(argv: list[str] | None = None) -> Path:
     )
     generated = time.perf_counter()
     data = [f"data.root={data_dir}"]
-    for run in ("regression", "raw"):
+    for run in ("regression", "raw", "cleargrasp_oracle"):
         shutil.rmtree(out / run, ignore_errors=True)  # a demo run starts clean; the generated data is kept
     _run(
         "train",
@@ -64,16 +65,18 @@ def main(argv: list[str] | None = None) -> Path:
         f"trainer.max_epochs={args.epochs}",
         f"hydra.run.dir={out / 'regression'}",
     )
-    _run(
-        "evaluate",
-        "model=raw",
-        "data=synthetic",
-        "data.image_size=[120,160]",
-        *data,
-        f"hydra.run.dir={out / 'raw'}",
-    )
+    for baseline in ("raw", "cleargrasp_oracle"):
+        _run(
+            "evaluate",
+            f"model={baseline}",
+            "data=synthetic",
+            "data.image_size=[120,160]",
+            *data,
+            f"hydra.run.dir={out / baseline}",
+        )
     runs = {
         "raw sensor depth": read_metrics(out / "raw"),
+        "ClearGrasp global optimization, ground-truth priors": read_metrics(out / "cleargrasp_oracle"),
         "regression (UNet)": read_metrics(out / "regression"),
     }
     shutil.copyfile(sorted((out / "regression" / "panels").glob("test_*.png"))[-1], out / "predictions.png")
@@ -96,8 +99,8 @@ RGB, raw sensor depth, ground truth, transparent mask, normals and boundaries (r
 
 ![predictions](predictions.png)
 
-Runs: `regression/` (training: checkpoints, CSV log, panels, metrics.json), `raw/` (evaluation), `data/` (the set,
-with its `manifest.json`).
+Runs: `regression/` (training: checkpoints, CSV log, panels, metrics.json), `raw/` and `cleargrasp_oracle/`
+(evaluations), `data/` (the set, with its `manifest.json`).
 """
     path = write_atomic(out / "REPORT.md", lambda tmp: tmp.write_text(report))
     print(report)
