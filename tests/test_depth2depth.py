@@ -15,13 +15,10 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
+from conftest import FIXTURES, REPO
 from transdiff.cli.depth2depth import main
 from transdiff.geometry.depth2depth import complete_depth, complete_depth_with_info, sphere_scene
 
-REPO = Path(__file__).resolve().parents[1]
-FIXTURES = Path(
-    os.environ.get("TRANSDIFF_FIXTURES", Path(__file__).resolve().parents[2] / "shared" / "fixtures")
-)
 SAMPLE = FIXTURES / "depth2depth"
 # The arguments ClearGrasp documents for its sample.
 SAMPLE_ARGS = ["-xres", "256", "-yres", "144", "-fx", "185", "-fy", "185", "-cx", "128", "-cy", "72"]
