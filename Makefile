@@ -7,12 +7,13 @@ TORCH_SPEC ?= torch==2.13.0
 ARGS ?=
 NAME ?=
 RUN ?=
+DIRS ?=
 export PROJECT_ROOT := $(CURDIR)
 export WANDB_MODE ?= offline
 export WANDB_SILENT ?= true
 
 .DEFAULT_GOAL := help
-.PHONY: help install test train eval sweep resume data demo bench-globalopt lint clean-outputs
+.PHONY: help install test train eval sweep resume tables data demo bench-globalopt lint clean-outputs
 
 help: ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-14s %s\n", $$1, $$2}'
@@ -46,6 +47,10 @@ resume: install ## continue a run where it stopped: make resume RUN=outputs/trai
 		echo "usage: make resume RUN=<run dir holding .hydra/config.yaml>"; exit 2; fi
 	$(BIN)/transdiff-train --config-path "$(abspath $(RUN))/.hydra" --config-name config \
 		hydra.run.dir="$(abspath $(RUN))" resume=true $(ARGS)
+
+tables: install ## the paper's tables from runs' metrics.json: make tables DIRS='<multirun dir> [<run dir>...]'
+	@if [ -z "$(DIRS)" ]; then echo "usage: make tables DIRS='<run or multirun dir> [...]'"; exit 2; fi
+	$(BIN)/transdiff-tables $(DIRS)
 
 data: install ## generate the cpu synthetic set (data/synthetic-cpu); resumable: rerun to continue
 	$(BIN)/transdiff-generate profile=cpu $(ARGS)

@@ -123,6 +123,41 @@ def test_eval_of_a_trained_checkpoint_matches_its_training_test(smoke_run, tmp_p
     assert evaluated["rmse"] == pytest.approx(metrics["test"]["transparent"]["overall"]["rmse"], rel=1e-5)
 
 
+def test_eval_overrides_of_the_checkpoints_model_config_reach_metrics_json(smoke_run, tmp_path):
+    from transdiff.experiment import CheckpointError, model_from_checkpoint
+
+    trained = read_metrics(smoke_run)
+    assert trained["model_config"]["_target_"] == "transdiff.models.regression.DepthRegression"
+    assert trained["model_config"]["max_depth"] == 3.0
+    assert trained["model_config"]["net"]["widths"] == [16, 32, 64]
+    evaluate = [
+        f"ckpt_path={trained['best_checkpoint']}",
+        "data=toy",
+        f"data.root={Path(trained['data_root'])}",
+        "data.prepare=null",
+    ]
+    run_cli("evaluate", *evaluate, "++model_overrides.max_depth=2.5", f"hydra.run.dir={tmp_path / 'a'}")
+    evaluated = read_metrics(tmp_path / "a")
+    assert evaluated["model_config"] == trained["model_config"] | {"max_depth": 2.5}
+    # max_depth scales the network's input and its correction: another model, other numbers
+    rmse = evaluated["test"]["transparent"]["overall"]["rmse"]
+    assert rmse != pytest.approx(trained["test"]["transparent"]["overall"]["rmse"], rel=1e-5)
+
+    bogus = run_cli(
+        "evaluate",
+        *evaluate,
+        "++model_overrides.max_dpeth=2.5",
+        f"hydra.run.dir={tmp_path / 'b'}",
+        check=False,
+    )
+    assert bogus.returncode != 0
+    assert "model_overrides key 'max_dpeth' is not in the checkpoint's model config" in bogus.stderr
+    assert "valid keys there: _target_, loss, max_depth, net, optimizer, scheduler" in bogus.stderr
+    assert not (tmp_path / "b" / "metrics.json").exists()
+    with pytest.raises(CheckpointError, match=r"'net\.depth' .* valid keys there: .*widths"):
+        model_from_checkpoint(trained["best_checkpoint"], overrides={"net": {"depth": 3}})
+
+
 def _read_exr_channel(path: Path) -> np.ndarray:
     with OpenEXR.File(str(path)) as exr:
         pixels = next(iter(exr.channels().values())).pixels
@@ -304,7 +339,16 @@ def test_bad_input_reaches_the_user_as_a_clear_error(tmp_path):
     assert missing.returncode != 0 and "data root does not exist" in missing.stderr
     untrained = run_cli("evaluate", "model=regression", f"hydra.run.dir={tmp_path / 'b'}", check=False)
     assert untrained.returncode != 0 and "pass ckpt_path=" in untrained.stderr
-    assert not (tmp_path / "a" / "metrics.json").exists() and not (tmp_path / "b" / "metrics.json").exists()
+    overridden = run_cli(
+        "evaluate",
+        "model=raw",
+        "++model_overrides.max_depth=2",
+        f"hydra.run.dir={tmp_path / 'c'}",
+        check=False,
+    )
+    assert overridden.returncode != 0
+    assert "model_overrides edit a checkpoint's stored model config" in overridden.stderr
+    assert not any((tmp_path / run / "metrics.json").exists() for run in "abc")
 
 
 def test_corrupt_wrong_and_missing_checkpoints(smoke_run, tmp_path):

@@ -18,3 +18,5 @@ augment:
   flip_probability: 0.5
   color_probability: 0.8
 prepare: null
+# a transdiff-refine folder: adds each sample's initially refined depth (the diffusion stage reads it)
+refined_cache: null

@@ -18,8 +18,9 @@ from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.loggers import Logger, WandbLogger
 from lightning.pytorch.utilities import rank_zero_only
 from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import ConfigKeyError
 
-from transdiff.callbacks.metrics import GLOBAL_STEP_KEY, DepthMetricsLogger, nest_results
+from transdiff.callbacks.metrics import GLOBAL_STEP_KEY, DepthMetricsLogger, nest_results, nest_uncertainty
 from transdiff.callbacks.predictions import SavePredictions
 from transdiff.io import write_atomic
 from transdiff.metrics.priors import priors_results
@@ -113,8 +114,24 @@ def load_checkpoint(path: str | Path, map_location: str = "cpu") -> dict:
     return checkpoint
 
 
-def model_from_checkpoint(path: str | Path, expected_stage: str | None = None) -> PlatformModel:
-    """Rebuild a model from the config stored in its checkpoint and load its weights."""
+def _merge_overrides(stored: DictConfig, overrides: Mapping, source: str) -> DictConfig:
+    """``stored`` with ``overrides`` merged in; a key that ``stored`` lacks is a typo, not a new setting."""
+    OmegaConf.set_struct(stored, True)
+    try:
+        return OmegaConf.merge(stored, overrides)
+    except ConfigKeyError as error:
+        node = error.parent_node if isinstance(error.parent_node, DictConfig) else stored
+        raise CheckpointError(
+            f"{source}: model_overrides key '{error.full_key}' is not in the checkpoint's model config; "
+            f"valid keys there: {', '.join(sorted(str(k) for k in node))}"
+        ) from error
+
+
+def model_from_checkpoint(
+    path: str | Path, expected_stage: str | None = None, overrides: Mapping | None = None
+) -> PlatformModel:
+    """Rebuild a model from the config stored in its checkpoint, with ``overrides`` merged in (e.g. fewer
+    inference steps than it was trained with), and load its weights."""
     checkpoint = load_checkpoint(path)
     meta = checkpoint.get("transdiff")
     if not meta or meta.get("model_config") is None:
@@ -127,7 +144,8 @@ def model_from_checkpoint(path: str | Path, expected_stage: str | None = None) -
         raise CheckpointError(
             f"{path}: is a '{meta.get('stage')}' checkpoint, expected a '{expected_stage}' one"
         )
-    model = build_model(OmegaConf.create(meta["model_config"]))
+    stored = OmegaConf.create(meta["model_config"])
+    model = build_model(_merge_overrides(stored, overrides, str(path)) if overrides else stored)
     model.load_state_dict(checkpoint["state_dict"])
     return model
 
@@ -159,6 +177,16 @@ def priors_sections(logged: dict[str, Mapping[str, float]]) -> dict[str, dict[st
         f"{loop}_priors": results
         for loop, values in logged.items()
         if (results := priors_results(loop, values))
+    }
+
+
+def uncertainty_sections(logged: dict[str, Mapping[str, float]]) -> dict[str, dict]:
+    """``{"<loop>_uncertainty": {"overall": ..., "per_subset": ...}}`` for each loop that logged uncertainty
+    metrics (a model whose evaluation steps return ``"uncertainty"``)."""
+    return {
+        f"{loop}_uncertainty": results
+        for loop, values in logged.items()
+        if (results := nest_uncertainty(loop, values))
     }
 
 
@@ -197,15 +225,20 @@ def train(cfg: DictConfig) -> float | None:
         if cfg.get("test", True):
             ckpt = best_checkpoint if not trainer.fast_dev_run else None
             tested = trainer.test(model, datamodule=datamodule, ckpt_path=ckpt)[0]
-        payload = {
-            "model": cfg.model._target_,
-            "data_root": str(cfg.data.root),
-            "best_checkpoint": best_checkpoint,
-            "global_step": int(fitted.get(GLOBAL_STEP_KEY, 0)),
-            "run_id": run_id(run_dir) if loggers else None,
-            "val": nest_results("val", fitted),
-            "test": nest_results("test", tested),
-        } | priors_sections({"val": fitted, "test": tested})
+        payload = (
+            {
+                "model": cfg.model._target_,
+                "model_config": model.model_config,
+                "data_root": str(cfg.data.root),
+                "best_checkpoint": best_checkpoint,
+                "global_step": int(fitted.get(GLOBAL_STEP_KEY, 0)),
+                "run_id": run_id(run_dir) if loggers else None,
+                "val": nest_results("val", fitted),
+                "test": nest_results("test", tested),
+            }
+            | priors_sections({"val": fitted, "test": tested})
+            | uncertainty_sections({"val": fitted, "test": tested})
+        )
         write_metrics(run_dir, payload)
     finally:
         finish_loggers(loggers)
@@ -219,7 +252,12 @@ def evaluate(cfg: DictConfig) -> dict:
     L.seed_everything(cfg.seed, workers=True)
     run_dir = Path(cfg.paths.output_dir)
     if cfg.get("ckpt_path"):
-        model = model_from_checkpoint(cfg.ckpt_path)
+        model = model_from_checkpoint(cfg.ckpt_path, overrides=cfg.get("model_overrides"))
+    elif cfg.get("model_overrides"):
+        raise ValueError(
+            "model_overrides edit a checkpoint's stored model config and need ckpt_path; "
+            "without one, override model.<key> directly"
+        )
     else:
         model = build_model(cfg.model)
         if model.is_trainable:
@@ -235,12 +273,17 @@ def evaluate(cfg: DictConfig) -> dict:
     try:
         trainer: L.Trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
         tested = trainer.test(model, datamodule=datamodule)[0]
-        payload = {
-            "model": (model.model_config or {}).get("_target_"),
-            "checkpoint": cfg.get("ckpt_path"),
-            "data_root": str(cfg.data.root),
-            "test": nest_results("test", tested),
-        } | priors_sections({"test": tested})
+        payload = (
+            {
+                "model": (model.model_config or {}).get("_target_"),
+                "model_config": model.model_config,
+                "checkpoint": cfg.get("ckpt_path"),
+                "data_root": str(cfg.data.root),
+                "test": nest_results("test", tested),
+            }
+            | priors_sections({"test": tested})
+            | uncertainty_sections({"test": tested})
+        )
         write_metrics(run_dir, payload)
     finally:
         finish_loggers(loggers)

@@ -1,9 +1,24 @@
-"""Markdown tables from the ``metrics.json`` files of runs: the demo's report, sweep summaries, benchmarks."""
+"""Markdown tables from the ``metrics.json`` files of runs: the demo's report, sweep summaries, benchmarks.
+
+:func:`paper_tables` lays the runs under some directories out as the TransDiff paper does, each table on the
+test split's transparent pixels, over all test images and per dataset subset:
+
+- methods (tables I, II), one per dataset: a row per method (:func:`method_name`), baselines first; of the
+  TransDiff runs only those at the headline setting (standard training, ``HEADLINE_STEPS`` inference steps);
+- inference steps (table III), one per dataset: the TransDiff runs with a ``training_mode`` and refined
+  conditioning. ``t=20`` (standard training, the headline), then the standard runs evaluated with fewer steps, then
+  the runs trained for their ``target_steps``, each section with the most steps first;
+- conditioning (table IV): the TransDiff runs at the headline setting by ``conditioning``, a section per dataset.
+
+A row's name that two runs of one table share gets each run's directory (relative to their common folder).
+"""
 
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping
+import os
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 from transdiff.metrics.depth import METRIC_NAMES
@@ -16,6 +31,24 @@ HEADERS = {
     "delta1.10": "δ1.10",
     "delta1.25": "δ1.25",
 }
+#: The column order of the paper's ablation tables (III, IV).
+ABLATION_COLUMNS = ("rel", "rmse", "mae", "delta1.05", "delta1.10", "delta1.25")
+METHOD_NAMES = {
+    "transdiff.models.raw.RawDepth": "raw",
+    "transdiff.models.regression.DepthRegression": "regression",
+    "transdiff.models.cleargrasp.ClearGraspBaseline": "cleargrasp",
+    "transdiff.models.transdiff.TransDiff": "transdiff",
+}
+#: Rows of the methods table in this order (the paper's: sensor, baselines, TransDiff); other names follow.
+METHOD_ORDER = ("raw", "cleargrasp", "cleargrasp_oracle", "regression", "transdiff_only_rgb", "transdiff")
+CONDITIONING_ORDER = ("refined", "only_rgb")
+#: DDIM steps TransDiff trains and reports its headline numbers with (table III's first row).
+HEADLINE_STEPS = 20
+CHANGED_INFERENCE = "Directly change inference without training"
+TRAINED_STEPS = "Train with different inference steps"
+
+#: Rows of a table: ``(name, metrics.json)``, or ``(section title, None)`` for a section row.
+Rows = Iterable[tuple[str, dict | None]]
 
 
 def read_metrics(run_dir: str | Path) -> dict:
@@ -26,17 +59,219 @@ def read_metrics(run_dir: str | Path) -> dict:
 
 
 def metrics_table(
-    runs: Mapping[str, dict], stage: str = "test", region: str = "transparent", subset: str | None = None
+    runs: Mapping[str, dict | None] | Rows,
+    stage: str = "test",
+    region: str = "transparent",
+    subset: str | None = None,
+    columns: Sequence[str] = METRIC_NAMES,
+    label: str = "method",
 ) -> str:
-    """One row per method: RMSE, REL, MAE (metres, 3 decimals) and the deltas (percent, 2 decimals), overall or
-    on one dataset subset."""
-    header = "| method | " + " | ".join(HEADERS[m] for m in METRIC_NAMES) + " | images |"
-    lines = [header, "|" + "---|" * (len(METRIC_NAMES) + 2)]
-    for name, metrics in runs.items():
+    """One row per method: RMSE, REL, MAE (metres, 3 decimals) and the deltas (percent, 2 decimals), in
+    ``columns`` order, overall or on one dataset subset. A run of ``None`` is a section row: its name in italics."""
+    header = f"| {label} | " + " | ".join(HEADERS[m] for m in columns) + " | images |"
+    lines = [header, "|" + "---|" * (len(columns) + 2)]
+    for name, metrics in runs.items() if isinstance(runs, Mapping) else runs:
+        if metrics is None:
+            lines.append(f"| *{name}* |" + " |" * (len(columns) + 1))
+            continue
         results = metrics[stage][region]
         overall = results["overall"] if subset is None else results["per_subset"][subset]
-        cells = [
-            f"{overall[m]:.3f}" if m in ("rmse", "rel", "mae") else f"{overall[m]:.2f}" for m in METRIC_NAMES
-        ]
+        cells = [f"{overall[m]:.3f}" if m in ("rmse", "rel", "mae") else f"{overall[m]:.2f}" for m in columns]
         lines.append(f"| {name} | " + " | ".join(cells) + f" | {overall['num_images']} |")
     return "\n".join(lines) + "\n"
+
+
+@dataclass(frozen=True)
+class Run:
+    """One run directory's ``metrics.json``."""
+
+    directory: Path
+    metrics: dict
+
+    @property
+    def config(self) -> dict:
+        """The evaluated model config; a metrics.json of before it was recorded has the class only."""
+        return self.metrics.get("model_config") or {"_target_": self.metrics.get("model")}
+
+    @property
+    def dataset(self) -> str:
+        return Path(self.metrics.get("data_root") or "unknown dataset").name
+
+    @property
+    def subsets(self) -> list[str]:
+        return list(self.metrics["test"]["transparent"]["per_subset"])
+
+
+def _natural_key(path: Path) -> list[tuple[int, int, str]]:
+    """Hydra's job folders 0, 1, ..., 10 in numeric order."""
+    return [(0, int(part), "") if part.isdigit() else (1, 0, part) for part in path.parts]
+
+
+def find_runs(directories: Sequence[str | Path]) -> list[Run]:
+    """Every run with test metrics at or below ``directories`` (a run dir, or a Hydra multirun dir of job
+    folders), each once, in path order."""
+    found: dict[Path, Path] = {}
+    for directory in map(Path, directories):
+        if not directory.is_dir():
+            raise FileNotFoundError(f"{directory}: not a directory")
+        paths = list(directory.rglob("metrics.json"))
+        if not paths:
+            raise FileNotFoundError(
+                f"{directory}: no metrics.json in it or below it; pass run or multirun directories of finished runs"
+            )
+        found |= {path.parent.resolve(): path.parent for path in paths}
+    runs = [Run(found[key], read_metrics(found[key])) for key in sorted(found, key=_natural_key)]
+    tested = [run for run in runs if run.metrics.get("test", {}).get("transparent")]
+    if not tested:
+        raise ValueError(
+            f"none of the {len(runs)} metrics.json files under {', '.join(map(str, directories))} has test "
+            "metrics (were they trained with test=false?)"
+        )
+    return tested
+
+
+def method_name(config: Mapping) -> str:
+    """The paper's name of the method a model config builds; the class name for a class it does not know."""
+    target = str(config.get("_target_"))
+    name = METHOD_NAMES.get(target, target.rsplit(".", 1)[-1])
+    if name == "cleargrasp" and config.get("oracle"):
+        return "cleargrasp_oracle"
+    if name == "transdiff" and config.get("conditioning") == "only_rgb":
+        return "transdiff_only_rgb"
+    return name
+
+
+def _order(name: str, known: Sequence[str]) -> tuple[int, str]:
+    return (known.index(name), "") if name in known else (len(known), name)
+
+
+def _is_transdiff(run: Run) -> bool:
+    return METHOD_NAMES.get(run.config.get("_target_")) == "transdiff"
+
+
+def _is_headline(run: Run) -> bool:
+    """TransDiff as its headline numbers are measured; a config without the ablation keys is taken to be."""
+    config = run.config
+    return (
+        config.get("training_mode", "standard") == "standard"
+        and config.get("inference_steps", HEADLINE_STEPS) == HEADLINE_STEPS
+    )
+
+
+#: A table's rows, by section: ``(section title or None, [(row name, run), ...])``.
+Sections = list[tuple[str | None, list[tuple[str, Run]]]]
+
+
+def _unique(rows: list[tuple[str, Run]]) -> list[tuple[str, dict]]:
+    """Rows with their metrics; a name that several rows share gets each row's run directory."""
+    folders: dict[str, list[Path]] = {}
+    for name, run in rows:
+        folders.setdefault(name, []).append(run.directory)
+    return [
+        (
+            f"{name} ({os.path.relpath(run.directory, os.path.commonpath(folders[name]))})"
+            if len(folders[name]) > 1
+            else name,
+            run.metrics,
+        )
+        for name, run in rows
+    ]
+
+
+def _table(title: str, sections: Sections, columns: Sequence[str], label: str) -> str:
+    """``## title``, then the table over all test images and one per subset that any of its runs has (of the
+    runs that have it); a section without rows is left out."""
+
+    def rows(subset: str | None) -> list[tuple[str, dict | None]]:
+        table: list[tuple[str, dict | None]] = []
+        for section, entries in sections:
+            kept = [(name, run) for name, run in entries if subset is None or subset in run.subsets]
+            if kept:
+                table += ([(section, None)] if section else []) + _unique(kept)
+        return table
+
+    subsets = sorted({s for _, entries in sections for _, run in entries for s in run.subsets})
+    parts = [f"## {title}\n"]
+    for subset in (None, *subsets):
+        parts += [
+            f"### {subset or 'all test images'}, transparent pixels\n",
+            metrics_table(rows(subset), subset=subset, columns=columns, label=label),
+        ]
+    return "\n".join(parts)
+
+
+def _by_dataset(runs: Iterable[Run]) -> dict[str, list[Run]]:
+    grouped: dict[str, list[Run]] = {}
+    for run in runs:
+        grouped.setdefault(run.dataset, []).append(run)
+    return dict(sorted(grouped.items()))
+
+
+def methods_tables(runs: Sequence[Run]) -> list[str]:
+    """Paper tables I, II: one per dataset, a row per method."""
+    tables = []
+    for dataset, members in _by_dataset(r for r in runs if not _is_transdiff(r) or _is_headline(r)).items():
+        rows = [(method_name(r.config), r) for r in members]
+        rows.sort(key=lambda row: _order(row[0], METHOD_ORDER))
+        tables.append(
+            _table(f"Methods (paper tables I, II): {dataset}", [(None, rows)], METRIC_NAMES, "method")
+        )
+    return tables
+
+
+def _steps_sections(runs: Sequence[Run]) -> Sections:
+    """Table III's sections: the headline steps, fewer steps at inference only, fewer steps in training too."""
+
+    def rows(key: str, mode: str, headline: bool | None = None) -> list[tuple[str, Run]]:
+        members = [
+            r for r in runs
+            if r.config["training_mode"] == mode and key in r.config
+            and (headline is None or (r.config[key] == HEADLINE_STEPS) == headline)
+        ]  # fmt: skip
+        return [(f"t={r.config[key]}", r) for r in sorted(members, key=lambda r: -r.config[key])]
+
+    return [
+        (None, rows("inference_steps", "standard", headline=True)),
+        (CHANGED_INFERENCE, rows("inference_steps", "standard", headline=False)),
+        (TRAINED_STEPS, rows("target_steps", "target_steps")),
+    ]
+
+
+def steps_tables(runs: Sequence[Run]) -> list[str]:
+    """Paper table III: one per dataset, TransDiff (refined conditioning) by its number of inference steps."""
+    candidates = [
+        r for r in runs
+        if _is_transdiff(r) and "training_mode" in r.config and r.config.get("conditioning", "refined") == "refined"
+    ]  # fmt: skip
+    tables = []
+    for dataset, members in _by_dataset(candidates).items():
+        sections = _steps_sections(members)
+        if any(rows for _, rows in sections):
+            title = f"Inference steps (paper table III): {dataset}"
+            tables.append(_table(title, sections, ABLATION_COLUMNS, "inference steps"))
+    return tables
+
+
+def conditioning_tables(runs: Sequence[Run]) -> list[str]:
+    """Paper table IV: TransDiff at the headline setting by its conditioning, a section per dataset."""
+    candidates = [r for r in runs if _is_transdiff(r) and "conditioning" in r.config and _is_headline(r)]
+    sections: Sections = []
+    for dataset, members in _by_dataset(candidates).items():
+        rows = [(r.config["conditioning"], r) for r in members]
+        rows.sort(key=lambda row: _order(row[0], CONDITIONING_ORDER))
+        sections.append((dataset, rows))
+    return (
+        [_table("Conditioning (paper table IV)", sections, ABLATION_COLUMNS, "conditioning")]
+        if sections
+        else []
+    )
+
+
+def paper_tables(directories: Sequence[str | Path]) -> str:
+    """The Markdown document of every table that the runs under ``directories`` fill (see the module doc)."""
+    runs = find_runs(directories)
+    heading = (
+        f"# Test metrics of {len(runs)} runs under {', '.join(f'`{d}`' for d in directories)}\n\n"
+        "Metres for RMSE/REL/MAE, percent for δ.\n"
+    )
+    return "\n".join([heading, *methods_tables(runs), *steps_tables(runs), *conditioning_tables(runs)])

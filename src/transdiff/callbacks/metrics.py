@@ -5,6 +5,8 @@ The logged values are the one channel that every Lightning strategy brings back 
 
 Names: ``<stage>/<metric>`` on transparent pixels (the headline), ``<stage>/all/<metric>`` on every pixel with
 ground truth, ``<stage>[/all]/subset/<subset>/<metric>`` per dataset subset, and ``<stage>[...]/num_images``.
+A step whose output also holds ``"uncertainty"`` adds ``<stage>/uncertainty[/subset/<subset>]/<name>``
+(:mod:`transdiff.metrics.uncertainty`), which the depth metrics' names never include.
 """
 
 from __future__ import annotations
@@ -16,9 +18,39 @@ from lightning.pytorch.utilities import rank_zero_info
 
 from transdiff.callbacks.panels import has_depth
 from transdiff.metrics.depth import METRIC_NAMES, DepthMetrics
+from transdiff.metrics.uncertainty import LOG_GROUP as UNCERTAINTY_GROUP
+from transdiff.metrics.uncertainty import UNCERTAINTY_NAMES, UncertaintyMetrics
 
 GLOBAL_STEP_KEY = "trainer/global_step"
 FIELDS = (*METRIC_NAMES, "num_images")
+UNCERTAINTY_FIELDS = (*UNCERTAINTY_NAMES, "num_images")
+
+
+def _flatten_summary(
+    prefix: str, summary: dict, fields: tuple[str, ...], subset_names: list[str], per_subset: bool
+) -> dict[str, float]:
+    """``<prefix>/<field>`` and ``<prefix>/subset/<subset>/<field>`` of one ``{"overall", "groups"}`` summary."""
+    flat = {f"{prefix}/{field}": float(summary["overall"][field]) for field in fields}
+    if per_subset:
+        for group, values in summary["groups"].items():
+            name = subset_names[group] if group < len(subset_names) else str(group)
+            flat |= {f"{prefix}/subset/{name}/{field}": float(values[field]) for field in fields}
+    return flat
+
+
+def _nest_value(entry: dict, rest: list[str], field: str, value: float) -> None:
+    """File one logged value, by the name parts between its prefix and its field, into ``entry``
+    (``{"overall": {...}, "per_subset": {...}}``); parts that are not ``[]`` or ``["subset", name...]`` belong to
+    another group of names and are left out."""
+    number = int(float(value)) if field == "num_images" else float(value)
+    if not rest:
+        entry["overall"][field] = number
+    elif rest[0] == "subset" and len(rest) > 1:
+        entry["per_subset"].setdefault("/".join(rest[1:]), {})[field] = number
+
+
+def _new_entry() -> dict:
+    return {"overall": {}, "per_subset": {}}
 
 
 def flatten_results(
@@ -28,11 +60,7 @@ def flatten_results(
     flat = {}
     for region, summary in computed.items():
         prefix = stage if region == "transparent" else f"{stage}/{region}"
-        flat |= {f"{prefix}/{field}": float(summary["overall"][field]) for field in FIELDS}
-        if per_subset:
-            for group, values in summary["groups"].items():
-                name = subset_names[group] if group < len(subset_names) else str(group)
-                flat |= {f"{prefix}/subset/{name}/{field}": float(values[field]) for field in FIELDS}
+        flat |= _flatten_summary(prefix, summary, FIELDS, subset_names, per_subset)
     return flat
 
 
@@ -41,21 +69,35 @@ def nest_results(stage: str, logged: Mapping[str, float]) -> dict:
     nested: dict = {}
     for key, value in logged.items():
         parts = key.split("/")
-        if parts[0] != stage or parts[-1] not in FIELDS:
+        if parts[0] != stage or parts[-1] not in FIELDS or parts[1] == UNCERTAINTY_GROUP:
             continue
         rest = parts[1:-1]
         region = "transparent"
         if rest and rest[0] == "all":
             region, rest = "all", rest[1:]
-        entry = nested.setdefault(region, {"overall": {}, "per_subset": {}})
-        field = parts[-1]
-        number = float(value)
-        number = int(number) if field == "num_images" else number
-        if not rest:
-            entry["overall"][field] = number
-        elif rest[0] == "subset" and len(rest) > 1:
-            entry["per_subset"].setdefault("/".join(rest[1:]), {})[field] = number
+        _nest_value(nested.setdefault(region, _new_entry()), rest, parts[-1], value)
     return nested
+
+
+def flatten_uncertainty(
+    stage: str, computed: dict, subset_names: list[str], per_subset: bool = True
+) -> dict[str, float]:
+    """Logged names of an :meth:`UncertaintyMetrics.compute` result: ``<stage>/uncertainty/...``."""
+    prefix = f"{stage}/{UNCERTAINTY_GROUP}"
+    return _flatten_summary(prefix, computed, UNCERTAINTY_FIELDS, subset_names, per_subset)
+
+
+def nest_uncertainty(stage: str, logged: Mapping[str, float]) -> dict:
+    """The inverse of :func:`flatten_uncertainty`: ``{"overall": {...}, "per_subset": {...}}``, or ``{}`` when
+    the loop logged no uncertainty metrics."""
+    prefix = f"{stage}/{UNCERTAINTY_GROUP}/"
+    entry = _new_entry()
+    for key, value in logged.items():
+        if key.startswith(prefix):
+            *rest, field = key.removeprefix(prefix).split("/")
+            if field in UNCERTAINTY_FIELDS:
+                _nest_value(entry, rest, field, value)
+    return entry if entry["overall"] else {}
 
 
 def _subset_names(dataloaders) -> list[str]:
@@ -64,21 +106,31 @@ def _subset_names(dataloaders) -> list[str]:
 
 
 class DepthMetricsLogger(L.Callback):
-    """Updates a :class:`DepthMetrics` from each evaluation step's ``{"depth": ...}`` output and logs the result
-    at the end of each validation and test epoch (synchronised across processes)."""
+    """Updates a :class:`DepthMetrics` from each evaluation step's ``{"depth": ...}`` output (and an
+    :class:`UncertaintyMetrics` when it also holds ``"uncertainty"``) and logs the results at the end of each
+    validation and test epoch (synchronised across processes)."""
 
     def __init__(self, per_subset: bool = True):
         super().__init__()
         self.per_subset = per_subset
         self.metrics = {"val": DepthMetrics(), "test": DepthMetrics()}
+        self.uncertainty = {"val": UncertaintyMetrics(), "test": UncertaintyMetrics()}
 
     def _update(self, stage: str, pl_module: L.LightningModule, outputs: dict | None, batch: dict) -> None:
         if not has_depth(outputs):
             return  # a stage that predicts no depth (the geometry priors) has no depth metrics
+        depth = outputs["depth"].detach()
         metric = self.metrics[stage].to(pl_module.device)
-        metric.update(
-            outputs["depth"].detach(), batch["gt_depth"], batch["mask"], batch["index"], batch["subset_index"]
-        )
+        metric.update(depth, batch["gt_depth"], batch["mask"], batch["index"], batch["subset_index"])
+        if outputs.get("uncertainty") is not None:
+            self.uncertainty[stage].to(pl_module.device).update(
+                depth,
+                outputs["uncertainty"].detach(),
+                batch["gt_depth"],
+                batch["mask"],
+                batch["index"],
+                batch["subset_index"],
+            )
 
     def _finish(self, stage: str, pl_module: L.LightningModule, dataloaders) -> None:
         metric = self.metrics[stage]
@@ -86,12 +138,25 @@ class DepthMetricsLogger(L.Callback):
             return
         computed = metric.compute()
         metric.reset()
-        logged = flatten_results(stage, computed, _subset_names(dataloaders), self.per_subset)
-        pl_module.log_dict(logged, sync_dist=False)
+        subset_names = _subset_names(dataloaders)
+        pl_module.log_dict(flatten_results(stage, computed, subset_names, self.per_subset), sync_dist=False)
         headline = computed["transparent"]["overall"]
         rank_zero_info(
             f"{stage}: "
             + ", ".join(f"{m} {headline[m]:.4f}" for m in METRIC_NAMES)
+            + f" ({headline['num_images']} images)"
+        )
+        uncertainty = self.uncertainty[stage]
+        if uncertainty.update_count == 0:
+            return
+        computed = uncertainty.compute()
+        uncertainty.reset()
+        logged = flatten_uncertainty(stage, computed, subset_names, self.per_subset)
+        pl_module.log_dict(logged, sync_dist=False)
+        headline = computed["overall"]
+        rank_zero_info(
+            f"{stage} uncertainty: "
+            + ", ".join(f"{m} {headline[m]:.4f}" for m in UNCERTAINTY_NAMES)
             + f" ({headline['num_images']} images)"
         )
 

@@ -1,7 +1,8 @@
 """Training augmentation on whole batches (after transfer to the device), built from kornia's augmentations.
 
 A horizontal flip must move every part of a sample together: the images, the principal point, and the sign of
-the normals' x component. Colour jitter touches the RGB image only.
+the normals' x component. Colour jitter touches the RGB image only. The batch gains ``flipped`` (B,) bool, so
+that per-sample caches (the diffusion stage's ground-truth latents) can tell a mirrored sample from its original.
 """
 
 from __future__ import annotations
@@ -29,7 +30,8 @@ class BatchAugmentation(nn.Module):
     def forward(self, batch: dict) -> dict:
         out = dict(batch)
         out["rgb"] = self.color(batch["rgb"]).clamp(0, 1)
-        spatial = ("rgb", "raw_depth", "gt_depth", "mask", "boundaries", "normals")
+        images = ("rgb", "raw_depth", "gt_depth", "mask", "boundaries", "normals", "refined_depth")
+        spatial = [key for key in images if key in batch]
         stacked = torch.cat([out[key].to(torch.float32) for key in spatial], dim=1)
         stacked = self.flip(stacked)
         flipped = self.flip._params["batch_prob"].to(stacked.device).bool()
@@ -46,4 +48,5 @@ class BatchAugmentation(nn.Module):
             image_width = batch["rgb"].shape[-1]
             K[flipped, 0, 2] = image_width - 1 - K[flipped, 0, 2]
             out["K"] = K
+        out["flipped"] = flipped
         return out

@@ -9,11 +9,13 @@ from torch.utils.data import DataLoader
 
 from transdiff.data.augment import BatchAugmentation
 from transdiff.data.dataset import FrameDataset
+from transdiff.data.refined_cache import RefinedDepthCache
 
 
 class DepthDataModule(L.LightningDataModule):
     """``dataset(root=..., split=..., image_size=...)`` builds the reader of one split; ``prepare(root)``, when
-    given, makes the data first (once, on rank 0), e.g. the toy set of the smoke experiment."""
+    given, makes the data first (once, on rank 0), e.g. the toy set of the smoke experiment. ``refined_cache``, a
+    folder written by ``transdiff-refine``, adds each sample's initially refined depth (``refined_depth``)."""
 
     def __init__(
         self,
@@ -26,6 +28,7 @@ class DepthDataModule(L.LightningDataModule):
         pin_memory: bool = False,
         augment: BatchAugmentation | None = None,
         prepare: Callable[[str], None] | None = None,
+        refined_cache: str | None = None,
     ):
         super().__init__()
         self.dataset_factory = dataset
@@ -37,12 +40,16 @@ class DepthDataModule(L.LightningDataModule):
         self.pin_memory = pin_memory
         self.augment = augment
         self.prepare = prepare
+        self.refined_cache = refined_cache
         self.datasets: dict[str, FrameDataset] = {}
 
     def split(self, name: str) -> FrameDataset:
         """The reader of a split, built once."""
         if name not in self.datasets:
-            self.datasets[name] = self.dataset_factory(root=self.root, split=name, image_size=self.image_size)
+            dataset = self.dataset_factory(root=self.root, split=name, image_size=self.image_size)
+            if self.refined_cache:
+                dataset.refined = RefinedDepthCache(self.refined_cache, image_size=self.image_size)
+            self.datasets[name] = dataset
         return self.datasets[name]
 
     def prepare_data(self) -> None:

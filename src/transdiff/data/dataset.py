@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+import torch
 from torch.utils.data import Dataset
 
 from transdiff.data.sample import DepthSample, resize_sample
@@ -45,6 +48,9 @@ class FrameDataset(Dataset):
             )
         self.subsets: list[str] = sorted({frame.subset for frame in self.frames})
         self._subset_index = {name: i for i, name in enumerate(self.subsets)}
+        #: sample id -> {"depth": (H, W) array, ...}: the initially refined depth, added as ``refined_depth``
+        #: (a :class:`~transdiff.data.refined_cache.RefinedDepthCache`, set by the data module)
+        self.refined: Mapping[str, Mapping[str, np.ndarray]] | None = None
 
     def list_frames(self) -> list[Frame]:
         raise NotImplementedError
@@ -64,4 +70,6 @@ class FrameDataset(Dataset):
         sample = resize_sample(self.read_frame(frame), self.image_size)
         sample["index"] = index
         sample["subset_index"] = self._subset_index[frame.subset]
+        if self.refined is not None:
+            sample["refined_depth"] = torch.from_numpy(self.refined[frame.sample_id]["depth"])[None]
         return sample

@@ -116,11 +116,26 @@ def build_cache(
 
 
 class RefinedDepthCache:
-    """Reads a cache after checking it was made with ``key`` (from :func:`cache_key` of the wanted model)."""
+    """Reads a cache. With ``key`` (from :func:`cache_key` of the wanted refiner) it first checks that the cache
+    was made by it; without, it only checks the image size, and :attr:`key` says what made it."""
 
-    def __init__(self, directory: str | Path, key: dict):
+    def __init__(
+        self, directory: str | Path, key: dict | None = None, image_size: tuple[int, int] | None = None
+    ):
         self.directory = Path(directory)
-        check_key(self.directory, key)
+        if key is not None:
+            check_key(self.directory, key)
+        path = self.directory / KEY_FILE
+        if not path.is_file():
+            raise StaleCacheError(
+                f"{self.directory}: no {KEY_FILE}; not a refined-depth cache (build it with transdiff-refine)"
+            )
+        self.key = json.loads(path.read_text())
+        if image_size is not None and self.key.get("image_size") != list(image_size):
+            raise StaleCacheError(
+                f"{self.directory}: cache was made at image size {self.key.get('image_size')}, the data is read at "
+                f"{list(image_size)}; rebuild it with transdiff-refine at this data.image_size"
+            )
 
     def __getitem__(self, sample_id: str) -> dict[str, np.ndarray]:
         path = self.directory / f"{safe_name(sample_id)}.npz"

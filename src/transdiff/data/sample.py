@@ -27,6 +27,8 @@ class DepthSample(TypedDict):
     - ``K``: (3, 3) float32 intrinsics of this (resized) image
     - ``sample_id``: str, unique within the dataset; ``subset``: str, e.g. ``real-test/d435``
     - ``subset_index``: int, position of ``subset`` in the dataset's ``subsets``; ``index``: int, dataset index
+    - ``refined_depth`` (only with a refined-depth cache): (1, H, W) float32 metres, priors + global optimization
+    - ``flipped`` (training batches after augmentation): (B,) bool, which samples were mirrored
     """
 
     rgb: torch.Tensor
@@ -46,7 +48,7 @@ def build_sample(
     *,
     rgb: np.ndarray,
     raw_depth: np.ndarray,
-    gt_depth: np.ndarray,
+    gt_depth: np.ndarray | None,
     mask: np.ndarray,
     K: np.ndarray,
     sample_id: str,
@@ -59,11 +61,14 @@ def build_sample(
 ) -> DepthSample:
     """Check a frame read from disk (H, W[, C] numpy arrays) and pack it as a :class:`DepthSample`.
 
-    ``source`` names the files the arrays came from, so every error points at them.
+    ``source`` names the files the arrays came from, so every error points at them. ``gt_depth=None`` (a camera
+    frame to predict on, without ground truth) gives an all-missing ground truth.
     """
     source = source or sample_id
     height, width = rgb.shape[:2]
-    parts = {"raw depth": raw_depth, "ground-truth depth": gt_depth, "mask": mask}
+    parts = {"raw depth": raw_depth, "mask": mask}
+    if gt_depth is not None:
+        parts["ground-truth depth"] = gt_depth
     if boundaries is not None:
         parts["boundaries"] = boundaries
     if normals is not None:
@@ -75,9 +80,12 @@ def build_sample(
                 "all images of a sample must have the same size"
             )
     raw_depth = np.where(np.isfinite(raw_depth), raw_depth, 0.0).astype(np.float32)
-    gt_depth = np.where(np.isfinite(gt_depth), gt_depth, 0.0).astype(np.float32)
     check_depth_metres(raw_depth, f"{source} (raw depth)")
-    check_depth_metres(gt_depth, f"{source} (ground-truth depth)")
+    if gt_depth is None:
+        gt_depth = np.zeros_like(raw_depth)
+    else:
+        gt_depth = np.where(np.isfinite(gt_depth), gt_depth, 0.0).astype(np.float32)
+        check_depth_metres(gt_depth, f"{source} (ground-truth depth)")
     if normals is None:
         normals = np.zeros((height, width, 3), np.float32)
     if boundaries is None:

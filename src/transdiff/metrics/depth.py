@@ -9,12 +9,22 @@ An image with no valid pixel in a set does not count toward that set's mean.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 from torchmetrics import Metric
 
 METRIC_NAMES = ("rmse", "rel", "mae", "delta1.05", "delta1.10", "delta1.25")
 DELTA_THRESHOLDS = (1.05, 1.10, 1.25)
 REGIONS = ("transparent", "all")
+
+
+def check_prediction(pred: torch.Tensor) -> None:
+    """A NaN would silently poison every mean it enters."""
+    if torch.isnan(pred).any():
+        raise ValueError(
+            "prediction contains NaN; a depth method must return finite depth (0 where it has none)"
+        )
 
 
 def per_image_metrics(
@@ -25,10 +35,7 @@ def per_image_metrics(
     pred, gt: (B, 1, H, W) metres; valid: (B, 1, H, W) bool. Returns values (B, 6) in ``METRIC_NAMES`` order and
     ``counted`` (B,) bool, False for images without a valid pixel (their values are 0 and must be ignored).
     """
-    if torch.isnan(pred).any():
-        raise ValueError(
-            "prediction contains NaN; a depth method must return finite depth (0 where it has none)"
-        )
+    check_prediction(pred)
     valid = valid & torch.isfinite(gt) & (gt > 0)
     gt = torch.where(valid, gt, torch.ones_like(gt)).to(torch.float64)
     pred = torch.where(valid, pred, torch.ones_like(pred)).to(torch.float64)
@@ -53,6 +60,25 @@ def summarize(values: torch.Tensor, counted: torch.Tensor) -> dict[str, float]:
     n = int(counted.sum())
     means = values[counted].mean(0) if n else torch.full((len(METRIC_NAMES),), float("nan"))
     return {name: float(v) for name, v in zip(METRIC_NAMES, means, strict=True)} | {"num_images": n}
+
+
+def group_column(index: torch.Tensor, group: torch.Tensor | None) -> torch.Tensor:
+    """Each image's subset index (B,) long; subset 0 for a batch that names none."""
+    group = torch.zeros_like(index) if group is None else group
+    return group.reshape(-1).to(torch.long)
+
+
+def summarize_by_group(
+    summarize: Callable[[torch.Tensor, torch.Tensor], dict],
+    values: torch.Tensor,
+    counted: torch.Tensor,
+    group: torch.Tensor,
+) -> dict:
+    """``{"overall": summarize(every row), "groups": {g: summarize(the rows of subset g)}}``."""
+    return {
+        "overall": summarize(values, counted),
+        "groups": {int(g): summarize(values[group == g], counted[group == g]) for g in torch.unique(group)},
+    }
 
 
 class PerImageRows(Metric):
@@ -109,19 +135,12 @@ class DepthMetrics(PerImageRows):
         self.values.append(torch.stack([values for values, _ in results], dim=1))  # (B, regions, 6)
         self.counted.append(torch.stack([counted for _, counted in results], dim=1))  # (B, regions)
         self.index.append(index.reshape(-1).to(torch.long))
-        group = torch.zeros_like(index) if group is None else group
-        self.group.append(group.reshape(-1).to(torch.long))
+        self.group.append(group_column(index, group))
 
     def compute(self) -> dict:
         """``{"transparent": {"overall": {...}, "groups": {g: {...}}}, "all": {...}}`` with floats."""
         values, counted, _, group = self.rows()
-        result = {}
-        for r, region in enumerate(REGIONS):
-            result[region] = {
-                "overall": summarize(values[:, r], counted[:, r]),
-                "groups": {
-                    int(g): summarize(values[group == g, r], counted[group == g, r])
-                    for g in torch.unique(group)
-                },
-            }
-        return result
+        return {
+            region: summarize_by_group(summarize, values[:, r], counted[:, r], group)
+            for r, region in enumerate(REGIONS)
+        }

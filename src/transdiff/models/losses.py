@@ -31,3 +31,32 @@ class MaskedL1GradientLoss(nn.Module):
             both = valid.narrow(dim, 1, n - 1) * valid.narrow(dim, 0, n - 1)
             gradient = gradient + _weighted_mean((pred_diff - gt_diff).abs(), both)
         return {"loss": l1 + self.gradient_weight * gradient, "l1": l1, "gradient": gradient}
+
+
+class ScaleInvariantLoss(nn.Module):
+    """Eigen et al.'s scale-invariant error, the paper's L_pixel, over pixels with ground truth:
+
+    ``sqrt(mean(d^2) + sign * lambda_ * mean(d)^2)`` with d = pred - gt (or log pred - log gt, ``log_depth``).
+    The paper prints ``sign = +1``; Eigen's loss, and DiffusionDepth's and DDP's use of it (on log depth,
+    lambda = 0.85), have ``-1``, which forgives part of a global scale error. Both are config, -1 the default.
+    """
+
+    def __init__(self, lambda_: float = 0.85, sign: float = -1.0, log_depth: bool = True, eps: float = 1e-6):
+        super().__init__()
+        if sign not in (-1.0, 1.0):
+            raise ValueError(f"scale-invariant loss sign must be -1 or +1, got {sign}")
+        if not 0.0 <= lambda_ <= 1.0:
+            raise ValueError(f"scale-invariant loss lambda must be in [0, 1], got {lambda_}")
+        self.lambda_ = lambda_
+        self.sign = sign
+        self.log_depth = log_depth
+        self.eps = eps
+
+    def forward(self, pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
+        valid = gt > 0
+        if not valid.any():
+            return pred.sum() * 0.0
+        p, g = pred.float()[valid], gt.float()[valid]
+        d = (p.clamp(min=self.eps).log() - g.log()) if self.log_depth else p - g
+        value = (d**2).mean() + self.sign * self.lambda_ * d.mean() ** 2
+        return value.clamp(min=self.eps).sqrt()

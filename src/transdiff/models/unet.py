@@ -9,16 +9,29 @@ import torch.nn.functional as F
 from torch import nn
 
 
-def conv_block(in_channels: int, out_channels: int, groups: int = 8) -> nn.Sequential:
-    """Two 3x3 conv + GroupNorm + SiLU; GroupNorm because depth batches are small."""
-    return nn.Sequential(
-        nn.Conv2d(in_channels, out_channels, 3, padding=1, bias=False),
-        nn.GroupNorm(min(groups, out_channels), out_channels),
-        nn.SiLU(inplace=True),
-        nn.Conv2d(out_channels, out_channels, 3, padding=1, bias=False),
-        nn.GroupNorm(min(groups, out_channels), out_channels),
-        nn.SiLU(inplace=True),
-    )
+def conv_block(in_channels: int, out_channels: int, groups: int = 8, normalize: bool = True) -> nn.Sequential:
+    """Two 3x3 conv + GroupNorm + SiLU; GroupNorm because depth batches are small. ``normalize=False`` where the
+    absolute level of the input matters (a depth autoencoder): GroupNorm removes each image's mean."""
+    layers: list[nn.Module] = []
+    for channels_in in (in_channels, out_channels):
+        layers.append(nn.Conv2d(channels_in, out_channels, 3, padding=1, bias=not normalize))
+        if normalize:
+            layers.append(nn.GroupNorm(min(groups, out_channels), out_channels))
+        layers.append(nn.SiLU(inplace=True))
+    return nn.Sequential(*layers)
+
+
+class Float32(nn.Module):
+    """Runs ``module`` in float32 even under bf16 autocast: bf16's 8-bit mantissa would quantize depth in metres
+    to ~6 mm steps at the input and output layers of depth networks."""
+
+    def __init__(self, module: nn.Module):
+        super().__init__()
+        self.module = module
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        with torch.autocast(x.device.type, enabled=False):
+            return self.module(x.float())
 
 
 class UNet(nn.Module):

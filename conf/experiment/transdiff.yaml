@@ -1,0 +1,18 @@
+# @package _global_
+# Stage 2 of TransDiff: the latent diffusion, conditioned on RGB and the cached initially refined depth.
+#   make train ARGS='experiment=transdiff model.autoencoder_checkpoint=<ae ckpt> model.refiner.priors_checkpoint=<priors ckpt>'
+# The refined-depth cache (transdiff-refine) must have been built with the same model.refiner settings.
+defaults:
+  - override /model: transdiff
+  - override /trainer: cpu
+
+task_name: transdiff
+data:
+  refined_cache: ${data.root}/refined
+trainer:
+  precision: bf16-mixed
+  max_epochs: 10
+  check_val_every_n_epoch: 2
+callbacks:
+  depth_panels:
+    every_n_epochs: 2

@@ -1,0 +1,65 @@
+# TransDiff: latent diffusion (RVCDB denoiser) conditioned on RGB and the initially refined depth.
+#   1. transdiff-train experiment=autoencoder                        -> the frozen depth codec
+#   2. transdiff-refine model.priors_checkpoint=<priors ckpt>        -> <data.root>/refined (the refined depth)
+#   3. transdiff-train experiment=transdiff model.autoencoder_checkpoint=<ae ckpt> \
+#        model.refiner.priors_checkpoint=<priors ckpt>               (make transdiff-cpu does all three)
+defaults:
+  - codec: small
+  - cleargrasp@refiner
+  - _self_
+_target_: transdiff.models.transdiff.TransDiff
+# refined: RGB + initially refined depth (the paper's RVCDB); only_rgb: RGB alone (the paper's ablation)
+conditioning: refined
+autoencoder_checkpoint: null
+diffusion:
+  _target_: transdiff.models.diffusion.DiffusionConfig
+  num_train_timesteps: 1000
+  beta_schedule: scaled_linear
+  beta_start: 0.00085
+  beta_end: 0.012
+  # epsilon | sample | v_prediction (v pairs with rescale_betas_zero_snr)
+  prediction_type: sample
+  timestep_spacing: trailing
+  rescale_betas_zero_snr: false
+# standard: random t, one denoising step; target_steps: the K-step DDIM chain inside the training step
+training_mode: standard
+target_steps: null
+# DDIM steps (eta = 0) at validation and test
+inference_steps: 20
+# chains per test frame: their median is the depth, their median absolute deviation the uncertainty
+num_samples: 5
+sampling_seed: 0
+ddim_weight: 1.0
+pixel_weight: 1.0
+latent_weight: 1.0
+pixel_loss:
+  _target_: transdiff.models.losses.ScaleInvariantLoss
+  # Eigen's scale-invariant loss on log depth: sqrt(mean(d^2) + sign * lambda_ * mean(d)^2). The paper prints
+  # sign +1; Eigen, DiffusionDepth and DDP use -1 (see transdiff.models.losses.ScaleInvariantLoss)
+  lambda_: 0.85
+  sign: -1.0
+  log_depth: true
+condition:
+  _target_: transdiff.models.rvcdb.VisualCondition
+  _partial_: true
+  channels: 64
+  widths: [16, 32, 64, 128]
+denoiser:
+  _target_: transdiff.models.rvcdb.RVCDB
+  _partial_: true
+  channels: 128
+  num_blocks: 4
+  attention_heads: 4
+  attention_downsample: 2
+# the light depth decoder (1x1 conv, 3x3 transposed convs, sigmoid); null decodes with the frozen codec
+decoder:
+  _target_: transdiff.models.rvcdb.LightDepthDecoder
+  _partial_: true
+  # it runs at up to full resolution: 64 channels cost ~5.6 GFLOP per 320x240 frame, 16 channels 0.35
+  channels: 16
+optimizer:
+  _target_: torch.optim.AdamW
+  _partial_: true
+  lr: 5.0e-4
+  weight_decay: 1.0e-4
+scheduler: null

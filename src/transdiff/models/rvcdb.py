@@ -1,0 +1,212 @@
+"""The Refined Visual Conditioned Denoising Block (paper section III-C) and the light depth decoder.
+
+:class:`VisualCondition` runs once per frame: multi-scale features of the RGB image and (``refined``
+conditioning) of the initially refined depth, aggregated at H/4 x W/4 and brought to the latent resolution by
+a local (3x3) projection. :class:`RVCDB` runs at every denoising step: the noisy depth latent fused with that
+condition, self-attention over the fused features, then bottleneck CNN blocks with channel-wise attention and
+residual connections, modulated by the timestep embedding (diffusers' sinusoidal ``Timesteps``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+import torch.nn.functional as F
+from diffusers.models.embeddings import TimestepEmbedding, Timesteps
+from torch import nn
+
+from transdiff.models.base import network_input
+from transdiff.models.unet import Float32
+
+
+def norm(channels: int) -> nn.GroupNorm:
+    return nn.GroupNorm(math.gcd(8, channels), channels)
+
+
+def resize_to(x: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """Area-average when shrinking (keeps every pixel's contribution), bilinear when enlarging."""
+    if tuple(x.shape[-2:]) == tuple(size):
+        return x
+    if x.shape[-2] >= size[0] and x.shape[-1] >= size[1]:
+        return F.adaptive_avg_pool2d(x, size)
+    return F.interpolate(x, size=size, mode="bilinear", align_corners=False)
+
+
+class MultiScaleEncoder(nn.Module):
+    """A strided CNN over one input; its features at strides 2, 4, 8, ... are each projected to ``out_channels``
+    and summed at H/4 x W/4: local detail from the fine levels, context from the coarse ones. The input itself,
+    area-averaged to H/4, is one more level: the CNN's GroupNorms drop each image's mean, i.e. absolute depth."""
+
+    def __init__(self, in_channels: int, widths: Sequence[int], out_channels: int):
+        super().__init__()
+        self.stages = nn.ModuleList()
+        previous = in_channels
+        for width in widths:
+            self.stages.append(
+                nn.Sequential(
+                    nn.Conv2d(previous, width, 3, stride=2, padding=1, bias=False),
+                    norm(width),
+                    nn.SiLU(),
+                    nn.Conv2d(width, width, 3, padding=1, bias=False),
+                    norm(width),
+                    nn.SiLU(),
+                )
+            )
+            previous = width
+        self.projections = nn.ModuleList(nn.Conv2d(width, out_channels, 1) for width in widths)
+        self.input_projection = Float32(nn.Conv2d(in_channels, out_channels, 1))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        size = (math.ceil(x.shape[-2] / 4), math.ceil(x.shape[-1] / 4))
+        fused = self.input_projection(resize_to(x.float(), size))
+        for stage, projection in zip(self.stages, self.projections, strict=True):
+            x = stage(x)
+            fused = fused + resize_to(projection(x), size)
+        return fused
+
+
+class VisualCondition(nn.Module):
+    """The fused visual condition ``c`` at the latent resolution, from RGB and (optionally) the refined depth."""
+
+    def __init__(
+        self,
+        channels: int = 64,
+        widths: Sequence[int] = (16, 32, 64, 128),
+        use_refined_depth: bool = True,
+        max_depth: float = 3.0,
+    ):
+        super().__init__()
+        self.channels = channels
+        self.max_depth = max_depth
+        self.rgb = MultiScaleEncoder(3, widths, channels)
+        self.depth = MultiScaleEncoder(2, widths, channels) if use_refined_depth else None
+        self.projection = nn.Sequential(
+            norm(channels), nn.SiLU(), nn.Conv2d(channels, channels, 3, padding=1)
+        )
+
+    @property
+    def use_refined_depth(self) -> bool:
+        return self.depth is not None
+
+    def forward(
+        self, rgb: torch.Tensor, refined_depth: torch.Tensor | None, latent_size: tuple[int, int]
+    ) -> torch.Tensor:
+        x = network_input(rgb, refined_depth if self.use_refined_depth else None, self.max_depth)
+        fused = self.rgb(x[:, :3])
+        if self.depth is not None:
+            if refined_depth is None:
+                raise ValueError("refined conditioning needs the initially refined depth")
+            fused = fused + self.depth(x[:, 3:])
+        return self.projection(resize_to(fused, latent_size))
+
+
+class ChannelAttention(nn.Module):
+    """Squeeze-and-excitation: reweights channels by a gate computed from their global averages."""
+
+    def __init__(self, channels: int, reduction: int = 4):
+        super().__init__()
+        hidden = max(channels // reduction, 4)
+        self.gate = nn.Sequential(
+            nn.Linear(channels, hidden), nn.SiLU(), nn.Linear(hidden, channels), nn.Sigmoid()
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x * self.gate(x.mean(dim=(-2, -1))).to(x.dtype)[..., None, None]
+
+
+class BottleneckBlock(nn.Module):
+    """1x1 reduce, 3x3, 1x1 expand (ResNet's bottleneck), timestep scale/shift, channel attention, residual."""
+
+    def __init__(self, channels: int, time_channels: int, reduction: int = 2):
+        super().__init__()
+        mid = max(channels // reduction, 8)
+        self.reduce = nn.Sequential(norm(channels), nn.SiLU(), nn.Conv2d(channels, mid, 1))
+        self.time = nn.Linear(time_channels, 2 * mid)
+        self.spatial = nn.Sequential(norm(mid), nn.SiLU(), nn.Conv2d(mid, mid, 3, padding=1))
+        self.expand = nn.Sequential(norm(mid), nn.SiLU(), nn.Conv2d(mid, channels, 1))
+        self.attention = ChannelAttention(channels)
+
+    def forward(self, x: torch.Tensor, time: torch.Tensor) -> torch.Tensor:
+        h = self.reduce(x)
+        scale, shift = self.time(time).to(h.dtype)[..., None, None].chunk(2, dim=1)
+        h = self.expand(self.spatial(h * (1 + scale) + shift))
+        return x + self.attention(h)
+
+
+class SelfAttention(nn.Module):
+    """Multi-head self-attention over the feature map, pooled by ``downsample`` first (4800 tokens at 80x60
+    cost more than the rest of a step on a CPU), added back upsampled."""
+
+    def __init__(self, channels: int, heads: int = 4, downsample: int = 2):
+        super().__init__()
+        self.norm = norm(channels)
+        self.attention = nn.MultiheadAttention(channels, heads, batch_first=True)
+        self.downsample = downsample
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        size = x.shape[-2:]
+        h = self.norm(x)
+        if self.downsample > 1:
+            h = F.avg_pool2d(h, self.downsample, ceil_mode=True)
+        b, c, height, width = h.shape
+        tokens = h.flatten(2).transpose(1, 2)
+        attended, _ = self.attention(tokens, tokens, tokens, need_weights=False)
+        attended = attended.transpose(1, 2).reshape(b, c, height, width)
+        return x + resize_to(attended, size)
+
+
+class RVCDB(nn.Module):
+    """mu_theta(x_t, t, c): the denoising network, at the latent resolution."""
+
+    def __init__(
+        self,
+        latent_channels: int = 4,
+        condition_channels: int = 64,
+        channels: int = 128,
+        num_blocks: int = 4,
+        attention_heads: int = 4,
+        attention_downsample: int = 2,
+    ):
+        super().__init__()
+        time_channels = 4 * channels
+        self.time_projection = Timesteps(channels, flip_sin_to_cos=True, downscale_freq_shift=0)
+        self.time_embedding = TimestepEmbedding(channels, time_channels)
+        self.fuse = nn.Conv2d(latent_channels + condition_channels, channels, 3, padding=1)
+        self.attention = SelfAttention(channels, attention_heads, attention_downsample)
+        self.blocks = nn.ModuleList(BottleneckBlock(channels, time_channels) for _ in range(num_blocks))
+        self.out = nn.Sequential(
+            norm(channels), nn.SiLU(), Float32(nn.Conv2d(channels, latent_channels, 3, padding=1))
+        )
+
+    def forward(self, noisy: torch.Tensor, timesteps: torch.Tensor, condition: torch.Tensor) -> torch.Tensor:
+        time = self.time_embedding(self.time_projection(timesteps).to(noisy.dtype))
+        h = self.attention(self.fuse(torch.cat([noisy, condition.to(noisy.dtype)], dim=1)))
+        for block in self.blocks:
+            h = block(h, time)
+        return self.out(h)
+
+
+class LightDepthDecoder(nn.Module):
+    """Final latent -> depth: a 1x1 conv, one 3x3 transposed conv (stride 2) per factor 2 of the latent's
+    downsampling (the paper's single one is for its H/2 latent), and a sigmoid scaled to ``max_depth``."""
+
+    def __init__(
+        self, latent_channels: int = 4, channels: int = 64, downsample: int = 4, max_depth: float = 3.0
+    ):
+        super().__init__()
+        if downsample < 1 or downsample & (downsample - 1):
+            raise ValueError(f"latent downsampling must be a power of 2, got {downsample}")
+        layers: list[nn.Module] = [nn.Conv2d(latent_channels, channels, 1), nn.SiLU()]
+        for _ in range(int(math.log2(downsample))):
+            layers += [
+                nn.ConvTranspose2d(channels, channels, 3, stride=2, padding=1, output_padding=1),
+                nn.SiLU(),
+            ]
+        layers.append(Float32(nn.Conv2d(channels, 1, 1)))
+        self.layers = nn.Sequential(*layers)
+        self.max_depth = max_depth
+
+    def forward(self, latent: torch.Tensor) -> torch.Tensor:
+        return torch.sigmoid(self.layers(latent)) * self.max_depth

@@ -1,0 +1,322 @@
+"""TransDiff (paper section III): depth as the result of a conditioned denoising chain in a depth latent space.
+
+Training (DDPM, T = 1000): the ground-truth depth is encoded by the frozen codec (latents cached per sample),
+noised to a random t, and the RVCDB, conditioned on RGB and the initially refined depth, predicts the
+configured target. The loss is ``ddim_weight * L_ddim + pixel_weight * L_pixel + latent_weight * L_latent``:
+
+- ``L_ddim``: MSE between the network's output and its target (noise, clean latent or v) at the random t;
+- ``L_latent``: MSE between the final latent estimate and the ground-truth latent;
+- ``L_pixel``: the scale-invariant loss (:class:`~transdiff.models.losses.ScaleInvariantLoss`) of the depth decoded
+  from the final estimate, plus (light decoder) that of the depth decoded from the ground-truth latent, which
+  teaches the decoder the latent space itself.
+
+The final estimate is the one-step x_0 of the random-t prediction (``training_mode=standard``), or the result of
+the K-step DDIM chain from pure noise run inside the training step with gradients through every step
+(``training_mode=target_steps``, DiffusionDepth's "training with the target inference steps").
+
+Inference: DDIM (eta = 0) in ``inference_steps`` steps; with ``num_samples`` > 1, the per-pixel median of that
+many chains from different noise is the depth and their median absolute deviation its uncertainty.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from pathlib import Path
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+
+from transdiff.data.refined_cache import cache_key, check_key
+from transdiff.models.autoencoder import DepthAutoencoderModel, DepthCodec, SmallDepthAutoencoder
+from transdiff.models.base import DepthCompletionModel
+from transdiff.models.cleargrasp import ClearGraspBaseline
+from transdiff.models.diffusion import (
+    DiffusionConfig,
+    build_schedulers,
+    ddim_sample,
+    predicted_clean,
+    training_target,
+)
+from transdiff.models.losses import ScaleInvariantLoss
+from transdiff.models.rvcdb import RVCDB, LightDepthDecoder, VisualCondition
+
+log = logging.getLogger(__name__)
+
+Conditioning = Literal["refined", "only_rgb"]
+TrainingMode = Literal["standard", "target_steps"]
+
+
+class TransDiff(DepthCompletionModel):
+    """The diffusion stage. ``condition``, ``denoiser`` and ``decoder`` are partials completed with the codec's
+    latent shape; ``refiner`` (a ClearGrasp baseline: priors + global optimization) gives the refined depth when
+    a batch does not carry it from a refined-depth cache. The refiner is not part of this module's weights: its
+    priors network is loaded from its own checkpoint."""
+
+    stage = "transdiff"
+
+    def __init__(
+        self,
+        codec: DepthCodec,
+        condition: Callable[..., VisualCondition],
+        denoiser: Callable[..., RVCDB],
+        optimizer: Callable[..., torch.optim.Optimizer],
+        scheduler: Callable[..., torch.optim.lr_scheduler.LRScheduler] | None = None,
+        decoder: Callable[..., LightDepthDecoder] | None = None,
+        refiner: ClearGraspBaseline | None = None,
+        conditioning: Conditioning = "refined",
+        autoencoder_checkpoint: str | None = None,
+        diffusion: DiffusionConfig | None = None,
+        training_mode: TrainingMode = "standard",
+        target_steps: int | None = None,
+        inference_steps: int = 20,
+        num_samples: int = 1,
+        ddim_weight: float = 1.0,
+        pixel_weight: float = 1.0,
+        latent_weight: float = 1.0,
+        pixel_loss: ScaleInvariantLoss | None = None,
+        sampling_seed: int = 0,
+    ):
+        super().__init__(optimizer, scheduler)
+        if conditioning not in ("refined", "only_rgb"):
+            raise ValueError(f"transdiff: conditioning must be 'refined' or 'only_rgb', got {conditioning!r}")
+        if training_mode not in ("standard", "target_steps"):
+            raise ValueError(
+                f"transdiff: training_mode must be 'standard' or 'target_steps', got {training_mode!r}"
+            )
+        if training_mode == "target_steps" and not (target_steps and target_steps >= 1):
+            raise ValueError("transdiff: training_mode=target_steps needs model.target_steps >= 1")
+        if inference_steps < 1 or num_samples < 1:
+            raise ValueError(
+                f"transdiff: inference_steps and num_samples must be >= 1, got {inference_steps}, {num_samples}"
+            )
+        if training_mode == "target_steps" and target_steps != inference_steps:
+            log.warning(
+                "transdiff: trained for %d DDIM steps but set to infer with %d", target_steps, inference_steps
+            )
+        self.codec = codec.requires_grad_(False)
+        self.conditioning = conditioning
+        self.visual_condition = condition(
+            use_refined_depth=conditioning == "refined", max_depth=codec.max_depth
+        )
+        self.denoiser = denoiser(
+            latent_channels=codec.latent_channels, condition_channels=self.visual_condition.channels
+        )
+        self.decoder = (
+            decoder(
+                latent_channels=codec.latent_channels, downsample=codec.downsample, max_depth=codec.max_depth
+            )
+            if decoder is not None
+            else None
+        )
+        # not a submodule: its priors network has a checkpoint of its own and must not enter this one's
+        object.__setattr__(self, "refiner", refiner)
+        self.autoencoder_checkpoint = autoencoder_checkpoint
+        self.diffusion_config = diffusion or DiffusionConfig()
+        self.train_scheduler, self.chain_scheduler = build_schedulers(self.diffusion_config)
+        _, self.sampling_scheduler = build_schedulers(self.diffusion_config)
+        self.training_mode = training_mode
+        self.target_steps = target_steps
+        self.inference_steps = inference_steps
+        self.num_samples = num_samples
+        self.weights = {"ddim": ddim_weight, "pixel": pixel_weight, "latent": latent_weight}
+        self.pixel_loss = pixel_loss or ScaleInvariantLoss()
+        self.sampling_seed = sampling_seed
+        self._latents: dict[tuple[str, bool], torch.Tensor] = {}
+        self._warned_no_cache = False
+
+    # -- set-up ------------------------------------------------------------------------------------------------
+
+    def setup(self, stage: str) -> None:
+        if stage == "fit":
+            self._load_autoencoder()
+        datamodule = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
+        directory = getattr(datamodule, "refined_cache", None)
+        if self.conditioning == "refined" and directory:
+            if self.refiner is None:
+                raise ValueError(
+                    "transdiff: refined conditioning reads a refined-depth cache but has no model.refiner to "
+                    "check it against; set model.refiner to the settings that built the cache"
+                )
+            check_key(Path(directory), cache_key(self.refiner, datamodule.image_size))
+
+    def _load_autoencoder(self) -> None:
+        if not isinstance(self.codec, SmallDepthAutoencoder):
+            return  # a pretrained codec (DiffusersVAE) brought its weights
+        if not self.autoencoder_checkpoint:
+            raise ValueError(
+                "transdiff needs a trained depth autoencoder: model.autoencoder_checkpoint=<run>/checkpoints/"
+                "<file>.ckpt of `transdiff-train experiment=autoencoder` (or model/codec=diffusers_vae)"
+            )
+        from transdiff.experiment import model_from_checkpoint
+
+        autoencoder = model_from_checkpoint(
+            self.autoencoder_checkpoint, expected_stage=DepthAutoencoderModel.stage
+        )
+        try:
+            self.codec.load_state_dict(autoencoder.codec.state_dict())
+        except RuntimeError as error:
+            raise ValueError(
+                f"{self.autoencoder_checkpoint}: its autoencoder has another architecture than model.codec "
+                f"({error}); set model.codec to the autoencoder run's model.codec"
+            ) from error
+        log.info("transdiff: codec weights from %s", self.autoencoder_checkpoint)
+
+    def _refiner_to_device(self) -> None:
+        if self.refiner is not None:
+            self.refiner.to(self.device)
+
+    def on_fit_start(self) -> None:
+        self._refiner_to_device()
+
+    def on_test_start(self) -> None:
+        self._refiner_to_device()
+
+    def on_predict_start(self) -> None:
+        self._refiner_to_device()
+
+    # -- the pieces --------------------------------------------------------------------------------------------
+
+    def latent_size(self, image_size: tuple[int, int]) -> tuple[int, int]:
+        f = self.codec.downsample
+        if image_size[0] % f or image_size[1] % f:
+            raise ValueError(
+                f"image size {tuple(image_size)} is not divisible by the codec's downsampling {f}; "
+                "choose data.image_size as multiples of it (e.g. [240, 320])"
+            )
+        return image_size[0] // f, image_size[1] // f
+
+    def refine(self, batch: dict) -> dict[str, torch.Tensor]:
+        """The initially refined depth (and priors, when computed here); ``{}`` for only-RGB conditioning."""
+        if self.conditioning == "only_rgb":
+            return {}
+        if "refined_depth" in batch:
+            return {"depth": batch["refined_depth"]}
+        if self.refiner is None:
+            raise ValueError(
+                "transdiff: refined conditioning needs model.refiner (priors + global optimization) or batches "
+                "with refined_depth (data.refined_cache=<folder of transdiff-refine>)"
+            )
+        if self.training and not self._warned_no_cache:
+            log.warning(
+                "transdiff: no refined-depth cache, the global optimization runs at every training step; "
+                "build one with transdiff-refine and set data.refined_cache"
+            )
+            self._warned_no_cache = True
+        return self.refiner.refine(batch)
+
+    def gt_latents(self, batch: dict) -> torch.Tensor:
+        """Latents of the ground truth; in training, cached per (sample, mirrored) since the codec is frozen."""
+        gt = batch["gt_depth"]
+        if not self.training:
+            with torch.no_grad():
+                return self.codec.encode(gt).float()
+        flipped = batch.get("flipped")
+        keys = [
+            (sample_id, bool(flipped[i]) if flipped is not None else False)
+            for i, sample_id in enumerate(batch["sample_id"])
+        ]
+        missing = [i for i, key in enumerate(keys) if key not in self._latents]
+        if missing:
+            with torch.no_grad():
+                encoded = self.codec.encode(gt[missing]).float()
+            self._latents.update({keys[i]: z for i, z in zip(missing, encoded, strict=True)})
+        return torch.stack([self._latents[key] for key in keys]).to(gt.device)
+
+    def decode(self, latent: torch.Tensor) -> torch.Tensor:
+        """Depth (B, 1, H, W) metres from latents: the light decoder if there is one, else the codec's."""
+        return self.decoder(latent) if self.decoder is not None else self.codec.decode(latent).float()
+
+    def condition(self, batch: dict, refined_depth: torch.Tensor | None) -> torch.Tensor:
+        return self.visual_condition(batch["rgb"], refined_depth, self.latent_size(batch["rgb"].shape[-2:]))
+
+    # -- training ----------------------------------------------------------------------------------------------
+
+    def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:
+        clean = self.gt_latents(batch)
+        condition = self.condition(batch, self.refine(batch).get("depth"))
+        noise = torch.randn_like(clean)
+        timesteps = torch.randint(
+            0, self.train_scheduler.config.num_train_timesteps, (clean.shape[0],), device=clean.device
+        )
+        noisy = self.train_scheduler.add_noise(clean, noise, timesteps)
+        output = self.denoiser(noisy, timesteps, condition).float()
+        ddim = F.mse_loss(output, training_target(self.train_scheduler, clean, noise, timesteps))
+        if self.training_mode == "standard":
+            estimate = predicted_clean(self.train_scheduler, output, noisy, timesteps)
+        else:
+            estimate = ddim_sample(
+                lambda x, t: self.denoiser(x, t, condition).float(),
+                self.chain_scheduler,
+                torch.randn_like(clean),
+                self.target_steps,
+            )
+        latent = F.mse_loss(estimate, clean)
+        gt = batch["gt_depth"]
+        pixel = self.pixel_loss(self.decode(estimate), gt)
+        if self.decoder is not None:
+            pixel = pixel + self.pixel_loss(self.decode(clean), gt)
+        loss = self.weights["ddim"] * ddim + self.weights["pixel"] * pixel + self.weights["latent"] * latent
+        self.log_dict(
+            {"train/loss": loss, "train/ddim": ddim, "train/pixel": pixel, "train/latent": latent},
+            prog_bar=True,
+            batch_size=clean.shape[0],
+        )
+        return loss
+
+    # -- inference ---------------------------------------------------------------------------------------------
+
+    @torch.no_grad()
+    def sample(
+        self,
+        batch: dict,
+        refined_depth: torch.Tensor | None,
+        steps: int | None = None,
+        num_samples: int | None = None,
+        generator: torch.Generator | None = None,
+    ) -> dict[str, torch.Tensor]:
+        """``depth`` (B, 1, H, W) metres: the median of ``num_samples`` DDIM chains, and with more than one chain
+        ``uncertainty``, their per-pixel median absolute deviation (torch's median: the lower middle value)."""
+        steps = steps or self.inference_steps
+        n = num_samples or self.num_samples
+        condition = self.condition(batch, refined_depth)
+        b, _, h, w = condition.shape
+        if generator is None:
+            generator = torch.Generator(device=condition.device).manual_seed(self.sampling_seed)
+        noise = torch.randn(
+            (b * n, self.codec.latent_channels, h, w), generator=generator, device=condition.device
+        )
+        repeated = condition.repeat_interleave(n, dim=0)
+        latent = ddim_sample(
+            lambda x, t: self.denoiser(x, t, repeated).float(), self.sampling_scheduler, noise, steps
+        )
+        depths = self.decode(latent).unflatten(0, (b, n))
+        median = depths.median(dim=1).values
+        out = {"depth": median}
+        if n > 1:
+            out["uncertainty"] = (depths - median[:, None]).abs().median(dim=1).values
+        return out
+
+    def predict(
+        self, batch: dict, generator: torch.Generator | None = None, **settings
+    ) -> dict[str, torch.Tensor]:
+        """The whole method on a batch: refined depth (priors + global optimization, or the cache), then the
+        diffusion. Returns ``depth``, ``uncertainty`` (several samples), ``refined_depth`` and, when computed
+        here, the priors ``mask_prob``, ``boundary_prob``, ``normals``."""
+        intermediate = self.refine(batch)
+        refined = intermediate.get("depth")
+        out = self.sample(batch, refined, generator=generator, **settings)
+        if refined is not None:
+            out["refined_depth"] = refined
+        return out | {k: v for k, v in intermediate.items() if k != "depth"}
+
+    def predict_depth(self, batch: dict) -> torch.Tensor:
+        return self.predict(batch, num_samples=1)["depth"]
+
+    def test_step(self, batch: dict, batch_idx: int) -> dict:
+        out = self.predict(batch)
+        return {k: out[k] for k in ("depth", "uncertainty") if k in out}
+
+    def predict_step(self, batch: dict, batch_idx: int) -> dict:
+        return self.predict(batch) | {"sample_id": batch["sample_id"]}

@@ -1,0 +1,98 @@
+"""The trained method as one object: priors, global optimization, diffusion, from checkpoints.
+
+``transdiff-eval`` (through :meth:`TransDiff.predict`), the grasp evaluator and the inference CLI all run the
+same code: :class:`TransDiffPipeline` adds loading, device placement and raw camera frames on top of it.
+
+    pipeline = TransDiffPipeline.from_checkpoint("outputs/transdiff/.../best.ckpt")
+    out = pipeline.run_frame(rgb, depth_metres, K)   # numpy in, numpy out
+    out["depth"], out["uncertainty"], out["refined_depth"], out["normals"], ...
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from transdiff.data.sample import build_sample, resize_sample
+from transdiff.experiment import model_from_checkpoint
+from transdiff.models.transdiff import TransDiff
+
+
+class TransDiffPipeline:
+    """Wraps a :class:`TransDiff` model (and its refiner) for inference; ``steps`` and ``num_samples`` default to
+    the model's ``inference_steps`` and ``num_samples``."""
+
+    def __init__(
+        self,
+        model: TransDiff,
+        device: str | torch.device = "cpu",
+        steps: int | None = None,
+        num_samples: int | None = None,
+    ):
+        self.device = torch.device(device)
+        self.model = model.eval().to(self.device)
+        if model.refiner is not None:
+            model.refiner.to(self.device)
+            model.refiner.setup("predict")  # load the priors network now: a bad checkpoint fails here
+        self.settings = {"steps": steps, "num_samples": num_samples}
+
+    @classmethod
+    def from_checkpoint(
+        cls,
+        checkpoint: str | Path,
+        priors_checkpoint: str | Path | None = None,
+        device: str | torch.device = "cpu",
+        steps: int | None = None,
+        num_samples: int | None = None,
+    ) -> TransDiffPipeline:
+        """Load a ``transdiff`` checkpoint; ``priors_checkpoint`` replaces the priors checkpoint path stored in
+        it (for a checkpoint moved to another machine)."""
+        overrides = {"refiner": {"priors_checkpoint": str(priors_checkpoint)}} if priors_checkpoint else None
+        model = model_from_checkpoint(checkpoint, expected_stage=TransDiff.stage, overrides=overrides)
+        return cls(model, device, steps, num_samples)
+
+    @torch.no_grad()
+    def __call__(self, batch: dict, generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
+        """A batch of :class:`~transdiff.data.sample.DepthSample` -> depth, uncertainty, refined depth, priors."""
+        batch = {k: v.to(self.device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
+        return self.model.predict(batch, generator=generator, **self.settings)
+
+    def run_frame(
+        self,
+        rgb: np.ndarray,
+        depth: np.ndarray,
+        K: np.ndarray,
+        image_size: tuple[int, int] = (240, 320),
+    ) -> dict[str, np.ndarray]:
+        """One camera frame: ``rgb`` (H, W, 3) uint8 or float in [0, 1], ``depth`` (H, W) metres (0 = missing),
+        ``K`` (3, 3). Runs at ``image_size`` (H, W); returns (h, w[, c]) arrays at that size and its ``K``."""
+        rgb = np.asarray(rgb)
+        if rgb.ndim != 3 or rgb.shape[2] != 3:
+            raise ValueError(f"rgb must be (H, W, 3), got shape {rgb.shape}")
+        if rgb.dtype == np.uint8:
+            rgb = rgb.astype(np.float32) / 255.0
+        elif not (np.isfinite(rgb).all() and rgb.min() >= 0.0 and rgb.max() <= 1.0):
+            raise ValueError("a float rgb image must hold finite values in [0, 1] (or pass uint8)")
+        depth = np.asarray(depth, dtype=np.float32)
+        if depth.ndim != 2:
+            raise ValueError(f"depth must be (H, W) metres, got shape {depth.shape}")
+        K = np.asarray(K, dtype=np.float32)
+        if K.shape != (3, 3):
+            raise ValueError(f"K must be a 3x3 intrinsic matrix, got shape {K.shape}")
+        sample = build_sample(
+            rgb=rgb,
+            raw_depth=depth,
+            gt_depth=None,
+            mask=np.zeros(depth.shape, bool),
+            K=K,
+            sample_id="frame",
+            subset="frame",
+        )
+        sample = resize_sample(sample, image_size)
+        batch = {k: v[None] if isinstance(v, torch.Tensor) else [v] for k, v in sample.items()}
+        out = self(batch)
+        arrays = {k: v[0].float().cpu().numpy() for k, v in out.items()}
+        arrays = {k: v[0] if v.shape[0] == 1 else np.moveaxis(v, 0, -1) for k, v in arrays.items()}
+        return arrays | {"K": sample["K"].numpy()}

@@ -1,0 +1,236 @@
+"""The paper's tables from hand-written metrics.json files: rows, their order, sections, subsets, errors."""
+
+import json
+from pathlib import Path
+
+import pytest
+
+from transdiff.cli.tables import main as tables_main
+from transdiff.report import find_runs, method_name, metrics_table, paper_tables
+
+TRANSDIFF = "transdiff.models.transdiff.TransDiff"
+SYNTHETIC = "/data/synthetic-cpu"
+HEADER = "| method | RMSE | REL | MAE | δ1.05 | δ1.10 | δ1.25 | images |"
+ABLATION_HEADER = "| {} | REL | RMSE | MAE | δ1.05 | δ1.10 | δ1.25 | images |"
+RULE = "|---|---|---|---|---|---|---|---|"
+SECTION_CELLS = " |" * 7  # the 7 cells after the title: 6 metrics and images
+
+
+def _entry(v: float, images: int) -> dict:
+    return {
+        "rmse": v,
+        "rel": v / 10,
+        "mae": v / 2,
+        "delta1.05": 50 + v,
+        "delta1.10": 60 + v,
+        "delta1.25": 70 + v,
+        "num_images": images,
+    }
+
+
+def _row(name: str, v: float, images: int = 8, ablation: bool = False) -> str:
+    """The row :func:`_entry` gives, in the methods' or the ablations' column order."""
+    rmse, rel, mae = f"{v:.3f}", f"{v / 10:.3f}", f"{v / 2:.3f}"
+    first = [rel, rmse, mae] if ablation else [rmse, rel, mae]
+    cells = [*first, f"{50 + v:.2f}", f"{60 + v:.2f}", f"{70 + v:.2f}"]
+    return f"| {name} | " + " | ".join(cells) + f" | {images} |"
+
+
+def _write(run: Path, config: dict, v: float, data_root: str = SYNTHETIC, subsets: bool = True) -> None:
+    """A metrics.json with test value ``v`` overall, ``v`` on test-known and ``v + 0.1`` on test-novel."""
+    per_subset = {"test-known": _entry(v, 4), "test-novel": _entry(v + 0.1, 4)} if subsets else {}
+    transparent = {"overall": _entry(v, 8), "per_subset": per_subset}
+    run.mkdir(parents=True)
+    payload = {
+        "model": config["_target_"],
+        "model_config": config,
+        "data_root": data_root,
+        "test": {"transparent": transparent, "all": transparent},
+    }
+    (run / "metrics.json").write_text(json.dumps(payload))
+
+
+def _transdiff(
+    mode: str = "standard", steps: int = 20, conditioning: str = "refined", target: int = 20
+) -> dict:
+    return {
+        "_target_": TRANSDIFF,
+        "training_mode": mode,
+        "inference_steps": steps,
+        "target_steps": target,
+        "conditioning": conditioning,
+    }
+
+
+@pytest.fixture()
+def runs(tmp_path) -> tuple[Path, Path]:
+    """A baselines sweep (numbered Hydra jobs) and a folder of TransDiff ablation runs, two datasets."""
+    sweep, ablations = tmp_path / "multirun", tmp_path / "ablations"
+    _write(sweep / "0", {"_target_": "transdiff.models.raw.RawDepth"}, 0.5)
+    _write(sweep / "11", {"_target_": "transdiff.models.regression.DepthRegression", "max_depth": 3.0}, 0.25)
+    _write(sweep / "3", {"_target_": "transdiff.models.regression.DepthRegression", "max_depth": 2.0}, 0.2)
+    _write(sweep / "2", {"_target_": "transdiff.models.cleargrasp.ClearGraspBaseline", "oracle": True}, 0.3)
+    _write(sweep / "4", {"_target_": "my.models.Fancy"}, 0.4)
+    (sweep / "5").mkdir()  # a job that did not test: no test section
+    (sweep / "5" / "metrics.json").write_text(
+        json.dumps({"model": "x.Y", "data_root": SYNTHETIC, "test": {}})
+    )
+    _write(ablations / "headline", _transdiff(), 0.1)
+    for steps, v in ((5, 0.15), (2, 0.3), (15, 0.11), (10, 0.12)):
+        _write(ablations / f"eval-t{steps}", _transdiff(steps=steps), v)
+    for target, v in ((5, 0.13), (10, 0.115)):
+        _write(ablations / f"target-t{target}", _transdiff("target_steps", steps=target, target=target), v)
+    _write(ablations / "rgb", _transdiff(conditioning="only_rgb"), 0.14)
+    _write(ablations / "rgb-t5", _transdiff(steps=5, conditioning="only_rgb"), 0.2)  # in no ablation table
+    _write(ablations / "transcg", _transdiff(), 0.05, data_root="/data/TransCG", subsets=False)
+    _write(
+        sweep / "6",
+        {"_target_": "transdiff.models.raw.RawDepth"},
+        0.6,
+        data_root="/data/TransCG",
+        subsets=False,
+    )
+    return sweep, ablations
+
+
+def _tables(markdown: str) -> dict[str, dict[str, list[str]]]:
+    """``{table title: {sub-heading: table lines}}``."""
+    tables = {}
+    for block in markdown.split("\n## ")[1:]:
+        title, *parts = block.split("\n### ")
+        tables[title.strip()] = {
+            heading: body.strip().splitlines() for heading, body in (part.split("\n", 1) for part in parts)
+        }
+    return tables
+
+
+def test_method_names():
+    assert (
+        method_name({"_target_": "transdiff.models.cleargrasp.ClearGraspBaseline", "oracle": False})
+        == "cleargrasp"
+    )
+    assert method_name({"_target_": "transdiff.models.cleargrasp.ClearGraspBaseline", "oracle": True}) == (
+        "cleargrasp_oracle"
+    )
+    assert method_name(_transdiff()) == "transdiff"
+    assert method_name(_transdiff(conditioning="only_rgb")) == "transdiff_only_rgb"
+    assert method_name({"_target_": "some.where.Else"}) == "Else"
+
+
+def test_methods_tables_one_per_dataset_baselines_first_and_shared_names_told_apart(runs):
+    tables = _tables(paper_tables(runs))
+    assert _row("raw", 0.5) == "| raw | 0.500 | 0.050 | 0.250 | 50.50 | 60.50 | 70.50 | 8 |"
+    synthetic = tables["Methods (paper tables I, II): synthetic-cpu"]
+    assert list(synthetic) == [
+        "all test images, transparent pixels",
+        "test-known, transparent pixels",
+        "test-novel, transparent pixels",
+    ]
+    assert synthetic["all test images, transparent pixels"] == [
+        HEADER,
+        RULE,
+        _row("raw", 0.5),
+        _row("cleargrasp_oracle", 0.3),
+        _row("regression (3)", 0.2),
+        _row("regression (11)", 0.25),
+        _row("transdiff_only_rgb", 0.14),
+        _row("transdiff", 0.1),
+        _row("Fancy", 0.4),
+    ]
+    assert synthetic["test-novel, transparent pixels"][2:4] == [
+        _row("raw", 0.6, 4),
+        _row("cleargrasp_oracle", 0.4, 4),
+    ]
+    transcg = tables["Methods (paper tables I, II): TransCG"]
+    assert transcg == {
+        "all test images, transparent pixels": [HEADER, RULE, _row("raw", 0.6), _row("transdiff", 0.05)]
+    }
+
+
+def test_inference_steps_table_in_the_papers_sections_and_columns(runs):
+    tables = _tables(paper_tables(runs))
+    steps = tables["Inference steps (paper table III): synthetic-cpu"]
+    assert steps["all test images, transparent pixels"] == [
+        ABLATION_HEADER.format("inference steps"),
+        RULE,
+        _row("t=20", 0.1, ablation=True),
+        "| *Directly change inference without training* |" + SECTION_CELLS,
+        _row("t=15", 0.11, ablation=True),
+        _row("t=10", 0.12, ablation=True),
+        _row("t=5", 0.15, ablation=True),
+        _row("t=2", 0.3, ablation=True),
+        "| *Train with different inference steps* |" + SECTION_CELLS,
+        _row("t=10", 0.115, ablation=True),
+        _row("t=5", 0.13, ablation=True),
+    ]
+    assert steps["test-known, transparent pixels"][2] == _row("t=20", 0.1, 4, ablation=True)
+    assert tables["Inference steps (paper table III): TransCG"] == {
+        "all test images, transparent pixels": [
+            ABLATION_HEADER.format("inference steps"),
+            RULE,
+            _row("t=20", 0.05, ablation=True),
+        ]
+    }
+
+
+def test_conditioning_table_a_section_per_dataset(runs):
+    conditioning = _tables(paper_tables(runs))["Conditioning (paper table IV)"]
+    assert conditioning["all test images, transparent pixels"] == [
+        ABLATION_HEADER.format("conditioning"),
+        RULE,
+        "| *TransCG* |" + SECTION_CELLS,
+        _row("refined", 0.05, ablation=True),
+        "| *synthetic-cpu* |" + SECTION_CELLS,
+        _row("refined", 0.1, ablation=True),
+        _row("only_rgb", 0.14, ablation=True),
+    ]
+    # TransCG has no test-novel subset: its section is left out there
+    assert conditioning["test-novel, transparent pixels"] == [
+        ABLATION_HEADER.format("conditioning"),
+        RULE,
+        "| *synthetic-cpu* |" + SECTION_CELLS,
+        _row("refined", 0.2, 4, ablation=True),
+        _row("only_rgb", 0.24, 4, ablation=True),
+    ]
+
+
+def test_no_ablation_tables_without_transdiff_runs(runs):
+    sweep, _ = runs
+    titles = list(_tables(paper_tables([sweep])))
+    assert titles == ["Methods (paper tables I, II): TransCG", "Methods (paper tables I, II): synthetic-cpu"]
+    assert len(find_runs([sweep, sweep / "0"])) == 6  # each run once; the untested job left out
+
+
+def test_metrics_table_keeps_its_mapping_form(runs):
+    sweep, _ = runs
+    metrics = json.loads((sweep / "0" / "metrics.json").read_text())
+    assert metrics_table({"sensor": metrics}, subset="test-known").splitlines() == [
+        HEADER,
+        RULE,
+        _row("sensor", 0.5, 4),
+    ]
+
+
+def test_the_command_prints_and_writes_the_tables(runs, capsys):
+    sweep, ablations = runs
+    assert tables_main([str(sweep), str(ablations)]) == 0
+    printed = capsys.readouterr()
+    written = (sweep / "tables.md").read_text()
+    assert printed.out == written + "\n"
+    assert written.startswith(f"# Test metrics of 16 runs under `{sweep}`, `{ablations}`\n")
+    assert f"wrote {sweep / 'tables.md'}" in printed.err
+
+
+def test_directories_without_metrics_are_clear_errors(runs, tmp_path, capsys):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert tables_main([str(runs[0]), str(empty)]) == 1
+    assert f"{empty}: no metrics.json in it or below it" in capsys.readouterr().err
+    assert tables_main([str(tmp_path / "nowhere")]) == 1
+    assert "not a directory" in capsys.readouterr().err
+    untested = tmp_path / "untested"
+    _write(untested / "0", {"_target_": "transdiff.models.raw.RawDepth"}, 0.5)
+    (untested / "0" / "metrics.json").write_text(json.dumps({"model": "x", "test": {}}))
+    with pytest.raises(ValueError, match="has test metrics"):
+        paper_tables([untested])
+    assert not (untested / "tables.md").exists()

@@ -1,0 +1,336 @@
+"""The diffusion stage piece by piece: schedulers, codecs, RVCDB, losses, training modes, sampling, pipeline."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from transdiff.models.autoencoder import (
+    DepthAutoencoderModel,
+    DiffusersVAE,
+    SmallDepthAutoencoder,
+    depth_to_image,
+    image_to_depth,
+)
+from transdiff.models.diffusion import (
+    DiffusionConfig,
+    build_schedulers,
+    ddim_sample,
+    predicted_clean,
+    training_target,
+)
+from transdiff.models.losses import ScaleInvariantLoss
+from transdiff.models.rvcdb import RVCDB, LightDepthDecoder, VisualCondition
+from transdiff.models.transdiff import TransDiff
+
+
+def tiny_transdiff(**settings) -> TransDiff:
+    from functools import partial
+
+    defaults = dict(
+        codec=SmallDepthAutoencoder(widths=(8, 8, 8), latent_channels=4),
+        condition=partial(VisualCondition, channels=16, widths=(8, 16)),
+        denoiser=partial(RVCDB, channels=32, num_blocks=2, attention_heads=2),
+        decoder=partial(LightDepthDecoder, channels=8),
+        optimizer=partial(torch.optim.AdamW, lr=3e-3),
+        inference_steps=4,
+    )
+    return TransDiff(**(defaults | settings))
+
+
+def scene_batch(n: int = 2, size: tuple[int, int] = (32, 32), seed: int = 0) -> dict:
+    """A tilted plane with a raised box (the "glass"); the refined depth is the truth plus a smooth error."""
+    g = torch.Generator().manual_seed(seed)
+    h, w = size
+    y, x = torch.meshgrid(torch.linspace(0, 1, h), torch.linspace(0, 1, w), indexing="ij")
+    gt = (0.9 + 0.2 * y)[None, None].repeat(n, 1, 1, 1)
+    mask = torch.zeros(n, 1, h, w, dtype=torch.bool)
+    mask[:, :, h // 4 : h // 2, w // 4 : 3 * w // 4] = True
+    gt = torch.where(mask, gt - 0.15, gt)
+    return {
+        "rgb": torch.rand(n, 3, h, w, generator=g) * 0.2 + mask * 0.6,
+        "gt_depth": gt,
+        "refined_depth": gt + 0.03 * torch.sin(6 * x),
+        "raw_depth": torch.where(mask, torch.zeros_like(gt), gt),
+        "mask": mask,
+        "sample_id": [f"s{i}" for i in range(n)],
+    }
+
+
+# -- schedulers --------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("prediction_type", ["epsilon", "sample", "v_prediction"])
+def test_ddpm_and_ddim_share_betas_and_prediction_type(prediction_type):
+    ddpm, ddim = build_schedulers(DiffusionConfig(prediction_type=prediction_type))
+    assert torch.equal(ddpm.alphas_cumprod, ddim.alphas_cumprod)
+    assert ddpm.config.prediction_type == ddim.config.prediction_type == prediction_type
+    assert ddim.config.timestep_spacing == "trailing"
+    ddim.set_timesteps(2)
+    assert ddim.timesteps.tolist() == [999, 499]  # trailing: the chain starts from pure noise
+
+
+@pytest.mark.parametrize("prediction_type", ["epsilon", "sample", "v_prediction"])
+def test_the_target_implies_the_clean_latent_back(prediction_type):
+    ddpm, _ = build_schedulers(DiffusionConfig(prediction_type=prediction_type))
+    clean, noise = torch.randn(5, 4, 3, 3, dtype=torch.float64), torch.randn(5, 4, 3, 3, dtype=torch.float64)
+    t = torch.tensor([0, 10, 400, 800, 999])
+    noisy = ddpm.add_noise(clean, noise, t)
+    recovered = predicted_clean(ddpm, training_target(ddpm, clean, noise, t), noisy, t)
+    assert torch.allclose(recovered, clean, atol=1e-6)
+
+
+@pytest.mark.parametrize("prediction_type", ["epsilon", "sample", "v_prediction"])
+@pytest.mark.parametrize("steps", [1, 2, 5, 20])
+def test_ddim_with_an_oracle_denoiser_lands_on_the_clean_latent(prediction_type, steps):
+    """Whatever the steps: a network that always predicts the truth for the current x_t makes DDIM exact."""
+    ddpm, ddim = build_schedulers(DiffusionConfig(prediction_type=prediction_type))
+    clean = torch.randn(2, 4, 3, 3, dtype=torch.float64)
+
+    def oracle(noisy, t):
+        a = ddpm.alphas_cumprod[t].to(torch.float64).view(-1, 1, 1, 1)
+        noise = (noisy - a.sqrt() * clean) / (1 - a).sqrt()
+        return training_target(ddpm, clean, noise, t)
+
+    out = ddim_sample(oracle, ddim, torch.randn(2, 4, 3, 3, dtype=torch.float64), steps)
+    assert torch.allclose(out, clean, atol=1e-5)
+
+
+def test_target_steps_chain_backpropagates_through_every_step():
+    _, ddim = build_schedulers(DiffusionConfig())
+    net = torch.nn.Conv2d(4, 4, 3, padding=1)
+    inputs = []
+
+    def denoise(x, t):
+        x.retain_grad()
+        inputs.append(x)
+        return net(x)
+
+    out = ddim_sample(denoise, ddim, torch.randn(1, 4, 6, 6, requires_grad=True), steps=3)
+    out.square().mean().backward()
+    assert len(inputs) == 3
+    assert all(x.grad is not None and x.grad.abs().sum() > 0 for x in inputs)
+
+
+def test_bad_scheduler_settings_are_refused():
+    with pytest.raises(ValueError, match="prediction_type"):
+        build_schedulers(DiffusionConfig(prediction_type="x0"))
+    with pytest.raises(ValueError, match="steps"):
+        ddim_sample(lambda x, t: x, build_schedulers(DiffusionConfig())[1], torch.zeros(1, 1, 2, 2), 0)
+
+
+# -- codecs and loss ---------------------------------------------------------------------------------------------
+
+
+def test_depth_image_encoding_round_trips_and_clamps():
+    depth = torch.tensor([[[[0.0, 0.75, 1.5, 3.0, 4.0]]]])
+    image = depth_to_image(depth, max_depth=3.0)
+    assert image.shape == (1, 3, 1, 5)
+    assert image[0, :, 0].tolist() == [[-1.0, -0.5, 0.0, 1.0, 1.0]] * 3
+    assert torch.allclose(image_to_depth(image, 3.0), depth.clamp(max=3.0))
+
+
+def test_small_autoencoder_shapes_scale_and_size_check():
+    codec = SmallDepthAutoencoder(widths=(8, 8, 8), latent_channels=4)
+    assert codec.downsample == 4
+    latent = codec.encode(torch.rand(2, 1, 16, 24) + 0.5)
+    assert latent.shape == (2, 4, 4, 6)
+    codec.latent_scale.fill_(2.0)
+    assert torch.allclose(
+        codec.encode(torch.ones(1, 1, 8, 8)), 2 * codec.encode_unscaled(torch.ones(1, 1, 8, 8))
+    )
+    assert codec.decode(latent).shape == (2, 1, 16, 24)
+    with pytest.raises(ValueError, match="divisible"):
+        codec.encode(torch.rand(1, 1, 10, 16))
+
+
+def test_autoencoder_stage_learns_to_reconstruct_depth():
+    from functools import partial
+
+    torch.manual_seed(0)
+    model = DepthAutoencoderModel(
+        SmallDepthAutoencoder(widths=(8, 16, 16), latent_channels=4), partial(torch.optim.Adam, lr=3e-3)
+    )
+    batch = scene_batch(4)
+    optimizer = model.configure_optimizers()
+    errors = []
+    for _ in range(100):
+        loss = model.training_step(batch, 0)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        with torch.no_grad():
+            errors.append(float((model.predict_depth(batch) - batch["gt_depth"]).square().mean().sqrt()))
+    assert errors[-1] < 0.25 * errors[0] and errors[-1] < 0.08, errors[::20]
+    # the latent scale tracks 1 / std of the latents
+    std = model.codec.encode_unscaled(batch["gt_depth"]).std().detach()
+    assert float(model.codec.latent_scale * std) == pytest.approx(1.0, rel=0.3)
+
+
+def test_diffusers_autoencoder_kl_loads_from_a_local_folder(tmp_path):
+    from diffusers import AutoencoderKL
+
+    vae = AutoencoderKL(
+        block_out_channels=(8, 16),
+        down_block_types=("DownEncoderBlock2D",) * 2,
+        up_block_types=("UpDecoderBlock2D",) * 2,
+        latent_channels=4,
+        norm_num_groups=4,
+        layers_per_block=1,
+        scaling_factor=0.5,
+    )
+    vae.save_pretrained(tmp_path / "vae")
+    codec = DiffusersVAE(str(tmp_path / "vae"))
+    assert (codec.latent_channels, codec.downsample, codec.scaling_factor) == (4, 2, 0.5)
+    depth = torch.rand(1, 1, 16, 16) + 0.5
+    latent = codec.encode(depth)
+    assert latent.shape == (1, 4, 8, 8)
+    expected = vae.encode(depth_to_image(depth, 3.0)).latent_dist.mean * 0.5
+    assert torch.allclose(latent, expected, atol=1e-5)
+    assert codec.decode(latent).shape == (1, 1, 16, 16)
+    assert not any(p.requires_grad for p in codec.parameters())
+    with pytest.raises(FileNotFoundError, match="AutoencoderKL"):
+        DiffusersVAE(str(tmp_path / "missing"))
+
+
+def test_scale_invariant_loss_against_hand_computed_values():
+    gt = torch.tensor([1.0, 2.0, 0.0, 4.0]).view(1, 1, 2, 2)
+    pred = torch.tensor([1.5, 1.0, 9.0, 4.0]).view(1, 1, 2, 2)  # d = 0.5, -1, (gt missing), 0
+    linear = dict(log_depth=False)
+    mean_sq, mean = (0.25 + 1 + 0) / 3, (0.5 - 1 + 0) / 3
+    assert float(ScaleInvariantLoss(0.0, **linear)(pred, gt)) == pytest.approx(math.sqrt(mean_sq))
+    assert float(ScaleInvariantLoss(0.85, -1.0, **linear)(pred, gt)) == pytest.approx(
+        math.sqrt(mean_sq - 0.85 * mean**2)
+    )
+    assert float(ScaleInvariantLoss(0.85, 1.0, **linear)(pred, gt)) == pytest.approx(
+        math.sqrt(mean_sq + 0.85 * mean**2)
+    )
+    # on log depth with lambda = 1 a global scale error costs nothing (down to the sqrt's floor, sqrt(eps))
+    assert float(ScaleInvariantLoss(1.0, -1.0)(2 * gt, gt)) == pytest.approx(1e-3, abs=1e-6)
+    assert float(ScaleInvariantLoss(0.0, -1.0)(2 * gt, gt)) == pytest.approx(math.log(2))
+    with pytest.raises(ValueError, match="sign"):
+        ScaleInvariantLoss(sign=0.5)
+
+
+# -- the RVCDB and the model -------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("use_refined_depth", [True, False])
+def test_components_forward_and_backward(use_refined_depth):
+    condition = VisualCondition(channels=16, widths=(8, 16, 16), use_refined_depth=use_refined_depth)
+    denoiser = RVCDB(latent_channels=4, condition_channels=16, channels=32, num_blocks=2, attention_heads=2)
+    decoder = LightDepthDecoder(latent_channels=4, channels=8, downsample=4)
+    batch = scene_batch(2, (32, 48))
+    c = condition(batch["rgb"], batch["refined_depth"], (8, 12))
+    assert c.shape == (2, 16, 8, 12)
+    out = denoiser(torch.randn(2, 4, 8, 12), torch.tensor([3, 900]), c)
+    assert out.shape == (2, 4, 8, 12)
+    depth = decoder(out)
+    assert depth.shape == (2, 1, 32, 48) and float(depth.min()) >= 0 and float(depth.max()) <= 3.0
+    depth.mean().backward()
+    for module in (condition, denoiser, decoder):
+        grads = [p.grad for p in module.parameters() if p.requires_grad]
+        assert grads and all(g is not None for g in grads), type(module).__name__
+    if not use_refined_depth:
+        assert condition.depth is None
+
+
+@pytest.mark.parametrize("mode", ["standard", "target_steps"])
+def test_training_step_of_each_mode_updates_the_denoiser_and_never_the_codec(mode):
+    torch.manual_seed(0)
+    model = tiny_transdiff(
+        training_mode=mode, target_steps=3 if mode == "target_steps" else None, inference_steps=3
+    )
+    calls = []
+    model.denoiser.register_forward_hook(lambda *_: calls.append(1))
+    model.train()
+    loss = model.training_step(scene_batch(2), 0)
+    loss.backward()
+    assert len(calls) == (1 if mode == "standard" else 4)  # the random-t step, plus K chain steps
+    assert all(p.grad is None for p in model.codec.parameters())
+    assert all(p.grad is not None for p in model.denoiser.parameters())
+    assert all(p.grad is not None for p in model.decoder.parameters())
+
+
+def test_ground_truth_latents_are_cached_per_sample_and_orientation():
+    model = tiny_transdiff().train()
+    encoded = []
+    model.codec.register_forward_hook(lambda *_: encoded.append(1))
+    original = model.codec.encode
+    model.codec.encode = lambda depth: (encoded.append(len(depth)), original(depth))[1]
+    batch = scene_batch(2)
+    first = model.gt_latents(batch)
+    again = model.gt_latents(batch)
+    assert torch.equal(first, again) and encoded == [2]
+    model.gt_latents(batch | {"flipped": torch.tensor([True, False])})
+    assert encoded == [2, 1]  # only the mirrored sample is new
+
+
+def test_overfitting_one_scene_drives_the_depth_error_near_zero():
+    torch.manual_seed(0)
+    model = tiny_transdiff(inference_steps=4)
+    batch = scene_batch(1)
+    before = float((model.predict_depth(batch) - batch["gt_depth"]).square().mean().sqrt())
+    optimizer = model.configure_optimizers()
+    model.train()
+    for _ in range(300):
+        loss = model.training_step(batch, 0)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    model.eval()
+    after = float((model.predict_depth(batch) - batch["gt_depth"]).square().mean().sqrt())
+    assert after < 0.01 < before, (before, after)
+
+
+def test_sampling_is_reproducible_and_gives_uncertainty_with_several_chains():
+    model = tiny_transdiff(num_samples=3).eval()
+    batch = scene_batch(2)
+    first, second = model.predict(batch), model.predict(batch)
+    assert torch.equal(first["depth"], second["depth"])
+    assert first["uncertainty"].shape == (2, 1, 32, 32) and float(first["uncertainty"].min()) >= 0
+    assert torch.equal(first["refined_depth"], batch["refined_depth"])
+    assert "uncertainty" not in model.predict(batch, num_samples=1)
+    # the median of 3 chains is one of the chains at every pixel; the MAD is 0 where 2 of 3 agree
+    one = model.sample(batch, batch["refined_depth"], num_samples=1)["depth"]
+    assert one.shape == first["depth"].shape
+
+
+def test_refined_conditioning_without_refined_depth_or_refiner_says_what_to_do():
+    model = tiny_transdiff().eval()
+    batch = scene_batch(1)
+    del batch["refined_depth"]
+    with pytest.raises(ValueError, match="refined_cache"):
+        model.predict(batch)
+    only_rgb = tiny_transdiff(conditioning="only_rgb").eval()
+    assert "refined_depth" not in only_rgb.predict(batch)
+    with pytest.raises(ValueError, match="conditioning"):
+        tiny_transdiff(conditioning="rgbd")
+    with pytest.raises(ValueError, match="target_steps"):
+        tiny_transdiff(training_mode="target_steps")
+
+
+def test_pipeline_runs_a_camera_frame_through_the_oracle_refiner(tmp_path):
+    """numpy frame in, numpy depth, uncertainty, refined depth and priors out (refiner: ground-truth priors on
+    an all-background frame, so the global optimization only fills the sensor's holes)."""
+    from transdiff.models.cleargrasp import ClearGraspBaseline
+    from transdiff.pipeline import TransDiffPipeline
+
+    model = tiny_transdiff(refiner=ClearGraspBaseline(oracle=True), num_samples=2)
+    pipeline = TransDiffPipeline(model)
+    rng = np.random.default_rng(0)
+    depth = np.full((48, 64), 0.8, np.float32)
+    depth[10:20, 10:20] = 0
+    K = np.array([[60.0, 0, 31.5], [0, 60.0, 23.5], [0, 0, 1]])
+    out = pipeline.run_frame(rng.integers(0, 255, (48, 64, 3), dtype=np.uint8), depth, K, image_size=(32, 48))
+    assert out["depth"].shape == out["uncertainty"].shape == out["refined_depth"].shape == (32, 48)
+    assert out["normals"].shape == (32, 48, 3) and out["boundary_prob"].shape == (32, 48, 3)
+    assert np.allclose(out["refined_depth"], 0.8, atol=1e-3)  # the hole is filled from the flat surround
+    assert np.allclose(out["K"][0, 0], 60.0 * 48 / 64)
+    with pytest.raises(ValueError, match="metres"):
+        pipeline.run_frame(np.zeros((48, 64, 3), np.uint8), depth * 1000, K)
+    with pytest.raises(ValueError, match="3x3"):
+        pipeline.run_frame(np.zeros((48, 64, 3), np.uint8), depth, K[:2])

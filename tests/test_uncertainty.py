@@ -1,0 +1,207 @@
+"""Uncertainty quality (sparsification curves, AUSE) against values computed by hand, and its logging."""
+
+import math
+
+import lightning as L
+import pytest
+import torch
+
+from transdiff.callbacks.metrics import DepthMetricsLogger, nest_results
+from transdiff.experiment import uncertainty_sections
+from transdiff.metrics.uncertainty import (
+    MIN_PIXELS,
+    SPARSIFICATION_FRACTIONS,
+    UncertaintyMetrics,
+    ause,
+    oracle_curve,
+    per_image_uncertainty,
+    random_curve,
+    sparsification_curve,
+)
+
+# Four pixels with errors 0, 1, -2, 3 m; of 4 pixels the grid removes floor(f * 4): 0, 1, 2, 3 at five fractions each.
+ERROR = torch.tensor([0.0, 1.0, -2.0, 3.0], dtype=torch.float64)
+# remaining squared errors {0,1,4,9}, {0,1,4}, {0,1}, {0}
+ORACLE = [math.sqrt(14 / 4), math.sqrt(5 / 3), math.sqrt(1 / 2), 0.0]
+# the most uncertain pixel is the exact one: {0,1,4,9}, {1,4,9}, {4,9}, {9}
+ANTI = [math.sqrt(14 / 4), math.sqrt(14 / 3), math.sqrt(13 / 2), 3.0]
+
+
+def _five_each(values):
+    return [v for v in values for _ in range(5)]
+
+
+def _image(values, shape=(1, 1, 1, -1)):
+    return torch.as_tensor(values, dtype=torch.float64).view(*shape)
+
+
+def test_the_grid_is_twenty_fractions_from_zero():
+    assert len(SPARSIFICATION_FRACTIONS) == 20
+    assert SPARSIFICATION_FRACTIONS[0] == 0 and SPARSIFICATION_FRACTIONS[-1] == pytest.approx(0.95)
+
+
+def test_curves_by_hand():
+    anti = sparsification_curve(ERROR, torch.tensor([3.0, 2.0, 1.0, 0.0]))
+    assert anti.tolist() == pytest.approx(_five_each(ANTI))
+    assert oracle_curve(ERROR).tolist() == pytest.approx(_five_each(ORACLE))
+    assert random_curve(ERROR).tolist() == pytest.approx([math.sqrt(3.5)] * 20)
+    assert ause(anti, oracle_curve(ERROR)).item() == pytest.approx(
+        sum(a - o for a, o in zip(ANTI, ORACLE, strict=True)) / 4
+    )
+
+
+def test_uncertainty_ordered_as_the_error_has_zero_ause():
+    # any increasing function of the absolute error orders the pixels as the oracle does
+    values, counted = per_image_uncertainty(
+        _image(ERROR.repeat(5) * torch.arange(1, 21) + 2),
+        _image(ERROR.abs().repeat(5) * torch.arange(1, 21) * 7 + 0.1),
+        _image(torch.full((20,), 2.0)),
+        _image(torch.ones(20, dtype=torch.bool)),
+    )
+    assert counted.tolist() == [True]
+    assert values[0, 0].item() == pytest.approx(0.0, abs=1e-12)
+    assert values[0, 1].item() > 0
+
+
+def test_random_ordering_ause_is_the_analytic_value_and_what_random_orderings_average_to():
+    error = ERROR.repeat(5)  # 20 pixels: removed at fraction k / 20 are k pixels
+    _, ause_random = per_image_uncertainty(
+        _image(error + 1), _image(torch.zeros(20)), _image(torch.ones(20)), _image(torch.ones(20))
+    )[0][0]
+    full = math.sqrt(3.5)
+    left = sorted((e * e for e in error.tolist()), reverse=True)  # the oracle removes the largest first
+    oracle = [math.sqrt(sum(left[k:]) / (20 - k)) for k in range(20)]
+    assert ause_random.item() == pytest.approx(sum(full - o for o in oracle) / 20)
+
+    generator = torch.Generator().manual_seed(0)
+    error = torch.randn(2000, generator=generator, dtype=torch.float64)
+    oracle = oracle_curve(error)
+    sampled = torch.stack(
+        [
+            ause(
+                sparsification_curve(error, torch.rand(2000, generator=generator, dtype=torch.float64)),
+                oracle,
+            )
+            for _ in range(200)
+        ]
+    )
+    assert sampled.mean().item() == pytest.approx(ause(random_curve(error), oracle).item(), rel=0.02)
+
+
+def test_anti_correlated_uncertainty_is_worse_than_random():
+    error = torch.linspace(-1.0, 1.0, 40, dtype=torch.float64)
+    values, _ = per_image_uncertainty(
+        _image(error + 2), _image(2 - error.abs()), _image(torch.full((40,), 2.0)), _image(torch.ones(40))
+    )
+    ause_rmse, ause_random = values[0].tolist()
+    assert ause_rmse > ause_random > 0
+
+
+def test_mean_over_images_per_group_without_small_or_duplicate_images():
+    metric = UncertaintyMetrics()
+    gt = torch.full((3, 1, 5, 5), 2.0)
+    generator = torch.Generator().manual_seed(1)
+    pred = gt + 0.1 * torch.randn(gt.shape, generator=generator)
+    error = (pred - gt).abs()
+    uncertainty = torch.stack([error[0], torch.rand(1, 5, 5, generator=generator), error[2]])
+    mask = torch.ones_like(gt, dtype=torch.bool)
+    mask[2].view(-1)[: 25 - MIN_PIXELS + 1] = False  # image 2 keeps MIN_PIXELS - 1 pixels: not counted
+    metric.update(pred, uncertainty, gt, mask, index=torch.tensor([0, 1, 2]), group=torch.tensor([0, 1, 1]))
+    metric.update(pred[1:2], uncertainty[1:2], gt[1:2], mask[1:2], torch.tensor([1]), torch.tensor([1]))
+    result = metric.compute()
+    expected, counted = per_image_uncertainty(pred, uncertainty, gt, mask)
+    assert counted.tolist() == [True, True, False]
+    overall = result["overall"]
+    assert overall["num_images"] == 2
+    assert overall["ause_rmse"] == pytest.approx(expected[:2, 0].mean().item())
+    assert overall["ause_rmse_random"] == pytest.approx(expected[:2, 1].mean().item())
+    assert overall["ause_ratio"] == pytest.approx(overall["ause_rmse"] / overall["ause_rmse_random"])
+    assert result["groups"][0]["ause_rmse"] == pytest.approx(0.0, abs=1e-12)
+    assert result["groups"][1]["num_images"] == 1
+
+
+@pytest.mark.parametrize(
+    ("uncertainty", "message"),
+    [
+        (torch.ones(1, 1, 2, 3), "must match"),
+        (torch.full((1, 1, 2, 2), float("nan")), "NaN or negative"),
+        (-torch.ones(1, 1, 2, 2), "NaN or negative"),
+    ],
+)
+def test_bad_uncertainty_is_an_error(uncertainty, message):
+    ones = torch.ones(1, 1, 2, 2)
+    with pytest.raises(ValueError, match=message):
+        UncertaintyMetrics().update(ones, uncertainty, ones, ones.bool(), torch.zeros(1))
+
+
+class _Frames(torch.utils.data.Dataset):
+    """Six 8x8 frames in two subsets, half of each frame transparent."""
+
+    subsets = ["test-known", "test-novel"]
+
+    def __len__(self):
+        return 6
+
+    def __getitem__(self, i):
+        mask = torch.zeros(1, 8, 8, dtype=torch.bool)
+        mask[:, :, :4] = True
+        return {
+            "gt_depth": torch.full((1, 8, 8), 1.0 + i / 10),
+            "mask": mask,
+            "index": i,
+            "subset_index": i % 2,
+        }
+
+
+class _NoisyDepth(L.LightningModule):
+    """Ground truth plus noise, with the exact absolute error as its uncertainty (when asked)."""
+
+    def __init__(self, with_uncertainty: bool):
+        super().__init__()
+        self.with_uncertainty = with_uncertainty
+
+    def test_step(self, batch, batch_idx):
+        generator = torch.Generator().manual_seed(batch_idx)
+        depth = batch["gt_depth"] + 0.05 * torch.randn(batch["gt_depth"].shape, generator=generator)
+        outputs = {"depth": depth}
+        if self.with_uncertainty:
+            outputs["uncertainty"] = (depth - batch["gt_depth"]).abs()
+        return outputs
+
+
+def _test_loop(with_uncertainty: bool) -> dict[str, float]:
+    trainer = L.Trainer(
+        accelerator="cpu",
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        callbacks=[DepthMetricsLogger()],
+    )
+    loader = torch.utils.data.DataLoader(_Frames(), batch_size=4)
+    return trainer.test(_NoisyDepth(with_uncertainty), dataloaders=loader, verbose=False)[0]
+
+
+def test_the_callback_logs_uncertainty_metrics_apart_from_the_depth_metrics():
+    logged = _test_loop(with_uncertainty=True)
+    for name in ("ause_rmse", "ause_rmse_random", "ause_ratio", "num_images"):
+        assert f"test/uncertainty/{name}" in logged
+        for subset in _Frames.subsets:
+            assert f"test/uncertainty/subset/{subset}/{name}" in logged
+    assert logged["test/uncertainty/num_images"] == 6
+    assert logged["test/uncertainty/ause_rmse"] == pytest.approx(0.0, abs=1e-7)
+    assert logged["test/uncertainty/ause_rmse_random"] > 0
+    assert logged["test/uncertainty/subset/test-novel/num_images"] == 3
+
+    without = _test_loop(with_uncertainty=False)
+    assert not [key for key in without if "uncertainty" in key]
+    depth_keys = {key: value for key, value in logged.items() if "uncertainty" not in key}
+    assert nest_results("test", logged) == nest_results("test", depth_keys) == nest_results("test", without)
+    assert set(nest_results("test", logged)) == {"transparent", "all"}
+
+    section = uncertainty_sections({"test": logged})["test_uncertainty"]
+    assert section["overall"]["num_images"] == 6
+    assert section["overall"]["ause_rmse"] == logged["test/uncertainty/ause_rmse"]
+    assert set(section["per_subset"]) == set(_Frames.subsets)
+    assert section["per_subset"]["test-known"]["num_images"] == 3
+    assert uncertainty_sections({"test": without}) == {}
