@@ -40,7 +40,9 @@ eval: install ## evaluate: make eval ARGS='model=raw data=cleargrasp data.root=<
 sweep: install ## Hydra multirun of sweeps/NAME.yaml: make sweep NAME=baselines [ARGS=...]
 	@if [ -z "$(NAME)" ] || [ ! -f sweeps/$(NAME).yaml ]; then \
 		echo "usage: make sweep NAME=<one of: $$(ls sweeps | sed 's/\.yaml//' | tr '\n' ' ')>"; exit 2; fi
-	$(BIN)/transdiff-train --config-dir sweeps --config-name $(NAME) $(ARGS)
+	@# a sweep file built on /eval evaluates checkpoints; the others train
+	if grep -q '^  - /eval' sweeps/$(NAME).yaml; then entry=transdiff-eval; else entry=transdiff-train; fi; \
+	$(BIN)/$$entry --config-dir sweeps --config-name $(NAME) $(ARGS)
 
 resume: install ## continue a run where it stopped: make resume RUN=outputs/train/runs/<stamp>
 	@if [ -z "$(RUN)" ] || [ ! -f "$(RUN)/.hydra/config.yaml" ]; then \

@@ -8,6 +8,7 @@ defaults:
   - trainer: cpu
   - callbacks: eval
   - logger: none
+  - checkpoints: default
   - paths: default
   - hydra: default
   - experiment: null

@@ -7,6 +7,7 @@ defaults:
   - trainer: cpu
   - callbacks: default
   - logger: wandb
+  - checkpoints: default
   - paths: default
   - hydra: default
   - experiment: null

@@ -102,3 +102,66 @@ def run_cli(module: str, *args: str, cwd: Path | None = None, check: bool = True
             f"{module} {' '.join(args)} failed ({result.returncode}):\n{result.stdout[-3000:]}\n{result.stderr[-5000:]}"
         )
     return result
+
+
+def toy_data_args(root: Path, batch_size: int = 4) -> list[str]:
+    """The toy set at 64x80 (a multiple of the depth codec's downsampling), small batches, no workers."""
+    return [
+        "data=cleargrasp",
+        f"data.root={root}",
+        "data.image_size=[64,80]",
+        f"data.batch_size={batch_size}",
+        "data.eval_batch_size=3",
+        "data.num_workers=0",
+    ]
+
+
+@pytest.fixture(scope="session")
+def stage_runs(toy_root, tmp_path_factory) -> dict:
+    """TransDiff's stages on the toy set, as a user runs them: geometry priors, depth autoencoder, the
+    refined-depth cache, then the diffusion stage (2 epochs each, small networks). Returns their folders and
+    best checkpoints."""
+    base = tmp_path_factory.mktemp("stages")
+    quick = ["logger=csv", "trainer.max_epochs=2", "trainer.precision=32-true"]
+    run_cli(
+        "train",
+        "experiment=priors",
+        "model.net.widths=[8,16]",
+        *toy_data_args(toy_root),
+        *quick,
+        f"hydra.run.dir={base / 'priors'}",
+    )
+    run_cli(
+        "train", "experiment=autoencoder", *toy_data_args(toy_root), *quick, f"hydra.run.dir={base / 'ae'}"
+    )
+    runs = {"priors": base / "priors", "autoencoder": base / "ae"}
+    checkpoints = {
+        name: json.loads((run / "metrics.json").read_text())["best_checkpoint"] for name, run in runs.items()
+    }
+    links = [
+        f"checkpoints.priors={checkpoints['priors']}",
+        f"checkpoints.autoencoder={checkpoints['autoencoder']}",
+    ]
+    run_cli(
+        "refine",
+        *toy_data_args(toy_root),
+        *links,
+        f"out_dir={base / 'refined'}",
+        f"hydra.run.dir={base / 'r'}",
+    )
+    run_cli(
+        "train",
+        "experiment=transdiff",
+        *toy_data_args(toy_root),
+        *links,
+        *quick,
+        f"data.refined_cache={base / 'refined'}",
+        "trainer.check_val_every_n_epoch=1",
+        "model.num_samples=3",
+        f"hydra.run.dir={base / 'transdiff'}",
+    )
+    runs |= {"refined": base / "refined", "transdiff": base / "transdiff"}
+    checkpoints["transdiff"] = json.loads((base / "transdiff" / "metrics.json").read_text())[
+        "best_checkpoint"
+    ]
+    return runs | {"links": links, "checkpoints": checkpoints}

@@ -12,21 +12,10 @@ import OpenEXR
 import pytest
 import torch
 
-from conftest import REPO, run_cli
+from conftest import REPO, run_cli, toy_data_args
 from transdiff.data.toy import ToySceneConfig, write_toy_cleargrasp
 
 SWEEPS = REPO / "sweeps"
-
-
-def data_args(root: Path, batch_size: int = 4) -> list[str]:
-    return [
-        "data=cleargrasp",
-        f"data.root={root}",
-        "data.image_size=[64,80]",
-        f"data.batch_size={batch_size}",
-        "data.eval_batch_size=3",
-        "data.num_workers=0",
-    ]
 
 
 def small_regression() -> list[str]:
@@ -45,7 +34,7 @@ def csv_rows(path: Path) -> list[dict]:
 @pytest.mark.parametrize("model", ["raw", "regression"])
 def test_fast_dev_run_of_each_model(model, toy_root, tmp_path):
     overrides = small_regression() if model == "regression" else ["model=raw"]
-    run_cli("train", *overrides, *data_args(toy_root), "debug=fdr", f"hydra.run.dir={tmp_path}")
+    run_cli("train", *overrides, *toy_data_args(toy_root), "debug=fdr", f"hydra.run.dir={tmp_path}")
     metrics = read_metrics(tmp_path)
     assert np.isfinite(metrics["test"]["transparent"]["overall"]["rmse"])
     assert metrics["model"].endswith({"raw": "RawDepth", "regression": "DepthRegression"}[model])
@@ -90,7 +79,7 @@ def test_overfitting_two_batches_drives_the_loss_down(toy_root, tmp_path):
     run_cli(
         "train",
         *small_regression(),
-        *data_args(toy_root),
+        *toy_data_args(toy_root),
         "debug=overfit",
         "trainer.max_epochs=40",
         "model.optimizer.lr=3e-3",
@@ -228,21 +217,34 @@ def test_eval_raw_on_the_cleargrasp_fixture_agrees_with_an_independent_recomputa
     assert list((tmp_path / "panels").glob("test_*.png"))
 
 
-def test_each_sweep_runs_with_fast_dev_run(toy_root, tmp_path):
-    expected_jobs = {"baselines": 3, "regression_lr": 4}
+def test_each_sweep_runs_with_fast_dev_run(toy_root, stage_runs, tmp_path):
+    """Train sweeps with fast_dev_run; the eval sweep on the toy TransDiff checkpoint."""
+    expected_jobs = {
+        "baselines": 5,
+        "regression_lr": 4,
+        "inference_steps": 4,
+        "inference_steps_direct": 5,
+        "conditioning": 2,
+    }
     assert set(expected_jobs) == {p.stem for p in SWEEPS.glob("*.yaml")}, (
         "give each new sweep its job count here"
     )
     for sweep, jobs in expected_jobs.items():
+        evaluates = "- /eval" in (SWEEPS / f"{sweep}.yaml").read_text()
+        specific = {
+            "regression_lr": ["model.net.widths=[8,16]"],
+            "inference_steps_direct": [f"ckpt_path={stage_runs['checkpoints']['transdiff']}"],
+        }.get(sweep, [])
         run_cli(
-            "train",
+            "evaluate" if evaluates else "train",
             "--config-dir",
             str(SWEEPS),
             "--config-name",
             sweep,
             "++trainer.fast_dev_run=true",
-            "model.net.widths=[8,16]" if sweep == "regression_lr" else "logger=none",
-            *data_args(toy_root),
+            *specific,
+            *stage_runs["links"],
+            *toy_data_args(toy_root),
             "logger=none",
             f"hydra.sweep.dir={tmp_path / sweep}",
         )
@@ -250,6 +252,11 @@ def test_each_sweep_runs_with_fast_dev_run(toy_root, tmp_path):
         assert len(results) == jobs, sweep
         for path in results:
             assert np.isfinite(json.loads(path.read_text())["test"]["transparent"]["overall"]["rmse"])
+    steps = sorted(
+        json.loads(p.read_text())["model_config"]["inference_steps"]
+        for p in (tmp_path / "inference_steps_direct").glob("*/metrics.json")
+    )
+    assert steps == [2, 5, 10, 15, 20]
 
 
 def _checkpoint_step(path: Path) -> int:
@@ -260,7 +267,7 @@ def test_a_killed_run_resumes_to_its_planned_step(toy_root, tmp_path):
     run = tmp_path / "run"
     args = [
         *small_regression(),
-        *data_args(toy_root),
+        *toy_data_args(toy_root),
         "trainer.max_steps=10",
         "trainer.max_epochs=-1",
         "logger=many",
@@ -305,7 +312,7 @@ def test_ddp_on_two_cpu_processes_trains_and_measures_like_one_process(tmp_path)
     run_cli(
         "train",
         *small_regression(),
-        *data_args(root, batch_size=2),
+        *toy_data_args(root, batch_size=2),
         "data.eval_batch_size=1",
         "trainer=ddp_cpu",
         "trainer.max_steps=3",

@@ -265,7 +265,7 @@ def test_missing_and_wrong_priors_checkpoints_are_clear_errors(tmp_path):
     from transdiff.models.base import CHECKPOINT_FORMAT
 
     batch = labelled_toy_batches(2, 2)[0]
-    with pytest.raises(ValueError, match="needs model.priors_checkpoint="):
+    with pytest.raises(ValueError, match="needs checkpoints.priors="):
         ClearGraspBaseline().predict_depth(batch)
     with pytest.raises(CheckpointError, match="does not exist"):
         ClearGraspBaseline(priors_checkpoint=str(tmp_path / "none.ckpt")).predict_depth(batch)

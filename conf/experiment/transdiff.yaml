@@ -1,6 +1,6 @@
 # @package _global_
 # Stage 2 of TransDiff: the latent diffusion, conditioned on RGB and the cached initially refined depth.
-#   make train ARGS='experiment=transdiff model.autoencoder_checkpoint=<ae ckpt> model.refiner.priors_checkpoint=<priors ckpt>'
+#   make train ARGS='experiment=transdiff checkpoints.autoencoder=<ae ckpt> checkpoints.priors=<priors ckpt>'
 # The refined-depth cache (transdiff-refine) must have been built with the same model.refiner settings.
 defaults:
   - override /model: transdiff

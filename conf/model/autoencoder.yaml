@@ -10,6 +10,6 @@ scale_momentum: 0.01
 optimizer:
   _target_: torch.optim.AdamW
   _partial_: true
-  lr: 1.0e-3
+  lr: 3.0e-4
   weight_decay: 0.0
 scheduler: null

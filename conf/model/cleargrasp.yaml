@@ -1,9 +1,9 @@
 # ClearGrasp: priors from a GeometryPriors checkpoint, raw depth deleted on the (dilated) predicted mask, then
 # depth2depth's global optimisation. Nothing to train: transdiff-eval / transdiff-train only evaluate it.
-#   make eval ARGS='model=cleargrasp model.priors_checkpoint=<run>/checkpoints/<file>.ckpt data.root=...'
+#   make eval ARGS='model=cleargrasp checkpoints.priors=<run>/checkpoints/<file>.ckpt data.root=...'
 _target_: transdiff.models.cleargrasp.ClearGraspBaseline
 # a checkpoint of `transdiff-train experiment=priors` (required unless oracle)
-priors_checkpoint: null
+priors_checkpoint: ${checkpoints.priors}
 # true: ground-truth mask, boundaries and normals from the batch (model=cleargrasp_oracle)
 oracle: false
 mask_dilation_px: 2

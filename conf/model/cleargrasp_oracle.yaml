@@ -5,3 +5,4 @@ defaults:
   - cleargrasp
   - _self_
 oracle: true
+priors_checkpoint: null

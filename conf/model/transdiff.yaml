@@ -1,8 +1,7 @@
 # TransDiff: latent diffusion (RVCDB denoiser) conditioned on RGB and the initially refined depth.
-#   1. transdiff-train experiment=autoencoder                        -> the frozen depth codec
-#   2. transdiff-refine model.priors_checkpoint=<priors ckpt>        -> <data.root>/refined (the refined depth)
-#   3. transdiff-train experiment=transdiff model.autoencoder_checkpoint=<ae ckpt> \
-#        model.refiner.priors_checkpoint=<priors ckpt>               (make transdiff-cpu does all three)
+#   1. transdiff-train experiment=autoencoder                    -> the frozen depth codec
+#   2. transdiff-refine checkpoints.priors=<priors ckpt>         -> <data.root>/refined (the refined depth)
+#   3. transdiff-train experiment=transdiff checkpoints.autoencoder=<ae ckpt> checkpoints.priors=<priors ckpt>
 defaults:
   - codec: small
   - cleargrasp@refiner
@@ -10,7 +9,7 @@ defaults:
 _target_: transdiff.models.transdiff.TransDiff
 # refined: RGB + initially refined depth (the paper's RVCDB); only_rgb: RGB alone (the paper's ablation)
 conditioning: refined
-autoencoder_checkpoint: null
+autoencoder_checkpoint: ${checkpoints.autoencoder}
 diffusion:
   _target_: transdiff.models.diffusion.DiffusionConfig
   num_train_timesteps: 1000

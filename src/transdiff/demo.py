@@ -1,10 +1,10 @@
 """``make demo``: the platform end to end on data it makes itself, within minutes on a laptop CPU.
 
 Generates a small synthetic set (physically based glass renders, simulated sensor depth), trains the regression
-baseline, evaluates it, the raw sensor depth and the ClearGrasp global optimization with ground-truth priors on
-test-known and test-novel, and writes
-``outputs/demo/REPORT.md`` with the metrics tables, a contact sheet of the data and a picture of predictions.
-Later stages add their methods here.
+baseline and TransDiff (depth autoencoder, refined-depth cache from the global optimization with ground-truth
+priors, latent diffusion), evaluates them, the raw sensor depth and the ClearGrasp global optimization with
+ground-truth priors on test-known and test-novel, and writes ``outputs/demo/REPORT.md`` with the metrics tables,
+a contact sheet of the data and pictures of predictions.
 """
 
 from __future__ import annotations
@@ -36,6 +36,37 @@ def _tables(runs: dict[str, dict]) -> str:
     return "\n".join(sections)
 
 
+def _transdiff(out: Path, data: list[str], epochs: int) -> None:
+    """The diffusion stage: autoencoder, refined-depth cache (ground-truth priors), then the diffusion."""
+    small = ["data=synthetic", "data.image_size=[120,160]", *data, "logger=csv", "data.num_workers=2"]
+    _run(
+        "train",
+        "experiment=autoencoder",
+        *small,
+        "trainer.max_epochs=6",
+        f"hydra.run.dir={out / 'autoencoder'}",
+    )
+    oracle = ["model.refiner.oracle=true", "model.refiner.priors_checkpoint=null"]
+    _run(
+        "refine",
+        "model=cleargrasp_oracle",
+        *small[:3],
+        f"out_dir={out / 'refined'}",
+        f"hydra.run.dir={out / 'refine'}",
+    )
+    _run(
+        "train",
+        "experiment=transdiff",
+        *small,
+        *oracle,
+        f"checkpoints.autoencoder={read_metrics(out / 'autoencoder')['best_checkpoint']}",
+        f"data.refined_cache={out / 'refined'}",
+        f"trainer.max_epochs={epochs}",
+        "trainer.check_val_every_n_epoch=3",
+        f"hydra.run.dir={out / 'transdiff'}",
+    )
+
+
 def main(argv: list[str] | None = None) -> Path:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument(
@@ -43,6 +74,7 @@ def main(argv: list[str] | None = None) -> Path:
     )
     parser.add_argument("--scenes", type=int, default=120, help="synthetic scenes to generate")
     parser.add_argument("--epochs", type=int, default=15, help="training epochs of the regression baseline")
+    parser.add_argument("--diffusion-epochs", type=int, default=15, help="training epochs of TransDiff")
     args = parser.parse_args(argv)
     out = args.out.resolve()
     started = time.perf_counter()
@@ -56,7 +88,7 @@ def main(argv: list[str] | None = None) -> Path:
     )
     generated = time.perf_counter()
     data = [f"data.root={data_dir}"]
-    for run in ("regression", "raw", "cleargrasp_oracle"):
+    for run in ("regression", "raw", "cleargrasp_oracle", "autoencoder", "refine", "refined", "transdiff"):
         shutil.rmtree(out / run, ignore_errors=True)  # a demo run starts clean; the generated data is kept
     _run(
         "train",
@@ -74,12 +106,16 @@ def main(argv: list[str] | None = None) -> Path:
             *data,
             f"hydra.run.dir={out / baseline}",
         )
+    _transdiff(out, data, args.diffusion_epochs)
     runs = {
         "raw sensor depth": read_metrics(out / "raw"),
         "ClearGrasp global optimization, ground-truth priors": read_metrics(out / "cleargrasp_oracle"),
         "regression (UNet)": read_metrics(out / "regression"),
+        "TransDiff (ground-truth priors, 20 DDIM steps, median of 5)": read_metrics(out / "transdiff"),
     }
     shutil.copyfile(sorted((out / "regression" / "panels").glob("test_*.png"))[-1], out / "predictions.png")
+    shutil.copyfile(sorted((out / "transdiff" / "panels").glob("test_*.png"))[-1], out / "transdiff.png")
+    uncertainty = read_metrics(out / "transdiff")["test_uncertainty"]["overall"]
     shutil.copyfile(data_dir / "contact_sheet.png", out / "samples.png")
     finished = time.perf_counter()
     report = f"""# TransDiff platform demo
@@ -99,8 +135,17 @@ RGB, raw sensor depth, ground truth, transparent mask, normals and boundaries (r
 
 ![predictions](predictions.png)
 
-Runs: `regression/` (training: checkpoints, CSV log, panels, metrics.json), `raw/` and `cleargrasp_oracle/`
-(evaluations), `data/` (the set, with its `manifest.json`).
+## Predictions of TransDiff
+
+Its uncertainty (median absolute deviation of 5 chains) ranks its errors: AUSE of RMSE
+{uncertainty["ause_rmse"]:.4f} m against {uncertainty["ause_rmse_random"]:.4f} m for a random ranking
+({uncertainty["num_images"]} images).
+
+![transdiff](transdiff.png)
+
+Runs: `regression/`, `autoencoder/`, `transdiff/` (trainings: checkpoints, CSV log, panels, metrics.json),
+`refined/` (the refined-depth cache), `raw/` and `cleargrasp_oracle/` (evaluations), `data/` (the set, with its
+`manifest.json`).
 """
     path = write_atomic(out / "REPORT.md", lambda tmp: tmp.write_text(report))
     print(report)

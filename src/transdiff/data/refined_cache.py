@@ -128,7 +128,9 @@ class RefinedDepthCache:
         path = self.directory / KEY_FILE
         if not path.is_file():
             raise StaleCacheError(
-                f"{self.directory}: no {KEY_FILE}; not a refined-depth cache (build it with transdiff-refine)"
+                f"{self.directory}: no {KEY_FILE}; not a refined-depth cache. Build it with transdiff-refine "
+                "(same data and checkpoints.priors), or set data.refined_cache=null to run the global "
+                "optimization at every step instead"
             )
         self.key = json.loads(path.read_text())
         if image_size is not None and self.key.get("image_size") != list(image_size):

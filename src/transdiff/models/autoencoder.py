@@ -51,12 +51,16 @@ class DepthCodec(nn.Module):
 class SmallDepthAutoencoder(DepthCodec):
     """A convolutional autoencoder with ``len(widths) - 1`` stride-2 levels (``downsample = 2**levels``).
 
-    ``latent_scale`` is a buffer: the autoencoder stage keeps it at 1 / (running std of the latents), so a
-    checkpoint carries it.
+    Each direction has a fixed path beside its CNN: latent channel 0 gets the depth image's f x f patch means,
+    and the decoder's output gets channel 0 upsampled bilinearly. The CNNs' GroupNorms drop each image's mean
+    (its absolute depth), and the fixed paths carry it and the smooth part of the surface; both CNNs' last layers
+    start at zero, so training starts from a blurred but metrically right reconstruction and learns the detail
+    (edges) on top. ``latent_scale`` is a buffer: the autoencoder stage keeps it at 1 / (running std of the
+    latents), so a checkpoint carries it.
     """
 
     def __init__(
-        self, widths: Sequence[int] = (32, 64, 128), latent_channels: int = 4, max_depth: float = 3.0
+        self, widths: Sequence[int] = (16, 32, 64), latent_channels: int = 4, max_depth: float = 3.0
     ):
         super().__init__()
         widths = list(widths)
@@ -65,27 +69,19 @@ class SmallDepthAutoencoder(DepthCodec):
         self.latent_channels = latent_channels
         self.downsample = 2 ** (len(widths) - 1)
         self.max_depth = max_depth
-        # no normalisation layers: GroupNorm would remove each image's mean, i.e. its absolute depth
-        layers: list[nn.Module] = [Float32(nn.Conv2d(3, widths[0], 3, padding=1)), nn.SiLU()]
-        layers.append(conv_block(widths[0], widths[0], normalize=False))
+        layers: list[nn.Module] = [conv_block(3, widths[0])]
         for previous, width in zip(widths, widths[1:], strict=False):
-            layers += [
-                nn.Conv2d(previous, width, 3, stride=2, padding=1),
-                conv_block(width, width, normalize=False),
-            ]
+            layers += [nn.Conv2d(previous, width, 3, stride=2, padding=1), conv_block(width, width)]
         layers.append(Float32(nn.Conv2d(widths[-1], latent_channels, 1)))
         self.encoder = nn.Sequential(*layers)
-        layers = [
-            Float32(nn.Conv2d(latent_channels, widths[-1], 3, padding=1)),
-            conv_block(widths[-1], widths[-1], normalize=False),
-        ]
+        layers = [nn.Conv2d(latent_channels, widths[-1], 3, padding=1), conv_block(widths[-1], widths[-1])]
         for previous, width in zip(widths[::-1], widths[::-1][1:], strict=False):
-            layers += [
-                nn.Upsample(scale_factor=2, mode="nearest"),
-                conv_block(previous, width, normalize=False),
-            ]
+            layers += [nn.Upsample(scale_factor=2, mode="nearest"), conv_block(previous, width)]
         layers.append(Float32(nn.Conv2d(widths[0], 3, 3, padding=1)))
         self.decoder = nn.Sequential(*layers)
+        for last in (self.encoder[-1].module, self.decoder[-1].module):
+            nn.init.zeros_(last.weight)
+            nn.init.zeros_(last.bias)
         self.register_buffer("latent_scale", torch.tensor(1.0))
 
     def _check_size(self, depth: torch.Tensor) -> None:
@@ -97,14 +93,23 @@ class SmallDepthAutoencoder(DepthCodec):
 
     def encode_unscaled(self, depth: torch.Tensor) -> torch.Tensor:
         self._check_size(depth)
-        return self.encoder(depth_to_image(depth, self.max_depth))
+        image = depth_to_image(depth, self.max_depth)
+        latent = self.encoder(image).float()
+        means = F.avg_pool2d(image[:, :1].float(), self.downsample)
+        return torch.cat([latent[:, :1] + means, latent[:, 1:]], dim=1)
 
     def encode(self, depth: torch.Tensor) -> torch.Tensor:
         return self.encode_unscaled(depth) * self.latent_scale
 
+    def decode_image(self, unscaled: torch.Tensor) -> torch.Tensor:
+        """Unscaled latents -> the 3-channel depth image (about [-1, 1]; :func:`image_to_depth` clamps)."""
+        smooth = F.interpolate(
+            unscaled[:, :1].float(), scale_factor=self.downsample, mode="bilinear", align_corners=False
+        )
+        return self.decoder(unscaled).float() + smooth
+
     def decode(self, latent: torch.Tensor) -> torch.Tensor:
-        image = torch.tanh(self.decoder(latent / self.latent_scale))
-        return image_to_depth(image, self.max_depth)
+        return image_to_depth(self.decode_image(latent / self.latent_scale), self.max_depth)
 
 
 class DiffusersVAE(DepthCodec):
@@ -169,7 +174,7 @@ class DepthAutoencoderModel(DepthCompletionModel):
             std = latent.float().std().clamp(min=1e-6)
             scale = self.codec.latent_scale
             scale.lerp_(1.0 / std, 1.0 if self.global_step == 0 else self.scale_momentum)
-        image = torch.tanh(self.codec.decoder(latent))
+        image = self.codec.decode_image(latent)
         depth = image_to_depth(image, self.codec.max_depth)
         # the image loss also covers pixels without ground truth (-1): decoded holes stay holes
         image_loss = F.l1_loss(image, depth_to_image(gt, self.codec.max_depth))

@@ -93,7 +93,7 @@ class ClearGraspBaseline(DepthCompletionModel):
         if self.priors is None:
             if not self.priors_checkpoint:
                 raise ValueError(
-                    "model=cleargrasp needs model.priors_checkpoint=<run>/checkpoints/<file>.ckpt of a "
+                    "model=cleargrasp needs checkpoints.priors=<run>/checkpoints/<file>.ckpt of a "
                     "priors run (transdiff-train experiment=priors), or use model=cleargrasp_oracle"
                 )
             priors = model_from_checkpoint(self.priors_checkpoint, expected_stage=GeometryPriors.stage)

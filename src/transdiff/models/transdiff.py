@@ -146,7 +146,7 @@ class TransDiff(DepthCompletionModel):
             return  # a pretrained codec (DiffusersVAE) brought its weights
         if not self.autoencoder_checkpoint:
             raise ValueError(
-                "transdiff needs a trained depth autoencoder: model.autoencoder_checkpoint=<run>/checkpoints/"
+                "transdiff needs a trained depth autoencoder: checkpoints.autoencoder=<run>/checkpoints/"
                 "<file>.ckpt of `transdiff-train experiment=autoencoder` (or model/codec=diffusers_vae)"
             )
         from transdiff.experiment import model_from_checkpoint

@@ -1,0 +1,106 @@
+"""TransDiff's stages through the entry points: priors -> autoencoder -> refined-depth cache -> diffusion -> eval."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import run_cli, toy_data_args
+from transdiff.data.cleargrasp import ClearGrasp
+
+
+def test_the_diffusion_stage_trains_tests_and_reports_uncertainty(stage_runs):
+    metrics = json.loads((stage_runs["transdiff"] / "metrics.json").read_text())
+    assert metrics["model_config"]["conditioning"] == "refined"
+    assert metrics["model_config"]["autoencoder_checkpoint"] == stage_runs["checkpoints"]["autoencoder"]
+    overall = metrics["test"]["transparent"]["overall"]
+    assert np.isfinite(overall["rmse"]) and overall["num_images"] == 4
+    uncertainty = metrics["test_uncertainty"]["overall"]
+    assert uncertainty["num_images"] == 4 and uncertainty["ause_rmse_random"] > 0
+    checkpoint = torch.load(stage_runs["checkpoints"]["transdiff"], map_location="cpu", weights_only=False)
+    assert checkpoint["transdiff"]["stage"] == "transdiff"
+    assert not any(
+        key.startswith("refiner.") for key in checkpoint["state_dict"]
+    )  # the priors live elsewhere
+    assert any(key.startswith("codec.") for key in checkpoint["state_dict"])  # the frozen codec travels along
+
+
+def test_eval_reproduces_the_training_test_and_takes_fewer_steps(stage_runs, toy_root, tmp_path):
+    trained = json.loads((stage_runs["transdiff"] / "metrics.json").read_text())
+    checkpoint = stage_runs["checkpoints"]["transdiff"]
+    run_cli(
+        "evaluate", f"ckpt_path={checkpoint}", *toy_data_args(toy_root), f"hydra.run.dir={tmp_path / 'same'}"
+    )
+    same = json.loads((tmp_path / "same" / "metrics.json").read_text())
+    assert same["test"]["transparent"]["overall"]["rmse"] == pytest.approx(
+        trained["test"]["transparent"]["overall"]["rmse"], rel=1e-5
+    )  # sampling is seeded: the same checkpoint gives the same depth
+    run_cli(
+        "evaluate",
+        f"ckpt_path={checkpoint}",
+        *toy_data_args(toy_root),
+        "++model_overrides.inference_steps=2",
+        "++model_overrides.num_samples=1",
+        f"hydra.run.dir={tmp_path / 'two'}",
+    )
+    two = json.loads((tmp_path / "two" / "metrics.json").read_text())
+    assert two["model_config"]["inference_steps"] == 2
+    assert "test_uncertainty" not in two  # one chain: no spread to report
+    assert two["test"]["transparent"]["overall"]["rmse"] != same["test"]["transparent"]["overall"]["rmse"]
+
+
+def test_a_cache_made_by_other_priors_is_refused(stage_runs, toy_root, tmp_path):
+    result = run_cli(
+        "train",
+        "experiment=transdiff",
+        *toy_data_args(toy_root),
+        *stage_runs["links"],
+        f"data.refined_cache={stage_runs['refined']}",
+        "model.refiner.oracle=true",
+        "model.refiner.priors_checkpoint=null",
+        "debug=fdr",
+        f"hydra.run.dir={tmp_path}",
+        check=False,
+    )
+    assert result.returncode != 0
+    assert "cache was made with other priors" in result.stderr
+
+
+def test_without_an_autoencoder_checkpoint_training_says_what_to_do(toy_root, tmp_path):
+    result = run_cli(
+        "train",
+        "experiment=transdiff",
+        *toy_data_args(toy_root),
+        "model.refiner.oracle=true",
+        "model.refiner.priors_checkpoint=null",
+        "data.refined_cache=null",
+        "debug=fdr",
+        f"hydra.run.dir={tmp_path}",
+        check=False,
+    )
+    assert result.returncode != 0
+    assert "checkpoints.autoencoder=" in result.stderr
+
+
+def test_pipeline_on_the_cleargrasp_fixture_sample(stage_runs, fixtures_dir):
+    """The trained toy pipeline on ClearGrasp's real files: learned priors, global optimization, diffusion."""
+    from transdiff.pipeline import TransDiffPipeline
+
+    pipeline = TransDiffPipeline.from_checkpoint(
+        stage_runs["checkpoints"]["transdiff"], priors_checkpoint=stage_runs["checkpoints"]["priors"]
+    )
+    dataset = ClearGrasp(root=fixtures_dir / "cleargrasp", split="test", image_size=(240, 320))
+    sample = dataset[0]
+    batch = {k: v[None] if isinstance(v, torch.Tensor) else [v] for k, v in sample.items()}
+    out = pipeline(batch)
+    assert out["depth"].shape == out["uncertainty"].shape == out["refined_depth"].shape == (1, 1, 240, 320)
+    assert out["mask_prob"].shape == (1, 1, 240, 320) and out["normals"].shape == (1, 3, 240, 320)
+    assert torch.isfinite(out["depth"]).all() and float(out["depth"].min()) >= 0
+    # outside the glass the global optimization keeps the sensor's depth
+    raw = batch["raw_depth"]
+    keep = (raw > 0) & (out["mask_prob"] < 0.5)
+    keep &= torch.nn.functional.max_pool2d((out["mask_prob"] >= 0.5).float(), 7, 1, 3) == 0
+    assert torch.allclose(out["refined_depth"][keep], raw[keep], atol=0.02)
