@@ -27,11 +27,18 @@ from transdiff.models.rvcdb import RVCDB, LightDepthDecoder, VisualCondition
 from transdiff.models.transdiff import TransDiff
 
 
+def random_codec() -> SmallDepthAutoencoder:
+    """An untrained codec whose latents carry more than the patch means (its last layer starts at zero)."""
+    codec = SmallDepthAutoencoder(widths=(8, 8, 8), latent_channels=4)
+    torch.nn.init.normal_(codec.encoder[-1].module.weight, std=0.3)
+    return codec
+
+
 def tiny_transdiff(**settings) -> TransDiff:
     from functools import partial
 
     defaults = dict(
-        codec=SmallDepthAutoencoder(widths=(8, 8, 8), latent_channels=4),
+        codec=random_codec(),
         condition=partial(VisualCondition, channels=16, widths=(8, 16)),
         denoiser=partial(RVCDB, channels=32, num_blocks=2, attention_heads=2),
         decoder=partial(LightDepthDecoder, channels=8),
@@ -283,7 +290,10 @@ def test_overfitting_one_scene_drives_the_depth_error_near_zero():
         optimizer.step()
     model.eval()
     after = float((model.predict_depth(batch) - batch["gt_depth"]).square().mean().sqrt())
-    assert after < 0.01 < before, (before, after)
+    # what the (untrained, frozen) latent space itself allows: the decoder on the ground truth's latent
+    floor = float((model.decode(model.gt_latents(batch)) - batch["gt_depth"]).square().mean().sqrt())
+    assert after < 0.04 * before, (before, after)
+    assert after < 1.2 * floor + 0.002, (after, floor)
 
 
 def test_sampling_is_reproducible_and_gives_uncertainty_with_several_chains():
