@@ -177,10 +177,11 @@ def test_autoencoder_stage_learns_to_reconstruct_depth():
     assert float(model.codec.latent_scale * std) == pytest.approx(1.0, rel=0.3)
 
 
-def test_diffusers_autoencoder_kl_loads_from_a_local_folder(tmp_path):
+def tiny_vae_folder(path) -> str:
+    """A small randomly initialised AutoencoderKL saved like a Stable Diffusion ``vae`` folder."""
     from diffusers import AutoencoderKL
 
-    vae = AutoencoderKL(
+    AutoencoderKL(
         block_out_channels=(8, 16),
         down_block_types=("DownEncoderBlock2D",) * 2,
         up_block_types=("UpDecoderBlock2D",) * 2,
@@ -188,9 +189,15 @@ def test_diffusers_autoencoder_kl_loads_from_a_local_folder(tmp_path):
         norm_num_groups=4,
         layers_per_block=1,
         scaling_factor=0.5,
-    )
-    vae.save_pretrained(tmp_path / "vae")
-    codec = DiffusersVAE(str(tmp_path / "vae"))
+    ).save_pretrained(path)
+    return str(path)
+
+
+def test_diffusers_autoencoder_kl_loads_from_a_local_folder(tmp_path):
+    from diffusers import AutoencoderKL
+
+    codec = DiffusersVAE(tiny_vae_folder(tmp_path / "vae"))
+    vae = AutoencoderKL.from_pretrained(str(tmp_path / "vae"))
     assert (codec.latent_channels, codec.downsample, codec.scaling_factor) == (4, 2, 0.5)
     depth = torch.rand(1, 1, 16, 16) + 0.5
     latent = codec.encode(depth)
@@ -260,6 +267,15 @@ def test_training_step_of_each_mode_updates_the_denoiser_and_never_the_codec(mod
     assert all(p.grad is None for p in model.codec.parameters())
     assert all(p.grad is not None for p in model.denoiser.parameters())
     assert all(p.grad is not None for p in model.decoder.parameters())
+
+
+def test_a_stable_diffusion_style_vae_serves_as_the_codec(tmp_path):
+    """Latents at H/2 here (H/8 for SD's VAE): the condition and the light decoder follow the codec's shape."""
+    model = tiny_transdiff(codec=DiffusersVAE(tiny_vae_folder(tmp_path / "vae"))).train()
+    loss = model.training_step(scene_batch(1), 0)
+    loss.backward()
+    assert all(p.grad is not None for p in model.denoiser.parameters())
+    assert model.eval().predict_depth(scene_batch(1)).shape == (1, 1, 32, 32)
 
 
 def test_ground_truth_latents_are_cached_per_sample_and_orientation():

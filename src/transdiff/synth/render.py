@@ -151,6 +151,25 @@ def render(
     linear = np.asarray(mi.render(mi_scene, seed=int(scene.seed), spp=int(spp)), dtype=np.float32)[..., :3]
     rgb = _srgb_encode(np.clip(np.nan_to_num(linear * exposure, nan=0.0, posinf=1.0), 0.0, 1.0))
 
+    return _geometry(scene, table_shapes, object_shapes, rgb, chosen)
+
+
+def render_geometry(scene: Scene, variant: str = "auto", threads: int | None = None) -> RenderOutput:
+    """Only the exact geometry of :func:`render` (depth, normals, instance ids, in front of and behind the glass),
+    without path tracing: ``rgb`` is black. For users of the geometry alone (the grasp benchmark's raw and
+    ground-truth depth), at a fraction of the cost of a render."""
+    chosen = choose_variant(variant, threads)
+    table_shapes = _table_shapes(scene.table)
+    object_shapes = {f"object_{o.instance_id}": _object_shape(o) for o in scene.objects}
+    rgb = np.zeros((scene.camera.height, scene.camera.width, 3), np.float32)
+    return _geometry(scene, table_shapes, object_shapes, rgb, chosen)
+
+
+def _geometry(
+    scene: Scene, table_shapes: dict, object_shapes: dict, rgb: np.ndarray, variant: str
+) -> RenderOutput:
+    """Cast the camera's pixel rays at the table and the objects, then again behind the glass."""
+    cam = scene.camera
     # Geometry is asked of scenes that hold only the table and the objects, so the emitters' rectangles never
     # count as surfaces; the shapes themselves are shared with the render scene rather than rebuilt.
     instance_of = {"table_top": 0, "table_sides": 0} | {
@@ -194,8 +213,9 @@ def render(
         instance=instance.reshape(h, w),
         depth_behind=depth_of(t_behind),
         instance_behind=instance_behind.reshape(h, w),
-        variant=chosen,
+        variant=variant,
     )
+
 
 
 # ----------------------------------------------------------------------------------------------------- colours
