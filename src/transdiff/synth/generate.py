@@ -230,6 +230,11 @@ def build_scene(config: GeneratorConfig, split: str, seed: int, cache_dir: Path)
     camera = Camera(
         intrinsics(config), config.width, config.height, look_at(centre + distance * direction, centre)
     )
+    return Scene(objects, table, camera, sample_lights(rng), environment_map(rng), seed=seed)
+
+
+def sample_lights(rng: np.random.Generator) -> list[Light]:
+    """A square area light above the table, and half the time a point light too."""
     lights = [
         Light(
             "area",
@@ -240,7 +245,7 @@ def build_scene(config: GeneratorConfig, split: str, seed: int, cache_dir: Path)
     ]
     if rng.random() < 0.5:
         lights.append(Light("point", tuple(rng.uniform([-1, -1, 0.4], [1, 1, 1.2])), (2.0, 2.0, 2.0)))
-    return Scene(objects, table, camera, lights, environment_map(rng), seed=seed)
+    return lights
 
 
 def _write_sample(folder: Path, frame: dict[str, np.ndarray], meta: dict) -> None:

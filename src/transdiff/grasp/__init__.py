@@ -1,0 +1,15 @@
+"""Grasp evaluation in PyBullet: does better depth give better grasps? (the paper's table VI)
+
+One module per concept:
+
+- :mod:`~transdiff.grasp.scenes`: seeded table scenes of the 8 known glasses (upright, or a pile);
+- :mod:`~transdiff.grasp.observe`: what the wrist camera sees (Mitsuba RGB, the generator's depth-sensor model);
+- :mod:`~transdiff.grasp.sources`: the depth methods behind one interface (raw, ground truth, checkpoints);
+- :mod:`~transdiff.grasp.planner`: a CPU antipodal grasp sampler on the point cloud of the completed depth;
+- :mod:`~transdiff.grasp.grasp_format`: GraspNet's 17-column grasp rows and the Panda hand pose;
+- :mod:`~transdiff.grasp.gripper`: the PyBullet world and a free-floating Panda hand that executes a grasp;
+- :mod:`~transdiff.grasp.metrics`: success and declutter rates from attempt logs (pure functions);
+- :mod:`~transdiff.grasp.rollout`: clutter-removal rounds, the attempt CSV and picture strips, ``run(pipeline)``;
+- :mod:`~transdiff.grasp.evaluator`: the Lightning module whose test loop runs the scenes, and the callback that
+  runs a few scenes every N epochs of a training.
+"""

@@ -1,0 +1,113 @@
+"""The grasp table (the paper's table VI) from the ``metrics.json`` of ``transdiff-grasp`` runs.
+
+    python -m transdiff.grasp.report outputs/grasp/multiruns/<stamp> [outputs/grasp/runs/<stamp> ...]
+
+prints it and writes ``<first directory>/grasp_table.md``; a Hydra multirun of ``transdiff-grasp`` writes it into
+its sweep directory by itself when its jobs are done (:class:`GraspTableCallback`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+
+from transdiff.grasp.sources import METHODS
+from transdiff.io import write_atomic
+
+#: the paper's table VI (real robot, 120 scenes of 1-5 of 8 glass objects): SR, DR in percent
+PAPER = {"transdiff": (87.5, 86.70), "rftrans": (75.83, 69.24), "cleargrasp": (55.83, 49.72)}
+COLUMNS = (
+    ("sr", "SR (%)", 100),
+    ("dr", "DR (%)", 100),
+    ("dr_pooled", "DR pooled (%)", 100),
+    ("first_grasp_sr", "first grasp (%)", 100),
+    ("attempts", "attempts", 1),
+    ("rounds", "rounds", 1),
+    ("plan_seconds", "plan (s)", 1),
+    ("depth_seconds", "depth (s)", 1),
+)
+
+
+def grasp_runs(dirs: list[Path]) -> list[tuple[str, Path, dict]]:
+    """(method, run directory, metrics) of every grasp run's ``metrics.json`` under ``dirs``."""
+    runs = []
+    for root in dirs:
+        root = Path(root)
+        files = [root] if root.is_file() else sorted(root.rglob("metrics.json"))
+        for file in files:
+            try:
+                payload = json.loads(file.read_text())
+            except (OSError, json.JSONDecodeError):
+                continue
+            if payload.get("task") == "grasp" and "grasp" in payload:
+                runs.append((payload.get("method", "?"), file.parent, payload["grasp"]))
+    order = {m: i for i, m in enumerate(METHODS)}
+    return sorted(runs, key=lambda r: (order.get(r[0], len(order)), str(r[1])))
+
+
+def _cell(value, scale: float) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "-"
+    if scale == 100:
+        return f"{100 * value:.1f}"
+    return f"{value:.0f}" if float(value).is_integer() else f"{value:.2f}"
+
+
+def grasp_table(dirs: list[Path]) -> str:
+    runs = grasp_runs(dirs)
+    if not runs:
+        raise FileNotFoundError(f"no grasp metrics.json under {', '.join(str(d) for d in dirs)}")
+    names = [m for m, _, _ in runs]
+    lines = [
+        "| method | " + " | ".join(header for _, header, _ in COLUMNS) + " |",
+        "|---|" + "---:|" * len(COLUMNS),
+    ]
+    for method, run_dir, summary in runs:
+        name = method if names.count(method) == 1 else f"{method} ({run_dir.name})"
+        lines.append(f"| {name} | " + " | ".join(_cell(summary.get(k), s) for k, _, s in COLUMNS) + " |")
+    paper = ", ".join(f"{m} {sr} / {dr}" for m, (sr, dr) in PAPER.items())
+    lines += ["", f"Paper (table VI, real robot) SR / DR: {paper}."]
+    return "\n".join(lines) + "\n"
+
+
+try:
+    from hydra.experimental.callback import Callback
+except ImportError:  # pragma: no cover - hydra is a dependency
+    Callback = object
+
+
+class GraspTableCallback(Callback):
+    """Hydra callback: at the end of a multirun, ``<sweep dir>/grasp_table.md`` from its jobs' metrics."""
+
+    def on_multirun_end(self, config, **kwargs) -> None:
+        sweep = Path(config.hydra.sweep.dir)
+        try:
+            table = grasp_table([sweep])
+        except FileNotFoundError:
+            return
+        write_atomic(sweep / "grasp_table.md", lambda tmp: tmp.write_text(table))
+        print(table)
+
+
+def main(argv: list[str] | None = None) -> int:
+    dirs = [Path(a) for a in (sys.argv[1:] if argv is None else argv)]
+    if not dirs:
+        print("usage: python -m transdiff.grasp.report <run or multirun dir> [...]", file=sys.stderr)
+        return 2
+    try:
+        table = grasp_table(dirs)
+    except FileNotFoundError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 1
+    write_atomic(
+        dirs[0] / "grasp_table.md" if dirs[0].is_dir() else dirs[0].parent / "grasp_table.md",
+        lambda tmp: tmp.write_text(table),
+    )
+    print(table)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

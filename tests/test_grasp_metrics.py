@@ -1,0 +1,91 @@
+"""Success and declutter rates against attempt logs computed by hand."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from transdiff.grasp.metrics import declutter_rates, first_grasp_success, success_rate, summarize
+
+
+def _row(round_, attempt, objects, success, removed=None, plan=0.5):
+    removed = success if removed is None else removed
+    return {
+        "round": round_,
+        "attempt": attempt,
+        "objects": objects,
+        "success": success,
+        "removed": removed,
+        "plan_seconds": plan,
+    }
+
+
+# round a: 3 objects, S F S S -> cleared (3/3); round b: 2 objects, F F -> 0/2 (two failures end it);
+# round c: 4 objects, S then no grasp -> 1/4; round d: 1 object, no grasp at all (no rows) -> 0/1
+LOG = [
+    _row("a", 0, 3, 1),
+    _row("a", 1, 3, 0),
+    _row("a", 2, 3, 1),
+    _row("a", 3, 3, 1, plan=1.5),
+    _row("b", 0, 2, 0),
+    _row("b", 1, 2, 0),
+    _row("c", 0, 4, 1),
+]
+
+
+def test_success_rate_is_successes_over_attempts():
+    assert success_rate(LOG) == pytest.approx(4 / 7)
+    assert math.isnan(success_rate([]))
+
+
+def test_declutter_rate_per_round_and_pooled():
+    dr, pooled = declutter_rates(LOG)
+    assert dr == pytest.approx((3 / 3 + 0 / 2 + 1 / 4) / 3)
+    assert pooled == pytest.approx(4 / 9)
+    dr, pooled = declutter_rates(LOG, empty_rounds=[1])
+    assert dr == pytest.approx((1 + 0 + 0.25 + 0) / 4)
+    assert pooled == pytest.approx(4 / 10)
+
+
+def test_first_grasp_success():
+    assert first_grasp_success(LOG) == pytest.approx(2 / 3)  # a and c
+    assert first_grasp_success(list(reversed(LOG)), empty_rounds=[1]) == pytest.approx(2 / 4)
+
+
+def test_summary():
+    summary = summarize(LOG, empty_rounds=[1])
+    assert summary["sr"] == pytest.approx(4 / 7)
+    assert summary["attempts"] == 7 and summary["successes"] == 4
+    assert summary["rounds"] == 4 and summary["objects"] == 10
+    assert summary["plan_seconds"] == pytest.approx((6 * 0.5 + 1.5) / 7)
+
+
+def test_one_grasp_lifting_two_objects_counts_both_but_never_more_than_the_round_had():
+    log = [_row("x", 0, 2, 1, removed=2), _row("y", 0, 1, 1, removed=2)]
+    assert declutter_rates(log) == (1.0, 1.0)
+
+
+def test_rows_of_a_round_must_agree_on_its_object_count():
+    with pytest.raises(ValueError, match="object count"):
+        declutter_rates([_row("a", 0, 3, 1), _row("a", 1, 2, 0)])
+
+
+def test_the_methods_table_reads_every_grasp_run(tmp_path):
+    import json
+
+    from transdiff.grasp.report import grasp_table
+
+    for name, sr in (("transdiff", 0.9), ("raw", 0.1), ("ground_truth", 1.0)):
+        run = tmp_path / name
+        run.mkdir()
+        summary = {"sr": sr, "dr": sr / 2, "dr_pooled": sr / 2, "first_grasp_sr": sr, "attempts": 10.0}
+        (run / "metrics.json").write_text(json.dumps({"task": "grasp", "method": name, "grasp": summary}))
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "metrics.json").write_text(json.dumps({"test": {}}))  # a training run: not a row
+    table = grasp_table([tmp_path])
+    rows = [line for line in table.splitlines() if line.startswith("| ") and "method" not in line]
+    assert [row.split("|")[1].strip() for row in rows] == ["raw", "ground_truth", "transdiff"]
+    assert "| transdiff | 90.0 | 45.0 |" in table
+    with pytest.raises(FileNotFoundError):
+        grasp_table([tmp_path / "other"])

@@ -1,0 +1,276 @@
+"""The grasp benchmark in simulation: deterministic scenes, the Panda hand lifting a glass planned on the
+ground-truth point cloud, the rollout's logs, the depth sources' errors, the Lightning evaluator and callback, and
+the ``transdiff-grasp`` entry point."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import lightning as L
+import numpy as np
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+from torch.utils.data import DataLoader, TensorDataset
+
+from conftest import run_cli
+from transdiff.cli import CONFIG_DIR
+from transdiff.grasp.benchmark import benchmark_config
+from transdiff.grasp.evaluator import GraspEvaluator, GraspRolloutCallback
+from transdiff.grasp.grasp_format import MAX_WIDTH, transform_grasps
+from transdiff.grasp.gripper import GraspWorld, execute_grasp, hand_urdf
+from transdiff.grasp.metrics import summarize
+from transdiff.grasp.observe import observe
+from transdiff.grasp.planner import PlannerConfig, plan_grasps
+from transdiff.grasp.rollout import GraspBenchmarkConfig, GraspRollout, read_attempts
+from transdiff.grasp.scenes import GraspSceneConfig, build_scene, scene_seeds, with_poses
+from transdiff.grasp.sources import GroundTruthSource, RawSource, build_source
+from transdiff.models.base import DepthCompletionModel
+
+ONE_TUMBLER = {"min_objects": 1, "max_objects": 1, "shapes": ["tumbler"], "variants_per_shape": 1}
+
+
+@pytest.fixture(scope="session")
+def grasp_cache(tmp_path_factory) -> Path:
+    """V-HACD decompositions and the hand's URDF, shared by the tests (one tumbler's decomposition: ~1 s)."""
+    return tmp_path_factory.mktemp("grasp-cache")
+
+
+def _benchmark(cache: Path, **overrides) -> GraspBenchmarkConfig:
+    values = {
+        "num_scenes": 4,
+        "seed": 0,
+        "cache_dir": str(cache),
+        "threads": 1,
+        "strip_scenes": 1,
+        "scene": dict(ONE_TUMBLER),
+    } | overrides
+    return benchmark_config(values)
+
+
+def test_scenes_are_deterministic_for_a_seed(grasp_cache):
+    config = GraspSceneConfig(min_objects=3, max_objects=3, shapes=("tumbler",), variants_per_shape=1)
+    seed = scene_seeds(7, 3)[1]
+    assert scene_seeds(7, 3)[1] == seed and scene_seeds(7, 5)[:3] == scene_seeds(7, 3)
+    first, again = build_scene(config, seed, grasp_cache), build_scene(config, seed, grasp_cache)
+    assert [o.name for o in first.scene.objects] == [o.name for o in again.scene.objects]
+    for a, b in zip(first.scene.objects, again.scene.objects, strict=True):
+        assert np.allclose(a.pose, b.pose, atol=1e-9)
+    assert np.allclose(first.scene.camera.world_from_camera, again.scene.camera.world_from_camera)
+    assert np.array_equal(first.scene.table.texture, again.scene.table.texture)
+    # packed: upright, on the table, apart
+    centres = np.array([o.pose[:2, 3] for o in first.scene.objects])
+    for o in first.scene.objects:
+        assert o.pose[2, 2] > 0.999 and abs(o.pose[2, 3]) < 0.003
+    gaps = [np.linalg.norm(centres[i] - centres[j]) for i in range(3) for j in range(i + 1, 3)]
+    assert min(gaps) > 2 * 0.03 + config.clearance - 0.01
+    other = build_scene(config, scene_seeds(7, 3)[2], grasp_cache)
+    assert not np.allclose(centres, [o.pose[:2, 3] for o in other.scene.objects])
+
+
+def test_the_hand_lifts_a_glass_planned_on_the_ground_truth_cloud(grasp_cache):
+    config = GraspSceneConfig(**{**ONE_TUMBLER, "shapes": ("tumbler",)})
+    grasp_scene = build_scene(config, scene_seeds(0, 1)[0], grasp_cache)
+    with GraspWorld(grasp_scene, hand_urdf(grasp_cache)) as world:
+        world.settle()
+        scene = with_poses(grasp_scene, world.poses())
+        observation = observe(scene, np.random.default_rng(0), threads=1)
+        plan = plan_grasps(
+            observation.gt_depth,
+            observation.K,
+            observation.world_from_camera,
+            segmentation=observation.instance,
+        )
+        assert len(plan.grasps) > 0 and plan.grasps[0, 16] == 1  # on the tumbler (instance 1)
+        assert np.all(np.diff(plan.grasps[:, 0]) <= 0)  # best first
+        assert np.all((plan.grasps[:, 1] > 0) & (plan.grasps[:, 1] <= MAX_WIDTH))
+        grasp = transform_grasps(plan.grasps[:1], observation.world_from_camera)[0]
+        before = world.pose(1)[2, 3]
+        outcome = execute_grasp(world, grasp)
+        assert outcome.success, outcome
+        assert outcome.held == [1] and 1 not in world.bodies
+        assert outcome.width > 0.03  # held across the glass, not closed on nothing
+        assert before < 0.003
+
+
+def test_the_gear_keeps_the_fingers_centred(grasp_cache):
+    """PyBullet ignores URDF <mimic>: with only the first finger driven, the gear constraint moves the second."""
+    import pybullet as pb
+
+    grasp_scene = build_scene(GraspSceneConfig(**{**ONE_TUMBLER, "shapes": ("tumbler",)}), 5, grasp_cache)
+    with GraspWorld(grasp_scene, hand_urdf(grasp_cache)) as world:
+        hand, client = world.hand, world.client
+        pose = np.eye(4)
+        pose[:3, 3] = [0.5, 0.5, 0.5]
+        hand.reset(pose, 0.08)
+        first, second = hand.fingers
+        pb.setJointMotorControl2(hand.body, second, pb.VELOCITY_CONTROL, force=0, physicsClientId=client)
+        pb.setJointMotorControl2(
+            hand.body, first, pb.POSITION_CONTROL, targetPosition=0.01, force=20, physicsClientId=client
+        )
+        for _ in range(240):
+            pb.stepSimulation(physicsClientId=client)
+        left, right = (pb.getJointState(hand.body, j, physicsClientId=client)[0] for j in hand.fingers)
+        assert left == pytest.approx(0.01, abs=2e-3)
+        assert right == pytest.approx(left, abs=2e-3)
+
+
+def test_raw_depth_sees_the_glass_far_worse(grasp_cache):
+    config = GraspSceneConfig(**{**ONE_TUMBLER, "shapes": ("tumbler",)})
+    scene = build_scene(config, scene_seeds(0, 1)[0], grasp_cache).scene
+    observation = observe(scene, np.random.default_rng(0), threads=1)
+    on_glass = observation.mask
+    assert (observation.gt_depth[on_glass] > 0).all()
+    seen = np.abs(observation.raw_depth - observation.gt_depth)[on_glass] < 0.005
+    assert seen.mean() < 0.6  # holes, see-through and noise: the sensor model's failure on glass
+    args = (observation.K, observation.world_from_camera)
+    strict = PlannerConfig(fallback=False)
+    assert len(plan_grasps(observation.raw_depth, *args, strict).grasps) < len(
+        plan_grasps(observation.gt_depth, *args, strict).grasps
+    )
+    # with the fallback the planner still commits to a guess on raw depth, scored below every full grasp
+    raw, gt = plan_grasps(observation.raw_depth, *args), plan_grasps(observation.gt_depth, *args)
+    assert raw.stats.get("fallback") == 1.0 and raw.grasps[0, 0] < 0 <= gt.grasps[0, 0]
+    assert "fallback" not in gt.stats
+
+
+def test_rollout_writes_an_attempt_log_that_gives_its_metrics(grasp_cache, tmp_path):
+    rollout = GraspRollout(_benchmark(grasp_cache), tmp_path)
+    summary = rollout.run(GroundTruthSource(), scene_indices=[0, 1], progress=False)
+    assert summary["sr"] == 1.0 and summary["dr"] == 1.0 and summary["rounds"] == 2
+    rows = read_attempts(tmp_path / "attempts.csv")
+    assert len(rows) == summary["attempts"] == 2
+    assert summarize(rows)["sr"] == summary["sr"]
+    assert {r["method"] for r in rows} == {"ground_truth"} and rows[0]["reason"] == "success"
+    assert all(len([k for k in row if k.startswith("grasp_")]) == 17 for row in rows)
+    with open(tmp_path / "rounds.csv") as handle:
+        assert [r["end"] for r in csv.DictReader(handle)] == ["cleared", "cleared"]
+    assert json.loads((tmp_path / "metrics.json").read_text())["grasp"]["sr"] == 1.0
+    assert (tmp_path / "strips" / "scene0000.png").stat().st_size > 0
+    # a round ends when no grasp is found: without the fallback, the raw depth of a glass gives none here
+    strict = GraspRollout(_benchmark(grasp_cache, planner={"fallback": False}))
+    raw = strict.run_scene(0, RawSource())
+    assert raw.info["end"] == "no_grasp" and raw.info["attempts"] == 0 and raw.info["removed"] == 0
+
+
+def test_depth_sources_fail_clearly(tmp_path):
+    with pytest.raises(ValueError, match="unknown grasp depth method 'magic'.*ground_truth"):
+        build_source("magic")
+    with pytest.raises(FileNotFoundError, match="sources.transdiff.checkpoint"):
+        build_source("transdiff")
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        build_source("regression", checkpoint=str(tmp_path / "missing.ckpt"))
+    with pytest.raises(FileNotFoundError, match="checkpoints.priors"):
+        build_source("cleargrasp")
+    with pytest.raises(ValueError, match=r"benchmark\.planner: unknown key\(s\) \['frction'\]"):
+        benchmark_config({"planner": {"frction": 0.5}})
+
+
+def test_the_grasp_config_composes():
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        cfg = compose("grasp", overrides=["method=raw", "num_scenes=7", "paths.data_dir=/tmp/d"])
+    config = benchmark_config(cfg.benchmark)
+    assert config.num_scenes == 7 and config.cache_dir == "/tmp/d/synthetic-cpu/.cache"
+    assert config.scene.shapes[0] == "tumbler" and config.planner.uncertainty_weight > 0
+    GlobalHydra.instance().clear()
+
+
+class _Oracle(DepthCompletionModel):
+    """A depth model that 'learns' nothing and predicts the ground truth: stands in for a model in training."""
+
+    def __init__(self):
+        super().__init__()
+        self.weight = torch.nn.Parameter(torch.zeros(()))
+
+    def predict_depth(self, batch: dict) -> torch.Tensor:
+        return batch["gt_depth"] + 0 * self.weight
+
+    def training_step(self, batch, batch_idx):
+        return (self.weight - 1) ** 2
+
+    def validation_step(self, batch, batch_idx):
+        return None
+
+    def configure_optimizers(self):
+        return torch.optim.SGD(self.parameters(), lr=0.1)
+
+
+def test_the_rollout_callback_runs_a_scene_during_training(grasp_cache):
+    callback = GraspRolloutCallback(
+        every_n_epochs=1,
+        num_scenes=1,
+        benchmark={"num_scenes": 1, "cache_dir": str(grasp_cache), "threads": 1, "scene": dict(ONE_TUMBLER)},
+    )
+    data = DataLoader(TensorDataset(torch.zeros(2, 1)), batch_size=1)
+    trainer = L.Trainer(
+        max_epochs=1,
+        limit_train_batches=1,
+        limit_val_batches=1,
+        num_sanity_val_steps=0,
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        callbacks=[callback],
+    )
+    trainer.fit(_Oracle(), train_dataloaders=data, val_dataloaders=data)
+    assert trainer.callback_metrics["grasp/sr"] == 1.0
+    assert trainer.callback_metrics["grasp/dr"] == 1.0
+    assert callback.last["attempts"] == 1
+
+
+def test_the_evaluator_runs_scenes_in_lightnings_test_loop(grasp_cache):
+    evaluator = GraspEvaluator(GraspRollout(_benchmark(grasp_cache, strip_scenes=0)), "ground_truth", [2])
+    trainer = L.Trainer(logger=False, enable_progress_bar=False, enable_model_summary=False)
+    (results,) = trainer.test(evaluator, verbose=False)
+    assert results["grasp/sr"] == 1.0 and results["grasp/attempts"] == 1
+    assert evaluator.rounds[0]["end"] == "cleared"
+
+
+def test_transdiff_grasp_entry_point(grasp_cache, tmp_path):
+    run = tmp_path / "run"
+    run_cli(
+        "grasp",
+        "method=ground_truth",
+        "num_scenes=1",
+        "benchmark.threads=1",
+        f"benchmark.cache_dir={grasp_cache}",
+        "benchmark.scene.max_objects=1",
+        "benchmark.scene.shapes=[tumbler]",
+        "benchmark.scene.variants_per_shape=1",
+        f"hydra.run.dir={run}",
+        timeout=180,
+    )
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert metrics["method"] == "ground_truth" and metrics["grasp"]["sr"] == 1.0
+    assert (run / "attempts.csv").is_file() and (run / "strips" / "scene0000.png").is_file()
+    failed = run_cli("grasp", "method=nope", f"hydra.run.dir={tmp_path / 'bad'}", check=False)
+    assert failed.returncode != 0 and "unknown grasp depth method 'nope'" in failed.stderr
+
+
+def test_the_uncertainty_aware_score_avoids_uncertain_contacts(grasp_cache):
+    config = GraspSceneConfig(min_objects=3, max_objects=3, shapes=("tumbler",), variants_per_shape=1)
+    scene = build_scene(config, scene_seeds(7, 3)[1], grasp_cache).scene
+    observation = observe(scene, np.random.default_rng(0), threads=1)
+    args = (observation.gt_depth, observation.K, observation.world_from_camera)
+    blind = plan_grasps(*args, PlannerConfig(max_grasps=5), segmentation=observation.instance)
+    favourite = int(blind.grasps[0, 16])
+    uncertainty = np.where(observation.instance == favourite, 0.05, 0.001).astype(np.float32)
+    aware = plan_grasps(
+        *args,
+        PlannerConfig(uncertainty_weight=20.0),
+        uncertainty=uncertainty,
+        segmentation=observation.instance,
+    )
+    assert int(aware.grasps[0, 16]) != favourite
+    strict = plan_grasps(
+        *args,
+        PlannerConfig(max_contact_uncertainty=0.01),
+        uncertainty=uncertainty,
+        segmentation=observation.instance,
+    )
+    assert favourite not in strict.grasps[:, 16] and strict.stats["rejected_uncertainty"] > 0
