@@ -15,8 +15,7 @@ from lightning.pytorch.callbacks import ModelCheckpoint
 from omegaconf import OmegaConf
 from torch.utils.data import DataLoader
 
-from conftest import run_cli
-from test_cli import data_args
+from conftest import run_cli, toy_data_args
 from transdiff.callbacks.predictions import safe_name
 from transdiff.cli import CONFIG_DIR
 from transdiff.data.sample import build_sample
@@ -211,7 +210,7 @@ def priors_run(toy_root, tmp_path_factory) -> Path:
         "train",
         "experiment=priors",
         "model.net.widths=[8,16]",
-        *data_args(toy_root),
+        *toy_data_args(toy_root),
         "trainer.max_epochs=1",
         "logger=none",
         f"hydra.run.dir={run}",
@@ -235,7 +234,7 @@ def test_cleargrasp_with_trained_priors_runs_through_eval(priors_run, toy_root, 
         "evaluate",
         "model=cleargrasp",
         f"model.priors_checkpoint={checkpoint}",
-        *data_args(toy_root),
+        *toy_data_args(toy_root),
         f"hydra.run.dir={tmp_path}",
     )
     overall = json.loads((tmp_path / "metrics.json").read_text())["test"]["transparent"]["overall"]
