@@ -62,7 +62,7 @@ def _transdiff(out: Path, data: list[str], epochs: int) -> None:
         f"checkpoints.autoencoder={read_metrics(out / 'autoencoder')['best_checkpoint']}",
         f"data.refined_cache={out / 'refined'}",
         f"trainer.max_epochs={epochs}",
-        "trainer.check_val_every_n_epoch=3",
+        "trainer.check_val_every_n_epoch=10",
         f"hydra.run.dir={out / 'transdiff'}",
     )
 
@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> Path:
     )
     parser.add_argument("--scenes", type=int, default=120, help="synthetic scenes to generate")
     parser.add_argument("--epochs", type=int, default=15, help="training epochs of the regression baseline")
-    parser.add_argument("--diffusion-epochs", type=int, default=15, help="training epochs of TransDiff")
+    parser.add_argument("--diffusion-epochs", type=int, default=40, help="training epochs of TransDiff")
     args = parser.parse_args(argv)
     out = args.out.resolve()
     started = time.perf_counter()
