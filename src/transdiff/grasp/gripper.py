@@ -28,7 +28,7 @@ from scipy.spatial.transform import Rotation
 from transdiff.grasp.grasp_format import MAX_WIDTH, hand_pose
 from transdiff.grasp.scenes import GraspScene
 from transdiff.io import write_atomic
-from transdiff.synth.physics import TIME_STEP, _pose_from_bullet
+from transdiff.synth.physics import TIME_STEP, _pose_from_bullet, add_glass, add_table
 
 PANDA_DIR = Path(pybullet_data.getDataPath()) / "franka_panda"
 HAND_LINKS = ("panda_hand", "panda_leftfinger", "panda_rightfinger")
@@ -230,33 +230,19 @@ class GraspWorld:
         pb.setPhysicsEngineParameter(fixedTimeStep=TIME_STEP, numSolverIterations=150, physicsClientId=client)
         half = grasp_scene.scene.table.size / 2
         self.table_half = half
-        table = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=[half, half, 0.025], physicsClientId=client)
-        self.table = pb.createMultiBody(0, table, basePosition=[0, 0, -0.025], physicsClientId=client)
-        pb.changeDynamics(self.table, -1, lateralFriction=config.table_friction, physicsClientId=client)
+        self.table = add_table(client, half, config.table_friction)
         #: instance id -> PyBullet body
         self.bodies: dict[int, int] = {}
         for placed in grasp_scene.scene.objects:
             info = grasp_scene.objects[placed.instance_id]
-            # as in transdiff.synth.physics.settle: the body frame is the centre of mass
-            shape = pb.createCollisionShape(
-                pb.GEOM_MESH,
-                fileName=str(info.collision_file),
-                collisionFramePosition=(-info.centre_of_mass).tolist(),
-                physicsClientId=client,
-            )
-            rotation = placed.pose[:3, :3]
-            body = pb.createMultiBody(
+            self.bodies[placed.instance_id] = add_glass(
+                client,
+                info.collision_file,
+                info.centre_of_mass,
                 info.mass,
-                shape,
-                basePosition=(placed.pose[:3, 3] + rotation @ info.centre_of_mass).tolist(),
-                baseOrientation=_quat(rotation),
-                baseInertialFramePosition=[0, 0, 0],
-                physicsClientId=client,
+                placed.pose,
+                config.object_friction,
             )
-            pb.changeDynamics(
-                body, -1, lateralFriction=config.object_friction, rollingFriction=1e-3, physicsClientId=client
-            )
-            self.bodies[placed.instance_id] = body
         self.hand = PandaHand(client, hand_file, config)
 
     def __enter__(self) -> GraspWorld:

@@ -31,6 +31,45 @@ def _pose_from_bullet(position, quaternion, centre_of_mass: np.ndarray) -> np.nd
     return pose
 
 
+def add_table(client: int, half_size: float, friction: float = 0.8) -> int:
+    """A static 5 cm thick table whose top is the plane z = 0."""
+    table = pb.createCollisionShape(
+        pb.GEOM_BOX, halfExtents=[half_size, half_size, 0.025], physicsClientId=client
+    )
+    body = pb.createMultiBody(0, table, basePosition=[0, 0, -0.025], physicsClientId=client)
+    pb.changeDynamics(body, -1, lateralFriction=friction, physicsClientId=client)
+    return body
+
+
+def add_glass(
+    client: int,
+    collision_file: str | Path,
+    centre_of_mass: np.ndarray,
+    mass: float,
+    pose: np.ndarray,
+    friction: float = 0.6,
+) -> int:
+    """A glass at ``pose`` (object frame -> world, 4x4). The body's frame is its centre of mass, so the collision
+    mesh, given in the object frame, sits at -centre_of_mass in it."""
+    shape = pb.createCollisionShape(
+        pb.GEOM_MESH,
+        fileName=str(collision_file),
+        collisionFramePosition=(-np.asarray(centre_of_mass)).tolist(),
+        physicsClientId=client,
+    )
+    rotation = pose[:3, :3]
+    body = pb.createMultiBody(
+        mass,
+        shape,
+        basePosition=(pose[:3, 3] + rotation @ centre_of_mass).tolist(),
+        baseOrientation=Rotation.from_matrix(rotation).as_quat().tolist(),
+        baseInertialFramePosition=[0, 0, 0],
+        physicsClientId=client,
+    )
+    pb.changeDynamics(body, -1, lateralFriction=friction, rollingFriction=1e-3, physicsClientId=client)
+    return body
+
+
 def settle(
     bodies: list[Body],
     table_half_size: float,
@@ -42,32 +81,11 @@ def settle(
     try:
         pb.setGravity(0, 0, -9.81, physicsClientId=client)
         pb.setPhysicsEngineParameter(fixedTimeStep=TIME_STEP, numSolverIterations=150, physicsClientId=client)
-        table = pb.createCollisionShape(
-            pb.GEOM_BOX, halfExtents=[table_half_size, table_half_size, 0.025], physicsClientId=client
-        )
-        table_id = pb.createMultiBody(0, table, basePosition=[0, 0, -0.025], physicsClientId=client)
-        pb.changeDynamics(table_id, -1, lateralFriction=0.8, physicsClientId=client)
-        ids = []
-        for body in bodies:
-            # the body's frame is its centre of mass; the collision mesh, given in the object frame, sits at -com
-            shape = pb.createCollisionShape(
-                pb.GEOM_MESH,
-                fileName=str(body.collision_file),
-                collisionFramePosition=(-body.centre_of_mass).tolist(),
-                physicsClientId=client,
-            )
-            rotation = body.pose[:3, :3]
-            position = body.pose[:3, 3] + rotation @ body.centre_of_mass
-            body_id = pb.createMultiBody(
-                body.mass,
-                shape,
-                basePosition=position.tolist(),
-                baseOrientation=Rotation.from_matrix(rotation).as_quat().tolist(),
-                baseInertialFramePosition=[0, 0, 0],
-                physicsClientId=client,
-            )
-            pb.changeDynamics(body_id, -1, lateralFriction=0.6, rollingFriction=1e-3, physicsClientId=client)
-            ids.append(body_id)
+        add_table(client, table_half_size)
+        ids = [
+            add_glass(client, body.collision_file, body.centre_of_mass, body.mass, body.pose)
+            for body in bodies
+        ]
         resting_steps = 0
         for _ in range(int(max_seconds / TIME_STEP)):
             pb.stepSimulation(physicsClientId=client)
