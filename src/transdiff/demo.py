@@ -38,7 +38,8 @@ def _tables(runs: dict[str, dict]) -> str:
 
 def _transdiff(out: Path, data: list[str], epochs: int) -> None:
     """The diffusion stage: autoencoder, refined-depth cache (ground-truth priors), then the diffusion."""
-    small = ["data=synthetic", "data.image_size=[120,160]", *data, "logger=csv", "data.num_workers=2"]
+    demo_data = ["data=synthetic", "data.image_size=[120,160]", *data]
+    small = [*demo_data, "logger=csv", "data.num_workers=2"]
     _run(
         "train",
         "experiment=autoencoder",
@@ -50,7 +51,7 @@ def _transdiff(out: Path, data: list[str], epochs: int) -> None:
     _run(
         "refine",
         "model=cleargrasp_oracle",
-        *small[:3],
+        *demo_data,
         f"out_dir={out / 'refined'}",
         f"hydra.run.dir={out / 'refine'}",
     )

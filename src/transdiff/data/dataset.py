@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 import torch
 from torch.utils.data import Dataset
 
@@ -48,9 +46,9 @@ class FrameDataset(Dataset):
             )
         self.subsets: list[str] = sorted({frame.subset for frame in self.frames})
         self._subset_index = {name: i for i, name in enumerate(self.subsets)}
-        #: sample id -> {"depth": (H, W) array, ...}: the initially refined depth, added as ``refined_depth``
-        #: (a :class:`~transdiff.data.refined_cache.RefinedDepthCache`, set by the data module)
-        self.refined: Mapping[str, Mapping[str, np.ndarray]] | None = None
+        #: the initially refined depth of each sample, added as ``refined_depth``: a
+        #: :class:`~transdiff.data.refined_cache.RefinedDepthCache` (its ``depth(sample_id)``), set by the data module
+        self.refined = None
 
     def list_frames(self) -> list[Frame]:
         raise NotImplementedError
@@ -71,5 +69,5 @@ class FrameDataset(Dataset):
         sample["index"] = index
         sample["subset_index"] = self._subset_index[frame.subset]
         if self.refined is not None:
-            sample["refined_depth"] = torch.from_numpy(self.refined[frame.sample_id]["depth"])[None]
+            sample["refined_depth"] = torch.from_numpy(self.refined.depth(frame.sample_id))[None]
         return sample

@@ -53,13 +53,20 @@ def cache_key(model: ClearGraspBaseline, image_size: tuple[int, int] | None) -> 
     }
 
 
-def check_key(directory: Path, key: dict) -> None:
+def read_key(directory: Path) -> dict:
+    """What made the cache in ``directory`` (its ``key.json``)."""
     path = directory / KEY_FILE
     if not path.is_file():
         raise StaleCacheError(
-            f"{directory}: no {KEY_FILE}; not a refined-depth cache (build it with transdiff-refine)"
+            f"{directory}: no {KEY_FILE}; not a refined-depth cache. Build it with transdiff-refine "
+            "(same data and checkpoints.priors), or set data.refined_cache=null to run the global "
+            "optimization at every step instead"
         )
-    found = json.loads(path.read_text())
+    return json.loads(path.read_text())
+
+
+def check_key(directory: Path, key: dict) -> None:
+    found = read_key(directory)
     if found != key:
         differing = sorted(k for k in key.keys() | found.keys() if key.get(k) != found.get(k))
         raise StaleCacheError(
@@ -125,25 +132,26 @@ class RefinedDepthCache:
         self.directory = Path(directory)
         if key is not None:
             check_key(self.directory, key)
-        path = self.directory / KEY_FILE
-        if not path.is_file():
-            raise StaleCacheError(
-                f"{self.directory}: no {KEY_FILE}; not a refined-depth cache. Build it with transdiff-refine "
-                "(same data and checkpoints.priors), or set data.refined_cache=null to run the global "
-                "optimization at every step instead"
-            )
-        self.key = json.loads(path.read_text())
+        self.key = read_key(self.directory)
         if image_size is not None and self.key.get("image_size") != list(image_size):
             raise StaleCacheError(
                 f"{self.directory}: cache was made at image size {self.key.get('image_size')}, the data is read at "
                 f"{list(image_size)}; rebuild it with transdiff-refine at this data.image_size"
             )
 
-    def __getitem__(self, sample_id: str) -> dict[str, np.ndarray]:
+    def _path(self, sample_id: str) -> Path:
         path = self.directory / f"{safe_name(sample_id)}.npz"
         if not path.is_file():
             raise KeyError(
                 f"{path}: sample {sample_id!r} is not in the refined-depth cache; run transdiff-refine"
             )
-        with np.load(path) as data:
+        return path
+
+    def __getitem__(self, sample_id: str) -> dict[str, np.ndarray]:
+        with np.load(self._path(sample_id)) as data:
             return {name: data[name].astype(np.float32) for name in data.files}
+
+    def depth(self, sample_id: str) -> np.ndarray:
+        """Only the refined depth (H, W) of a sample: what a data loader needs, without decoding the priors."""
+        with np.load(self._path(sample_id)) as data:
+            return data["depth"].astype(np.float32)
