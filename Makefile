@@ -13,7 +13,7 @@ export WANDB_MODE ?= offline
 export WANDB_SILENT ?= true
 
 .DEFAULT_GOAL := help
-.PHONY: help install test train eval sweep resume tables data demo grasp bench-globalopt lint clean-outputs
+.PHONY: help install test train eval sweep resume tables data demo grasp bench bench-globalopt lint clean-outputs
 
 help: ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-14s %s\n", $$1, $$2}'
@@ -62,6 +62,9 @@ demo: install ## the main job end to end on generated data; writes outputs/demo/
 
 grasp: install ## grasp evaluation in PyBullet: make grasp ARGS='method=ground_truth num_scenes=20' (-m method=a,b,...: a table)
 	$(BIN)/transdiff-grasp $(ARGS)
+
+bench: install ## time per stage, memory and tables of the trained cpu profile -> outputs/bench/<stamp>/REPORT.md
+	$(BIN)/python benchmarks/bench_pipeline.py $(ARGS)
 
 bench-globalopt: install ## time the depth2depth global optimization at 256x144, 320x240, 640x480
 	$(BIN)/python benchmarks/bench_globalopt.py $(ARGS)

@@ -12,19 +12,14 @@ import argparse
 import os
 import statistics
 import time
-from pathlib import Path
 
 import numpy as np
 from scipy import ndimage
 
+from transdiff.bench import fixtures_dir
 from transdiff.geometry.depth2depth import complete_depth_with_info, sphere_scene
 
 SIZES = ((144, 256), (240, 320), (480, 640))
-
-
-def _fixtures() -> Path:
-    default = Path(__file__).resolve().parents[2] / "shared" / "fixtures"
-    return Path(os.environ.get("TRANSDIFF_FIXTURES", default))
 
 
 def synthetic_case(height: int, width: int, unknown: float, seed: int = 0):
@@ -49,7 +44,7 @@ def synthetic_case(height: int, width: int, unknown: float, seed: int = 0):
 
 def fixture_case():
     """ClearGrasp's sample (256x144) in the library's conventions, or None when the fixtures are absent."""
-    folder = _fixtures() / "depth2depth"
+    folder = fixtures_dir() / "depth2depth"
     if not (folder / "input-depth.png").is_file():
         return None
     import cv2

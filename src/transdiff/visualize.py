@@ -113,3 +113,27 @@ def contact_sheet(samples: list[dict], title: str = "") -> plt.Figure:
         figure.suptitle(title)
     figure.tight_layout()
     return figure
+
+
+def comparison_grid(rows: list[dict]) -> plt.Figure:
+    """One row per frame: RGB, then the row's ``depths`` (method name -> (H, W) metres, the ground truth among
+    them) on one colour scale; black is missing depth, white outlines the glass (``mask``). A row is a dict of
+    ``title``, ``rgb`` (H, W, 3), ``mask`` (H, W) and ``depths``; every row has the same methods."""
+    columns = ("RGB", *rows[0]["depths"])
+    figure, axes = plt.subplots(
+        len(rows), len(columns), figsize=(2.6 * len(columns), 2.1 * len(rows)), squeeze=False
+    )
+    for r, row in enumerate(rows):
+        low, high = _depth_range(*row["depths"].values())
+        images = (row["rgb"], *(_colour_depth(d, low, high) for d in row["depths"].values()))
+        for c, (axis, image) in enumerate(zip(axes[r], images, strict=True)):
+            axis.imshow(np.clip(image, 0, 1))
+            if c and row["mask"].any():
+                axis.contour(row["mask"], levels=[0.5], colors="white", linewidths=0.6)
+            axis.set_xticks([])
+            axis.set_yticks([])
+            if r == 0:
+                axis.set_title(columns[c], fontsize=9)
+        axes[r][0].set_ylabel(row["title"][-24:], fontsize=7)
+    figure.tight_layout()
+    return figure

@@ -29,6 +29,7 @@ from transdiff.geometry.depth2depth import Depth2DepthConfig, Solver, complete_d
 from transdiff.metrics.priors import OCCLUSION, known_normals
 from transdiff.models.base import DepthCompletionModel
 from transdiff.models.priors import HEADS, GeometryPriors
+from transdiff.profiling import stage
 
 log = logging.getLogger(__name__)
 
@@ -112,7 +113,12 @@ class ClearGraspBaseline(DepthCompletionModel):
     def refine(self, batch: dict) -> dict[str, torch.Tensor]:
         """The priors of a batch and the depth the global optimization completes from them: ``depth``
         (B, 1, H, W) metres, ``mask_prob``, ``boundary_prob``, ``normals`` (what the refined-depth cache stores)."""
-        priors = self.predict_priors(batch)
+        with stage("priors"):
+            priors = self.predict_priors(batch)
+        with stage("global optimization"):
+            return priors | {"depth": self._optimize(batch, priors)}
+
+    def _optimize(self, batch: dict, priors: dict[str, torch.Tensor]) -> torch.Tensor:
         r = self.mask_dilation_px
         # max-pooling P(transparent) then thresholding dilates the thresholded mask by r pixels (a square)
         delete = F.max_pool2d(priors["mask_prob"], 2 * r + 1, stride=1, padding=r) > 0.5
@@ -129,7 +135,7 @@ class ClearGraspBaseline(DepthCompletionModel):
         depth = [
             self._complete(raw[i, 0], normals[i], weight[i, 0], K[i], delete[i, 0]) for i in range(len(raw))
         ]
-        return priors | {"depth": torch.from_numpy(np.stack(depth))[:, None].to(batch["raw_depth"].device)}
+        return torch.from_numpy(np.stack(depth))[:, None].to(batch["raw_depth"].device)
 
     def predict_depth(self, batch: dict) -> torch.Tensor:
         return self.refine(batch)["depth"]

@@ -41,6 +41,7 @@ from transdiff.models.diffusion import (
 )
 from transdiff.models.losses import ScaleInvariantLoss
 from transdiff.models.rvcdb import RVCDB, LightDepthDecoder, VisualCondition
+from transdiff.profiling import stage, timed
 
 log = logging.getLogger(__name__)
 
@@ -280,7 +281,8 @@ class TransDiff(DepthCompletionModel):
         ``uncertainty``, their per-pixel median absolute deviation (torch's median: the lower middle value)."""
         steps = steps or self.inference_steps
         n = num_samples or self.num_samples
-        condition = self.condition(batch, refined_depth)
+        with stage("condition"):
+            condition = self.condition(batch, refined_depth)
         b, _, h, w = condition.shape
         if generator is None:
             generator = torch.Generator(device=condition.device).manual_seed(self.sampling_seed)
@@ -288,14 +290,15 @@ class TransDiff(DepthCompletionModel):
             (b * n, self.codec.latent_channels, h, w), generator=generator, device=condition.device
         )
         repeated = condition.repeat_interleave(n, dim=0)
-        latent = ddim_sample(
-            lambda x, t: self.denoiser(x, t, repeated).float(), self.sampling_scheduler, noise, steps
-        )
-        depths = self.decode(latent).unflatten(0, (b, n))
-        median = depths.median(dim=1).values
-        out = {"depth": median}
-        if n > 1:
-            out["uncertainty"] = (depths - median[:, None]).abs().median(dim=1).values
+        denoise = timed("denoiser step", lambda x, t: self.denoiser(x, t, repeated).float())
+        with stage("diffusion"):
+            latent = ddim_sample(denoise, self.sampling_scheduler, noise, steps)
+        with stage("decode"):
+            depths = self.decode(latent).unflatten(0, (b, n))
+            median = depths.median(dim=1).values
+            out = {"depth": median}
+            if n > 1:
+                out["uncertainty"] = (depths - median[:, None]).abs().median(dim=1).values
         return out
 
     def predict(
@@ -304,9 +307,10 @@ class TransDiff(DepthCompletionModel):
         """The whole method on a batch: refined depth (priors + global optimization, or the cache), then the
         diffusion. Returns ``depth``, ``uncertainty`` (several samples), ``refined_depth`` and, when computed
         here, the priors ``mask_prob``, ``boundary_prob``, ``normals``."""
-        intermediate = self.refine(batch)
-        refined = intermediate.get("depth")
-        out = self.sample(batch, refined, generator=generator, **settings)
+        with stage("total"):
+            intermediate = self.refine(batch)
+            refined = intermediate.get("depth")
+            out = self.sample(batch, refined, generator=generator, **settings)
         if refined is not None:
             out["refined_depth"] = refined
         return out | {k: v for k, v in intermediate.items() if k != "depth"}

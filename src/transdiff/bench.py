@@ -1,0 +1,538 @@
+"""``make bench``: how fast and how well the trained ``cpu`` profile runs, in one ``outputs/bench/<stamp>/REPORT.md``.
+
+- Time per stage of the whole TransDiff pipeline (:meth:`TransDiffPipeline.run_frame`: priors, global optimization,
+  RGB-D condition, each denoiser step, decode) and the peak memory of a frame, per image size, DDIM steps and number
+  of chains: the median of ``--repeats`` frames after one warm-up, on the first test frame of ``--data``; checked
+  against the targets of issue #7 at 320x240.
+- Accuracy: the methods tables of the evaluation runs (:mod:`transdiff.report`), and raw / ClearGrasp / regression /
+  TransDiff on the real ClearGrasp fixture frame; a qualitative grid of a few test frames and that one.
+- Ablations (inference steps, conditioning) from the runs and the steps sweep, with RMSE against steps, and the
+  grasp table (:mod:`transdiff.grasp.report`) when grasp runs exist.
+
+The report folder is written under a temporary name and renamed when complete: an interrupted bench leaves none.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import re
+import resource
+import shutil
+import statistics
+import sys
+import tempfile
+import time
+from contextlib import suppress
+from dataclasses import asdict, dataclass
+from itertools import zip_longest
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import default_collate
+from tqdm import tqdm
+
+from transdiff.data.cleargrasp import ClearGrasp
+from transdiff.data.dataset import FrameDataset
+from transdiff.data.synthetic import SyntheticGlass
+from transdiff.experiment import model_from_checkpoint
+from transdiff.grasp.report import grasp_runs, grasp_table
+from transdiff.metrics.depth import per_image_metrics, summarize
+from transdiff.models.regression import DepthRegression
+from transdiff.pipeline import TransDiffPipeline
+from transdiff.profiling import StageTimer, stage
+from transdiff.report import (
+    conditioning_tables,
+    find_runs,
+    methods_tables,
+    metrics_table,
+    steps_tables,
+)
+from transdiff.visualize import comparison_grid, plt, save_figure
+
+#: The evaluation runs of the ``cpu`` profile: every method of the methods table and the ablations.
+RUNS = (
+    "outputs/eval/cpu-raw",
+    "outputs/eval/cpu-cleargrasp",
+    "outputs/eval/cpu-cleargrasp_oracle",
+    "outputs/cpu/regression",
+    "outputs/cpu/transdiff-only_rgb",
+    "outputs/cpu/transdiff",
+    "outputs/cpu/transdiff-k2",
+)
+STEPS_SWEEP = "outputs/cpu/sweeps/inference_steps_direct"
+#: Issue #7's targets for the whole pipeline at 320x240 (H, W): seconds per frame by DDIM steps, peak memory.
+TARGET_SIZE = (240, 320)
+TARGET_SECONDS = {5: 1.0, 20: 2.0}
+TARGET_MEMORY_MB = 2000.0
+MEMORY_TARGET = "peak RSS at 320x240 (every configuration)"
+#: Stages in the order a frame runs them; ``other`` is the rest of the frame (resizing, copies, noise).
+STAGES = ("priors", "global optimization", "condition", "diffusion", "decode")
+QUALITATIVE_FRAMES = 4
+
+
+def fixtures_dir() -> Path:
+    """The public-format sample files: ``$TRANSDIFF_FIXTURES``, or ``shared/fixtures`` beside the repository."""
+    default = Path(__file__).resolve().parents[3] / "shared" / "fixtures"
+    return Path(os.environ.get("TRANSDIFF_FIXTURES", default))
+
+
+def best_checkpoint(run_dir: Path) -> Path:
+    """The newest ``best-*.ckpt`` of a training run."""
+    found = sorted((run_dir / "checkpoints").glob("best-*.ckpt"))
+    if not found:
+        raise FileNotFoundError(
+            f"no {run_dir}/checkpoints/best-*.ckpt: train the cpu profile first (README, 'TransDiff'), or pass "
+            "the checkpoint's path"
+        )
+    return found[-1]
+
+
+def _reset_peak_memory(device: torch.device) -> None:
+    """Start a new peak: Linux resets a process's VmHWM through clear_refs (elsewhere the peak stays the
+    process's own since it started)."""
+    if device.type == "cuda":
+        torch.cuda.reset_peak_memory_stats(device)
+    with suppress(OSError):
+        Path("/proc/self/clear_refs").write_text("5")
+
+
+def _peak_memory_mb(device: torch.device) -> dict[str, float]:
+    """Peak resident memory of the process since the last reset (and of tensors on the GPU), MB."""
+    try:
+        rss = int(re.search(r"VmHWM:\s+(\d+) kB", Path("/proc/self/status").read_text()).group(1)) * 1024
+    except (OSError, AttributeError):
+        rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * (1 if sys.platform == "darwin" else 1024)
+    peak = {"rss": rss / 1e6}
+    if device.type == "cuda":
+        peak["gpu"] = torch.cuda.max_memory_allocated(device) / 1e6
+    return peak
+
+
+@dataclass
+class Measurement:
+    """Medians over the repeats: ``seconds`` per stage (and ``total``: the model, ``frame``: the whole call),
+    ``step_seconds`` per DDIM step in order, peak memory in MB."""
+
+    size: tuple[int, int]
+    steps: int
+    chains: int
+    seconds: dict[str, float]
+    step_seconds: list[float]
+    memory_mb: dict[str, float]
+
+    @property
+    def label(self) -> str:
+        return f"{self.steps}" if self.chains == 1 else f"{self.steps}x{self.chains}"
+
+
+def measure(
+    pipeline: TransDiffPipeline, frame: tuple, size: tuple[int, int], steps: int, chains: int, repeats: int
+) -> Measurement:
+    """Time ``repeats`` frames (after one warm-up) through the pipeline at ``size`` (H, W)."""
+    pipeline = TransDiffPipeline(pipeline.model, pipeline.device, steps, chains)
+    records, memory = [], []
+    for repeat in range(repeats + 1):
+        _reset_peak_memory(pipeline.device)
+        with StageTimer() as timer, stage("frame"):
+            pipeline.run_frame(*frame, image_size=size)
+        if repeat:
+            records.append(timer.records)
+            memory.append(_peak_memory_mb(pipeline.device))
+    if any(len(r["denoiser step"]) != steps for r in records):
+        raise AssertionError(f"the denoiser ran another number of times than {steps} steps")
+    names = [n for n in (*STAGES, "total", "frame") if n in records[0]]
+    return Measurement(
+        size=size,
+        steps=steps,
+        chains=chains,
+        seconds={n: statistics.median(sum(r[n]) for r in records) for n in names},
+        step_seconds=[statistics.median(r["denoiser step"][i] for r in records) for i in range(steps)],
+        memory_mb={k: statistics.median(m[k] for m in memory) for k in memory[0]},
+    )
+
+
+def _size_label(size: tuple[int, int]) -> str:
+    return f"{size[1]}x{size[0]}"
+
+
+def timing_table(measurements: list[Measurement]) -> str:
+    """Seconds per stage (the step column: the median DDIM step) and peak memory, a row per configuration."""
+    gpu = "gpu" in measurements[0].memory_mb
+    header = ["size", "steps", "chains", *STAGES, "denoiser step", "model", "frame", "peak RSS (MB)"]
+    header += ["peak GPU (MB)"] if gpu else []
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for m in measurements:
+        cells = [_size_label(m.size), str(m.steps), str(m.chains)]
+        cells += [f"{m.seconds[s]:.3f}" if s in m.seconds else "-" for s in STAGES]
+        cells += [f"{statistics.median(m.step_seconds):.3f}", f"{m.seconds['total']:.3f}"]
+        cells += [f"{m.seconds['frame']:.3f}", f"{m.memory_mb['rss']:.0f}"]
+        cells += [f"{m.memory_mb['gpu']:.0f}"] if gpu else []
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def targets_table(measurements: list[Measurement], chains: int) -> str:
+    """Issue #7's targets at 320x240: seconds per frame with ``chains`` chains at 5 and 20 steps, peak memory
+    of every configuration at that size."""
+    at_size = [m for m in measurements if m.size == TARGET_SIZE]
+    lines = ["| target | measured | limit | result |", "|---|---|---|---|"]
+    for steps, limit in TARGET_SECONDS.items():
+        found = [m for m in at_size if m.steps == steps and m.chains == chains]
+        name = f"frame at 320x240, {steps} steps, {chains} chain{'s' * (chains > 1)}"
+        if not found:
+            lines.append(f"| {name} | not measured | {limit:.1f} s | - |")
+            continue
+        seconds = found[0].seconds["frame"]
+        lines.append(
+            f"| {name} | {seconds:.3f} s | {limit:.1f} s | {'pass' if seconds <= limit else 'FAIL'} |"
+        )
+    if at_size:
+        peak = max(m.memory_mb["rss"] for m in at_size)
+        result = "pass" if peak < TARGET_MEMORY_MB else "FAIL"
+        lines.append(f"| {MEMORY_TARGET} | {peak:.0f} MB | {TARGET_MEMORY_MB:.0f} MB | {result} |")
+    else:
+        lines.append(f"| {MEMORY_TARGET} | not measured | {TARGET_MEMORY_MB:.0f} MB | - |")
+    return "\n".join(lines) + "\n"
+
+
+def stage_figure(measurements: list[Measurement]) -> plt.Figure:
+    """Stacked bars of the median time per stage, a panel per size, a bar per steps (x chains)."""
+    sizes = sorted({m.size for m in measurements})
+    figure, axes = plt.subplots(1, len(sizes), figsize=(5.5 * len(sizes), 4), squeeze=False)
+    colours = plt.get_cmap("tab10").colors
+    for axis, size in zip(axes[0], sizes, strict=True):
+        members = [m for m in measurements if m.size == size]
+        x = np.arange(len(members))
+        bottom = np.zeros(len(members))
+        for colour, name in zip(colours, (*STAGES, "other"), strict=False):
+            if name == "other":
+                heights = [
+                    max(0.0, m.seconds["frame"] - sum(m.seconds.get(s, 0.0) for s in STAGES)) for m in members
+                ]
+            else:
+                heights = [m.seconds.get(name, 0.0) for m in members]
+            axis.bar(x, heights, bottom=bottom, color=colour, label=name)
+            bottom += heights
+        if size == TARGET_SIZE:
+            for steps, limit in TARGET_SECONDS.items():
+                axis.axhline(limit, color="black", linestyle="--", linewidth=0.8)
+                axis.text(
+                    len(members) - 0.5, limit, f"target {steps} steps", ha="right", va="bottom", fontsize=7
+                )
+        axis.set_xticks(x, [m.label for m in members])
+        axis.set_xlabel("DDIM steps (x chains)")
+        axis.set_ylabel("seconds per frame (median)")
+        axis.set_title(_size_label(size))
+    axes[0][0].legend(fontsize=8)
+    figure.tight_layout()
+    return figure
+
+
+def _refined(run) -> bool:
+    return run.config.get("conditioning", "refined") == "refined"
+
+
+def steps_figure(sweep: list, runs: list) -> plt.Figure | None:
+    """RMSE on transparent pixels against the DDIM steps of the sweep's runs (one model evaluated with each),
+    overall and per subset; the ``runs`` trained for their steps as stars."""
+    direct = [r for r in sweep if "inference_steps" in r.config and _refined(r)]
+    trained = [r for r in runs if r.config.get("training_mode") == "target_steps" and _refined(r)]
+    if not direct:
+        return None
+    figure, axis = plt.subplots(figsize=(6, 4))
+    subsets = [None, *sorted({s for r in direct for s in r.subsets})]
+    for colour, subset in zip(plt.get_cmap("tab10").colors, subsets, strict=False):
+
+        def rmse(run, subset=subset) -> float:
+            results = run.metrics["test"]["transparent"]
+            return (results["overall"] if subset is None else results["per_subset"][subset])["rmse"]
+
+        members = [r for r in direct if subset is None or subset in r.subsets]
+        points = sorted((r.config["inference_steps"], rmse(r)) for r in members)
+        axis.plot(*zip(*points, strict=True), marker="o", color=colour, label=subset or "all test images")
+        for run in trained:
+            if subset is None or subset in run.subsets:
+                axis.scatter(run.config["target_steps"], rmse(run), marker="*", s=120, color=colour)
+    if trained:
+        axis.scatter([], [], marker="*", s=120, color="gray", label="trained for its steps")
+    axis.set_xticks(sorted({r.config["inference_steps"] for r in direct}))
+    axis.set_xlabel("DDIM steps at inference")
+    axis.set_ylabel("RMSE (m), transparent pixels")
+    axis.set_title("TransDiff: RMSE against inference steps")
+    axis.legend(fontsize=8)
+    figure.tight_layout()
+    return figure
+
+
+def evaluation_set(root: Path, size: tuple[int, int] | None) -> FrameDataset:
+    """The test split of ``root``: our synthetic set (it has a manifest) or a set in ClearGrasp's layout."""
+    reader = SyntheticGlass if (root / "manifest.json").is_file() else ClearGrasp
+    return reader(root, "test", size)
+
+
+def spread_frames(dataset: FrameDataset, count: int) -> list[dict]:
+    """The first frames of each subset in turn, ``count`` in all."""
+    by_subset: dict[str, list[int]] = {}
+    for index, frame in enumerate(dataset.frames):
+        by_subset.setdefault(frame.subset, []).append(index)
+    order = [i for group in zip_longest(*by_subset.values()) for i in group if i is not None]
+    return [dataset[i] for i in order[:count]]
+
+
+@torch.no_grad()
+def predict_methods(
+    pipeline: TransDiffPipeline, regression: DepthRegression | None, sample: dict
+) -> dict[str, torch.Tensor]:
+    """(1, 1, H, W) depth of each method on one sample: raw, ClearGrasp (the pipeline's refined depth: the same
+    priors and solver), regression, TransDiff (the model's steps and chains)."""
+    batch = default_collate([sample])
+    out = pipeline(batch)
+    depths = {"raw": batch["raw_depth"]}
+    if "refined_depth" in out:
+        depths["cleargrasp"] = out["refined_depth"].cpu()
+    if regression is not None:
+        moved = {k: v.to(pipeline.device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
+        depths["regression"] = regression.predict_depth(moved).cpu()
+    return depths | {"transdiff": out["depth"].cpu()}
+
+
+def frame_metrics(depths: dict[str, torch.Tensor], sample: dict) -> dict[str, dict]:
+    """Each method's metrics on one frame, laid out as a ``metrics.json`` for :func:`metrics_table`."""
+    gt, mask = sample["gt_depth"][None], sample["mask"][None]
+    regions = {"transparent": mask, "all": torch.ones_like(mask)}
+    return {
+        name: {"test": {r: {"overall": summarize(*per_image_metrics(d, gt, v))} for r, v in regions.items()}}
+        for name, d in depths.items()
+    }
+
+
+def grid_row(depths: dict[str, torch.Tensor], sample: dict) -> dict:
+    return {
+        "title": str(sample["sample_id"]),
+        "rgb": sample["rgb"].permute(1, 2, 0).numpy(),
+        "mask": sample["mask"][0].numpy(),
+        "depths": {name: d[0, 0].numpy() for name, d in depths.items()}
+        | {"ground truth": sample["gt_depth"][0].numpy()},
+    }
+
+
+def _parse_sizes(text: str) -> list[tuple[int, int]]:
+    """``320x240,640x480`` (width x height) -> [(240, 320), (480, 640)] (H, W)."""
+    try:
+        return [(int(h), int(w)) for w, h in (part.lower().split("x") for part in text.split(","))]
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(f"sizes are WIDTHxHEIGHT[,...], got {text!r}") from error
+
+
+def _parse_ints(text: str) -> list[int]:
+    return [int(part) for part in text.split(",")]
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--transdiff-checkpoint", type=Path, help="default: outputs/cpu/transdiff's best")
+    parser.add_argument("--priors-checkpoint", type=Path, help="default: outputs/cpu/priors' best")
+    parser.add_argument(
+        "--regression-checkpoint", type=Path, help="default: outputs/cpu/regression's best (left out if none)"
+    )
+    parser.add_argument("--data", type=Path, default=Path("data/synthetic-cpu"), help="the test frames' set")
+    parser.add_argument(
+        "--fixture", type=Path, default=fixtures_dir() / "cleargrasp", help="ClearGrasp fixtures (real-val/*)"
+    )
+    parser.add_argument(
+        "--runs", type=Path, nargs="*", default=[Path(r) for r in RUNS], help="evaluation runs"
+    )
+    parser.add_argument("--sweep", type=Path, default=Path(STEPS_SWEEP), help="eval multirun over the steps")
+    parser.add_argument("--grasp", type=Path, default=Path("outputs/grasp"), help="grasp runs' folder")
+    parser.add_argument("--repeats", type=int, default=5, help="timed frames per configuration (median)")
+    parser.add_argument("--sizes", type=_parse_sizes, default=_parse_sizes("320x240,640x480"), help="WxH,...")
+    parser.add_argument(
+        "--steps", type=_parse_ints, default=[2, 5, 10, 20], help="DDIM steps, e.g. 2,5,10,20"
+    )
+    parser.add_argument("--num-samples", type=int, default=1, help="chains per timed frame")
+    parser.add_argument(
+        "--threads", type=int, default=os.cpu_count(), help="torch threads (default all cores)"
+    )
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--out", type=Path, help="default outputs/bench/<YYYY-mm-dd_HH-MM-SS>")
+    args = parser.parse_args(argv)
+    if args.repeats < 1:
+        parser.error("--repeats must be >= 1")
+    return args
+
+
+def _runs(directories: list[Path]) -> tuple[list, str | None]:
+    """The runs with test metrics under the directories that exist, or none and why."""
+    present = [d for d in directories if d.is_dir()]
+    if not present:
+        return [], f"none of {', '.join(f'`{d}`' for d in directories)} exists"
+    try:
+        return find_runs(present), None
+    except (FileNotFoundError, ValueError) as error:
+        return [], str(error)
+
+
+def _fixture_sample(root: Path, size: tuple[int, int]) -> tuple[dict | None, str | None]:
+    """The real ClearGrasp fixture frame (real-val/*) at ``size``, or None and why."""
+    if not root.is_dir():
+        return None, f"the ClearGrasp fixtures are not at `{root}` (set TRANSDIFF_FIXTURES or --fixture)"
+    return ClearGrasp(root, "val", size, subsets=["real-val/*"])[0], None
+
+
+def timing_section(measurements: list[Measurement], chains: int, frame_id: str, repeats: int) -> str:
+    return f"""## Targets (issue #7)
+
+{targets_table(measurements, chains)}
+## Time per stage
+
+The whole pipeline (`TransDiffPipeline.run_frame`) on `{frame_id}`, resized to each size; seconds, median of
+{repeats} frames after one warm-up. *model*: `TransDiff.predict`; *frame*: the whole call (resizing and copies
+too); *denoiser step*: the median DDIM step (`timings.json`: each step's); peak memory of the process in a frame.
+
+{timing_table(measurements)}
+![time per stage](time_per_stage.png)
+"""
+
+
+def frames_section(
+    pipeline: TransDiffPipeline, regression: DepthRegression | None, args: argparse.Namespace, work: Path
+) -> str:
+    """The qualitative grid (``qualitative.png``) of test frames and the fixture frame, and every method's
+    metrics on the fixture frame."""
+    size = args.sizes[0]
+    samples = spread_frames(evaluation_set(args.data, size), QUALITATIVE_FRAMES)
+    fixture, reason = _fixture_sample(args.fixture, size)
+    rows, fixture_metrics = [], None
+    for sample in [*samples, *([fixture] if fixture is not None else [])]:
+        depths = predict_methods(pipeline, regression, sample)
+        rows.append(grid_row(depths, sample))
+        if sample is fixture:
+            fixture_metrics = frame_metrics(depths, sample)
+    save_figure(comparison_grid(rows), work / "qualitative.png")
+    if fixture_metrics is None:
+        tables = f"Left out: {reason}.\n"
+    else:
+        tables = "\n".join(
+            f"### {title}\n\n{metrics_table(fixture_metrics, region=region)}"
+            for region, title in (
+                ("transparent", "transparent pixels"),
+                ("all", "every pixel with ground truth"),
+            )
+        )
+    frames = f"{len(samples)} test frames{' and the fixture frame' * (fixture is not None)}"
+    return f"""## The real ClearGrasp sample (fixture) at {_size_label(size)}
+
+ClearGrasp is the pipeline's refined depth (its priors and global optimization); TransDiff runs with the model's
+steps and chains.
+
+{tables}
+## Qualitative
+
+RGB, each method's depth and the ground truth at {_size_label(size)}, {frames}; a row shares one colour scale,
+black is missing depth, white outlines the glass.
+
+![qualitative](qualitative.png)
+"""
+
+
+def ablation_section(runs: list, sweep: list, reason: str | None, work: Path) -> str:
+    """Tables III and IV and, from the steps sweep, ``rmse_vs_steps.png``."""
+    tables = "\n".join([*steps_tables([*runs, *sweep]), *conditioning_tables(runs)])
+    figure = steps_figure(sweep, runs)
+    if figure is None:
+        plot = f"No RMSE against steps: no steps sweep ({reason})."
+    else:
+        save_figure(figure, work / "rmse_vs_steps.png")
+        plot = "![RMSE against steps](rmse_vs_steps.png)"
+    return f"## Ablations\n\n{tables or 'No TransDiff runs with ablation settings.'}\n{plot}\n"
+
+
+def grasp_section(folder: Path) -> str:
+    if folder.is_dir() and grasp_runs([folder]):
+        return f"## Grasping (paper table VI)\n\n{grasp_table([folder])}"
+    return f"## Grasping\n\nNo grasp runs (`metrics.json` of transdiff-grasp) under `{folder}`.\n"
+
+
+def _load_models(args: argparse.Namespace) -> tuple[TransDiffPipeline, DepthRegression | None, dict]:
+    """The pipeline and the regression baseline (when it has a checkpoint), and their checkpoints' paths."""
+    paths = {
+        "TransDiff": args.transdiff_checkpoint or best_checkpoint(Path("outputs/cpu/transdiff")),
+        "priors": args.priors_checkpoint or best_checkpoint(Path("outputs/cpu/priors")),
+        "regression": args.regression_checkpoint,
+    }
+    if paths["regression"] is None:
+        with suppress(FileNotFoundError):
+            paths["regression"] = best_checkpoint(Path("outputs/cpu/regression"))
+    pipeline = TransDiffPipeline.from_checkpoint(paths["TransDiff"], paths["priors"], args.device)
+    regression = None
+    if paths["regression"]:
+        regression = model_from_checkpoint(paths["regression"], expected_stage=DepthRegression.stage)
+        regression = regression.eval().to(pipeline.device)
+    return pipeline, regression, paths
+
+
+def main(argv: list[str] | None = None) -> Path:
+    args = parse_args(argv)
+    started, load = time.strftime("%Y-%m-%d_%H-%M-%S"), os.getloadavg()[0]
+    out = (args.out or Path("outputs/bench") / started).resolve()
+    if out.exists():
+        raise SystemExit(f"{out} exists already; pass another --out")
+    if not args.data.is_dir():
+        raise SystemExit(
+            f"{args.data}: no test frames to time; generate the cpu set (make data) or pass --data"
+        )
+    torch.set_num_threads(args.threads)
+    try:
+        pipeline, regression, paths = _load_models(args)
+    except FileNotFoundError as error:
+        raise SystemExit(f"error: {error}") from error
+    sample = evaluation_set(args.data, None)[0]
+    frame = (sample["rgb"].permute(1, 2, 0).numpy(), sample["raw_depth"][0].numpy(), sample["K"].numpy())
+    configs = [(size, steps, args.num_samples) for size in args.sizes for steps in args.steps]
+    if (chains := pipeline.model.num_samples) != args.num_samples:
+        configs += [(size, s, chains) for size in args.sizes for s in (5, 20) if s in args.steps]
+    measurements = [
+        measure(pipeline, frame, *config, args.repeats)
+        for config in tqdm(configs, desc="bench", unit="config")
+    ]
+    print(timing_table(measurements))
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    work = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        runs, runs_reason = _runs(args.runs)
+        sweep, sweep_reason = _runs([args.sweep])
+        sections = [
+            timing_section(measurements, args.num_samples, sample["sample_id"], args.repeats),
+            "\n".join(methods_tables(runs)) or f"## Methods\n\nNo evaluation runs: {runs_reason}.\n",
+            frames_section(pipeline, regression, args, work),
+            ablation_section(runs, sweep, sweep_reason, work),
+            grasp_section(args.grasp),
+        ]
+        save_figure(stage_figure(measurements), work / "time_per_stage.png")
+        (work / "timings.json").write_text(json.dumps([asdict(m) for m in measurements], indent=1))
+        checkpoints = "".join(f"\n- {name}: `{path or 'none'}`" for name, path in paths.items())
+        header = f"""# TransDiff benchmark, {started}
+{checkpoints}
+- {platform.platform()}, {os.cpu_count()} CPUs, {args.threads} torch threads, device `{pipeline.device}`,
+  torch {torch.__version__}
+- load average (1 min): {load:.2f} at the start, {os.getloadavg()[0]:.2f} at the end; other work on the machine
+  slows the timings
+
+Metres for RMSE/REL/MAE, percent for δ.
+"""
+        (work / "REPORT.md").write_text("\n".join([header, *sections]))
+        work.chmod(0o755)
+        work.rename(out)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    print(f"wrote {out / 'REPORT.md'}")
+    return out / "REPORT.md"
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,101 @@
+"""``make bench``: the stage timer sees every stage of a prediction without changing it, and the bench script
+writes a complete report from the toy checkpoints."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import torch
+from torch.utils.data import default_collate
+
+from conftest import REPO
+from transdiff.data.cleargrasp import ClearGrasp
+from transdiff.pipeline import TransDiffPipeline
+from transdiff.profiling import StageTimer, stage, timed
+
+
+def test_the_timer_records_each_stage_and_step_and_leaves_the_prediction_unchanged(stage_runs, toy_root):
+    checkpoints = stage_runs["checkpoints"]
+    pipeline = TransDiffPipeline.from_checkpoint(
+        checkpoints["transdiff"], checkpoints["priors"], steps=3, num_samples=2
+    )
+    batch = default_collate([ClearGrasp(toy_root, "test", (64, 80))[i] for i in range(2)])
+    untimed = pipeline(batch)
+    with StageTimer() as timer:
+        timed_out = pipeline(batch)
+    assert set(timer.records) == {
+        "priors",
+        "global optimization",
+        "condition",
+        "denoiser step",
+        "diffusion",
+        "decode",
+        "total",
+    }
+    assert len(timer.records["denoiser step"]) == 3
+    assert all(len(timer.records[name]) == 1 for name in timer.records if name != "denoiser step")
+    assert sum(timer.records["denoiser step"]) <= timer.records["diffusion"][0] <= timer.records["total"][0]
+    assert untimed.keys() == timed_out.keys()
+    for key, value in untimed.items():
+        assert torch.equal(value, timed_out[key]), key
+
+
+def test_without_a_timer_nothing_is_wrapped_or_recorded():
+    def function(x):
+        return x + 1
+
+    assert timed("step", function) is function
+    with StageTimer() as outer:
+        with StageTimer() as inner, stage("a"):
+            pass
+        with stage("b"):
+            assert timed("c", function)(1) == 2
+    assert set(inner.records) == {"a"} and set(outer.records) == {"b", "c"}
+
+
+def test_the_bench_script_writes_a_complete_report(stage_runs, toy_root, tmp_path):
+    checkpoints = stage_runs["checkpoints"]
+    out = tmp_path / "bench"
+    env = os.environ | {"OMP_NUM_THREADS": "1"}
+    args = [
+        *("--transdiff-checkpoint", checkpoints["transdiff"], "--priors-checkpoint", checkpoints["priors"]),
+        *("--data", str(toy_root), "--fixture", str(tmp_path / "no-fixtures")),
+        *("--runs", str(stage_runs["transdiff"]), "--sweep", str(tmp_path / "no-sweep")),
+        *("--grasp", str(tmp_path / "no-grasp"), "--sizes", "64x48", "--steps", "2"),
+        *("--repeats", "1", "--threads", "1", "--out", str(out)),
+    ]
+    result = subprocess.run(
+        [sys.executable, str(REPO / "benchmarks" / "bench_pipeline.py"), *args],
+        cwd=tmp_path,  # the defaults under outputs/ do not exist here
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert "| 64x48 | 2 | 1 |" in result.stdout
+    report = (out / "REPORT.md").read_text()
+    for heading in (
+        "## Targets (issue #7)",
+        "## Time per stage",
+        "## Methods (paper tables I, II)",
+        "## The real ClearGrasp sample (fixture) at 64x48",
+        "## Qualitative",
+        "## Ablations",
+        "## Grasping",
+    ):
+        assert heading in report, heading
+    assert "| 64x48 | 2 | 1 |" in report
+    assert "| peak RSS at 320x240 (every configuration) | not measured |" in report
+    assert "Left out: the ClearGrasp fixtures are not at" in report
+    assert "No RMSE against steps" in report and "No grasp runs" in report
+    assert "regression: `none`" in report
+    assert {p.name for p in out.iterdir()} == {
+        "REPORT.md",
+        "qualitative.png",
+        "time_per_stage.png",
+        "timings.json",
+    }
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".bench")]  # the temporary folder is gone
