@@ -147,6 +147,7 @@ def model_from_checkpoint(
     stored = OmegaConf.create(meta["model_config"])
     model = build_model(_merge_overrides(stored, overrides, str(path)) if overrides else stored)
     model.load_state_dict(checkpoint["state_dict"])
+    model.image_size = tuple(meta["image_size"]) if meta.get("image_size") else None
     return model
 
 

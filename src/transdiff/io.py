@@ -25,7 +25,7 @@ class DataFormatError(ValueError):
     """A dataset file is missing, unreadable, or holds values of the wrong kind or unit."""
 
 
-def _require_file(path: Path) -> Path:
+def require_file(path: Path) -> Path:
     path = Path(path)
     if not path.is_file():
         raise DataFormatError(f"{path}: file does not exist")
@@ -36,7 +36,7 @@ def _require_file(path: Path) -> Path:
 
 def read_rgb(path: str | Path) -> np.ndarray:
     """Read a colour image as float32 RGB in [0, 1], shape (H, W, 3)."""
-    path = _require_file(Path(path))
+    path = require_file(Path(path))
     image = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if image is None:
         raise DataFormatError(f"{path}: not a readable image (expected an 8-bit JPEG or PNG colour image)")
@@ -45,7 +45,7 @@ def read_rgb(path: str | Path) -> np.ndarray:
 
 def read_png(path: str | Path, dtype: type | None = None) -> np.ndarray:
     """Read a single-channel PNG exactly as stored (uint8 masks/labels, uint16 depth)."""
-    path = _require_file(Path(path))
+    path = require_file(Path(path))
     image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if image is None:
         raise DataFormatError(f"{path}: not a readable PNG")
@@ -61,7 +61,7 @@ def read_exr(path: str | Path) -> np.ndarray:
 
     ClearGrasp stores depth as half-float with R = G = B; callers take channel 0.
     """
-    path = _require_file(Path(path))
+    path = require_file(Path(path))
     try:
         with OpenEXR.File(str(path)) as exr:
             channels = exr.channels()
@@ -108,7 +108,7 @@ def check_depth_metres(depth: np.ndarray, source: str, allow_empty: bool = False
 
 def read_intrinsics_yaml(path: str | Path) -> tuple[np.ndarray, tuple[int, int]]:
     """Read ClearGrasp's ``camera_intrinsics.yaml``: returns K (3, 3) and the (width, height) it refers to."""
-    path = _require_file(Path(path))
+    path = require_file(Path(path))
     try:
         fields = yaml.safe_load(path.read_text())
         K = np.array(
@@ -125,7 +125,7 @@ def read_intrinsics_yaml(path: str | Path) -> tuple[np.ndarray, tuple[int, int]]
 
 def read_intrinsics_npy(path: str | Path) -> np.ndarray:
     """Read a TransCG ``*-camIntrinsics-*.npy`` 3x3 matrix."""
-    path = _require_file(Path(path))
+    path = require_file(Path(path))
     try:
         K = np.load(path).astype(np.float64)
     except (ValueError, OSError) as error:

@@ -17,12 +17,17 @@ import torch
 
 from transdiff.data.sample import build_sample, resize_sample
 from transdiff.experiment import model_from_checkpoint
+from transdiff.models.cleargrasp import dilated_mask
 from transdiff.models.transdiff import TransDiff
 
 
 class TransDiffPipeline:
     """Wraps a :class:`TransDiff` model (and its refiner) for inference; ``steps`` and ``num_samples`` default to
-    the model's ``inference_steps`` and ``num_samples``."""
+    the model's ``inference_steps`` and ``num_samples``.
+
+    ``keep_raw_outside_mask`` puts the sensor's depth back wherever it is valid outside the predicted transparent
+    mask (dilated as for the global optimization), as ClearGrasp does: the diffusion's depth, decoded from H/4
+    latents, is smoother than the sensor on opaque surfaces, which a grasp planner sees as clutter."""
 
     def __init__(
         self,
@@ -30,6 +35,7 @@ class TransDiffPipeline:
         device: str | torch.device = "cpu",
         steps: int | None = None,
         num_samples: int | None = None,
+        keep_raw_outside_mask: bool = False,
     ):
         self.device = torch.device(device)
         self.model = model.eval().to(self.device)
@@ -37,6 +43,7 @@ class TransDiffPipeline:
             model.refiner.to(self.device)
             model.refiner.setup("predict")  # load the priors network now: a bad checkpoint fails here
         self.settings = {"steps": steps, "num_samples": num_samples}
+        self.keep_raw_outside_mask = keep_raw_outside_mask
 
     @classmethod
     def from_checkpoint(
@@ -46,18 +53,29 @@ class TransDiffPipeline:
         device: str | torch.device = "cpu",
         steps: int | None = None,
         num_samples: int | None = None,
+        keep_raw_outside_mask: bool = False,
     ) -> TransDiffPipeline:
         """Load a ``transdiff`` checkpoint; ``priors_checkpoint`` replaces the priors checkpoint path stored in
         it (for a checkpoint moved to another machine)."""
         overrides = {"refiner": {"priors_checkpoint": str(priors_checkpoint)}} if priors_checkpoint else None
         model = model_from_checkpoint(checkpoint, expected_stage=TransDiff.stage, overrides=overrides)
-        return cls(model, device, steps, num_samples)
+        return cls(model, device, steps, num_samples, keep_raw_outside_mask)
 
     @torch.no_grad()
     def __call__(self, batch: dict, generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
         """A batch of :class:`~transdiff.data.sample.DepthSample` -> depth, uncertainty, refined depth, priors."""
         batch = {k: v.to(self.device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
-        return self.model.predict(batch, generator=generator, **self.settings)
+        out = self.model.predict(batch, generator=generator, **self.settings)
+        if self.keep_raw_outside_mask:
+            if "mask_prob" not in out:
+                raise ValueError(
+                    "keep_raw_outside_mask needs the predicted mask: this model takes its refined depth from a "
+                    "cache (run it with a refiner, i.e. a priors checkpoint)"
+                )
+            raw = batch["raw_depth"]
+            keep = ~dilated_mask(out["mask_prob"].float(), self.model.refiner.mask_dilation_px) & (raw > 0)
+            out["depth"] = torch.where(keep, raw, out["depth"])
+        return out
 
     def run_frame(
         self,

@@ -14,7 +14,7 @@ import torch  # noqa: E402
 from transdiff.io import write_atomic  # noqa: E402
 
 
-def _depth_range(*depths: np.ndarray) -> tuple[float, float]:
+def depth_range(*depths: np.ndarray) -> tuple[float, float]:
     valid = np.concatenate([d[d > 0] for d in depths] or [np.zeros(1)])
     if valid.size == 0:
         return 0.0, 1.0
@@ -35,7 +35,7 @@ def depth_panel(batch: dict, pred: torch.Tensor, max_rows: int = 4, title: str =
         raw, gt = (batch[k][r, 0].detach().float().cpu().numpy() for k in ("raw_depth", "gt_depth"))
         prediction = pred[r, 0].detach().float().cpu().numpy()
         mask = batch["mask"][r, 0].cpu().numpy()
-        low, high = _depth_range(gt, raw)
+        low, high = depth_range(gt, raw)
         error = np.where(gt > 0, np.abs(prediction - gt), np.nan)
         images = (rgb, raw, prediction, gt, error)
         for c, (axis, image) in enumerate(zip(axes[r], images, strict=True)):
@@ -89,7 +89,7 @@ def contact_sheet(samples: list[dict], title: str = "") -> plt.Figure:
     )
     for r, sample in enumerate(samples):
         raw, gt = sample["raw_depth"][0].numpy(), sample["gt_depth"][0].numpy()
-        low, high = _depth_range(gt, raw)
+        low, high = depth_range(gt, raw)
         normals = sample["normals"].permute(1, 2, 0).numpy()
         boundaries = sample["boundaries"][0].numpy().clip(0, 2)
         images = (
@@ -124,7 +124,7 @@ def comparison_grid(rows: list[dict]) -> plt.Figure:
         len(rows), len(columns), figsize=(2.6 * len(columns), 2.1 * len(rows)), squeeze=False
     )
     for r, row in enumerate(rows):
-        low, high = _depth_range(*row["depths"].values())
+        low, high = depth_range(*row["depths"].values())
         images = (row["rgb"], *(_colour_depth(d, low, high) for d in row["depths"].values()))
         for c, (axis, image) in enumerate(zip(axes[r], images, strict=True)):
             axis.imshow(np.clip(image, 0, 1))

@@ -109,13 +109,15 @@ class ClearGrasp(FrameDataset):
                     self.root,
                     sorted(chosen),
                 )
+        return self.frames_of(chosen)
+
+    @classmethod
+    def frames_of(cls, folders: dict[str, tuple[str, Path]]) -> list[Frame]:
+        """The frames of ``{subset: (kind, directory)}`` folders (what ``_discover`` finds), in subset order."""
         frames = []
-        for subset, (kind, directory) in sorted(chosen.items()):
-            frames.extend(
-                self._real_frames(subset, directory)
-                if kind == "real"
-                else self._synthetic_frames(subset, directory)
-            )
+        for subset, (kind, directory) in sorted(folders.items()):
+            found = cls._real_frames if kind == "real" else cls._synthetic_frames
+            frames.extend(found(subset, directory))
         return frames
 
     @staticmethod

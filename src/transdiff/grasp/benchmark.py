@@ -87,6 +87,7 @@ def run_from_config(cfg) -> dict[str, float]:
         device=cfg.device,
         steps=settings.get("steps"),
         num_samples=settings.get("num_samples"),
+        keep_raw_outside_mask=bool(settings.get("keep_raw_outside_mask", False)),
     )
     planner = build_planner(cfg.planner, benchmark.planner, cfg.get("planner_checkpoint"))
     rollout = GraspRollout(benchmark, run_dir, planner=planner)

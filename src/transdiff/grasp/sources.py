@@ -147,6 +147,7 @@ def build_source(
     device: str = "cpu",
     steps: int | None = None,
     num_samples: int | None = None,
+    keep_raw_outside_mask: bool = False,
 ) -> DepthSource:
     """The depth source named ``method`` (one of :data:`METHODS`), with a clear error for a missing input."""
     if method == "raw":
@@ -178,6 +179,7 @@ def build_source(
             device=device,
             steps=steps,
             num_samples=num_samples,
+            keep_raw_outside_mask=keep_raw_outside_mask,
         )
         return PipelineSource(pipeline, name="transdiff")
     raise ValueError(f"unknown grasp depth method {method!r}; choose one of: {', '.join(METHODS)}")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from transdiff.grasp.grasp_format import FINGER_LENGTH
-from transdiff.visualize import _colour_depth, _depth_range, plt
+from transdiff.visualize import _colour_depth, depth_range, plt
 
 
 def grasp_polyline(grasp: np.ndarray, K: np.ndarray) -> np.ndarray | None:
@@ -29,7 +29,7 @@ def attempt_strip(frames: list[dict], title: str = "", max_columns: int = 8):
     columns = max(len(frames), 1)
     figure, axes = plt.subplots(2, columns, figsize=(3.0 * columns, 4.8), squeeze=False)
     for c, frame in enumerate(frames):
-        low, high = _depth_range(frame["raw_depth"], frame["depth"])
+        low, high = depth_range(frame["raw_depth"], frame["depth"])
         top = frame["rgb"] if frame["rgb"] is not None else _colour_depth(frame["raw_depth"], low, high)
         axes[0][c].imshow(np.clip(top, 0, 1))
         axes[1][c].imshow(_colour_depth(frame["depth"], low, high))

@@ -42,6 +42,8 @@ class PlatformModel(L.LightningModule):
         super().__init__()
         #: The model's config node (a plain dict), stored in checkpoints so that eval can rebuild the model.
         self.model_config: dict | None = None
+        #: (H, W) of the frames it was trained on (from the datamodule; checkpoints store it for inference)
+        self.image_size: tuple[int, int] | None = None
         self.optimizer_factory = optimizer
         self.scheduler_factory = scheduler
 
@@ -64,7 +66,13 @@ class PlatformModel(L.LightningModule):
             "stage": self.stage,
             "class": f"{type(self).__module__}.{type(self).__qualname__}",
             "model_config": self.model_config,
+            "image_size": self._training_image_size(),
         }
+
+    def _training_image_size(self) -> list[int] | None:
+        datamodule = getattr(self._trainer, "datamodule", None) if self._trainer is not None else None
+        size = getattr(datamodule, "image_size", None) or self.image_size
+        return list(size) if size else None
 
 
 class DepthCompletionModel(PlatformModel):

@@ -48,6 +48,12 @@ def oracle_priors(batch: Mapping) -> dict[str, torch.Tensor]:
     }
 
 
+def dilated_mask(mask_prob: torch.Tensor, radius: int) -> torch.Tensor:
+    """(B, 1, H, W) bool: P(transparent) > 0.5 grown by ``radius`` pixels (a square), where the raw depth is not
+    trusted: max-pooling the probability then thresholding dilates the thresholded mask."""
+    return F.max_pool2d(mask_prob, 2 * radius + 1, stride=1, padding=radius) > 0.5
+
+
 class ClearGraspBaseline(DepthCompletionModel):
     """Priors -> delete the raw depth on glass -> global optimisation; nothing of its own to train.
 
@@ -119,9 +125,7 @@ class ClearGraspBaseline(DepthCompletionModel):
             return priors | {"depth": self._optimize(batch, priors)}
 
     def _optimize(self, batch: dict, priors: dict[str, torch.Tensor]) -> torch.Tensor:
-        r = self.mask_dilation_px
-        # max-pooling P(transparent) then thresholding dilates the thresholded mask by r pixels (a square)
-        delete = F.max_pool2d(priors["mask_prob"], 2 * r + 1, stride=1, padding=r) > 0.5
+        delete = dilated_mask(priors["mask_prob"], self.mask_dilation_px)
         occlusion = priors["boundary_prob"][:, OCCLUSION : OCCLUSION + 1]
         weight = ((1.0 - occlusion) ** 3).clamp(min=self.min_boundary_weight)
         # a normal facing away from the camera is never seen, and depth2depth ignores it: zero it, so the

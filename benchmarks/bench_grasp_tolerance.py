@@ -1,0 +1,86 @@
+"""How accurate must the glass depth be for grasping? The grasp benchmark on depth blended between the ground
+truth and a depth method's estimate.
+
+Each frame's depth is ``gt + alpha * (estimate - gt)`` on the glass pixels (the sensor's exact depth elsewhere), so
+``alpha = 0`` is the oracle, ``alpha = 1`` the method itself, and in between the method's own error pattern shrunk
+by ``alpha``. The success rate against the glass RMSE it leaves says how far a method is from the accuracy the
+planner and gripper need.
+
+Run: ``python benchmarks/bench_grasp_tolerance.py --method transdiff --checkpoint <ckpt> --priors-checkpoint
+<ckpt> --alphas 0,0.25,0.5,1 --scenes 30`` (``--method regression --checkpoint <ckpt>`` works too). Prints a row
+per alpha (SR, DR, glass RMSE and median error) and writes ``<out>/tolerance.md`` and ``<out>/alpha-*/`` attempt
+logs.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from transdiff.grasp.rollout import GraspBenchmarkConfig, GraspRollout
+from transdiff.grasp.sources import DepthEstimate, DepthSource, build_source
+from transdiff.io import write_atomic
+
+
+class BlendedSource(DepthSource):
+    """``gt + alpha * (estimate - gt)`` on the glass; records the glass errors it leaves."""
+
+    needs_rgb = True
+
+    def __init__(self, source: DepthSource, alpha: float):
+        self.source, self.alpha = source, alpha
+        self.name = f"{source.name}-alpha{alpha:g}"
+        self.errors: list[np.ndarray] = []
+
+    def estimate(self, observation) -> DepthEstimate:
+        gt, glass = observation.gt_depth, observation.mask & (observation.gt_depth > 0)
+        estimate = self.source(observation)
+        blended = np.where(glass, gt + self.alpha * (estimate.depth - gt), gt).astype(np.float32)
+        self.errors.append(blended[glass] - gt[glass])
+        return DepthEstimate(blended)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--method", default="transdiff", choices=("transdiff", "regression", "cleargrasp"))
+    parser.add_argument("--checkpoint", help="the method's checkpoint (transdiff, regression)")
+    parser.add_argument("--priors-checkpoint", help="geometry priors (cleargrasp, transdiff's refiner)")
+    parser.add_argument("--steps", type=int, default=5, help="TransDiff's DDIM steps")
+    parser.add_argument("--alphas", default="0,0.25,0.5,1", help="comma-separated blend factors")
+    parser.add_argument("--scenes", type=int, default=30, help="the first this many benchmark scenes")
+    parser.add_argument("--cache-dir", default="data/synthetic-cpu/.cache", help="V-HACD cache (make data's)")
+    parser.add_argument("--out", default="outputs/bench/grasp_tolerance")
+    args = parser.parse_args(argv)
+
+    source = build_source(
+        args.method, args.checkpoint, args.priors_checkpoint, steps=args.steps, num_samples=1
+    )
+    out = Path(args.out)
+    config = GraspBenchmarkConfig(num_scenes=args.scenes, cache_dir=args.cache_dir, render_rgb=True)
+    lines = [
+        f"# Grasping against glass depth error: {args.method} blended with the ground truth, "
+        f"{args.scenes} scenes",
+        "",
+        "| alpha | glass RMSE (m) | glass median abs error (m) | SR (%) | DR (%) | attempts |",
+        "|---|---|---|---|---|---|",
+    ]
+    for alpha in (float(a) for a in args.alphas.split(",")):
+        blended = BlendedSource(source, alpha)
+        summary = GraspRollout(config, out / f"alpha-{alpha:g}").run(blended)
+        errors = np.concatenate(blended.errors) if blended.errors else np.zeros(1)
+        row = (
+            f"| {alpha:g} | {np.sqrt(np.mean(errors**2)):.4f} | {np.median(np.abs(errors)):.4f} | "
+            f"{100 * summary['sr']:.1f} | {100 * summary['dr']:.1f} | {int(summary['attempts'])} |"
+        )
+        print(row, flush=True)
+        lines.append(row)
+    text = "\n".join(lines) + "\n"
+    write_atomic(out / "tolerance.md", lambda tmp: tmp.write_text(text))
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

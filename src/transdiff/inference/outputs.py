@@ -1,0 +1,220 @@
+"""The files of one completed frame, written all or nothing.
+
+Per frame: ``depth.png`` (uint16 millimetres, 0 = missing), ``depth.exr`` and ``depth.npy`` (float32 metres; with
+several samples also ``uncertainty.exr``/``.npy``), ``cloud.ply`` (the completed depth's valid pixels in the
+camera frame, metres, coloured by the RGB image), ``uncertainty.png`` (magma over a fixed range, written into the
+PNG's Description and ``frame.json``), ``panel.png`` (RGB | raw depth | completed depth | uncertainty, the depths
+on one colour scale), ``grasps.json`` when grasps were planned, and ``frame.json`` (what was run, K, the files).
+
+Everything is written into a hidden folder beside the destination and moved into place only once every file
+succeeded: a failure leaves no partial output behind.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from collections.abc import Iterable
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+
+from transdiff.grasp.grasp_format import GRASP_COLUMNS
+from transdiff.grasp.planner import backproject
+from transdiff.inference.api import FrameResult
+from transdiff.inference.frames import RGBDFrame
+from transdiff.inference.grasping import grasp_records
+from transdiff.io import write_atomic, write_exr, write_image
+from transdiff.visualize import depth_range, plt, save_figure  # plt with visualize's Agg backend
+
+OUTPUT_FORMATS = ("png", "exr", "npy", "ply", "uncertainty", "panel")
+#: the top of the uncertainty colour scale (m): one scale for every frame, so pictures compare
+UNCERTAINTY_MAX = 0.05
+CAMERA_FRAME = "camera (OpenCV: x right, y down, z forward), metres"
+
+
+@contextmanager
+def staged_directory(final: str | Path):
+    """Yield an empty hidden folder beside ``final``; when the block succeeds, its files move into ``final``
+    (created if needed, with the user's permissions, which a temporary folder lacks); whatever happens, the
+    hidden folder is gone afterwards."""
+    final = Path(final)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(dir=final.parent, prefix=f".{final.name}.partial-"))
+    try:
+        yield staging
+        final.mkdir(exist_ok=True)
+        for path in staging.iterdir():
+            os.replace(path, final / path.name)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+
+
+def write_depth_png(path: str | Path, depth: np.ndarray) -> Path:
+    """uint16 millimetres (0 = missing), what depth cameras write; depth beyond 65.535 m is clipped."""
+    return write_image(path, np.clip(np.round(depth * 1000.0), 0, 65535).astype(np.uint16))
+
+
+def colored_points(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Camera-frame points (N, 3) of the valid depth pixels and their uint8 colours (N, 3), row-major order."""
+    valid = np.isfinite(depth) & (depth > 0)
+    points = backproject(np.where(valid, depth, 0.0), np.asarray(K, dtype=np.float64))[valid]
+    colours = np.clip(np.round(np.asarray(rgb)[valid] * 255.0), 0, 255).astype(np.uint8)
+    return points.astype(np.float32), colours
+
+
+def write_ply(path: str | Path, points: np.ndarray, colours: np.ndarray) -> Path:
+    """A binary little-endian PLY point cloud: float x y z, uchar red green blue (what trimesh, Open3D,
+    MeshLab and CloudCompare read)."""
+    vertices = np.empty(
+        len(points),
+        dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")],
+    )
+    for i, axis in enumerate("xyz"):
+        vertices[axis] = points[:, i]
+    for i, channel in enumerate(("red", "green", "blue")):
+        vertices[channel] = colours[:, i]
+    header = (
+        "ply\nformat binary_little_endian 1.0\n"
+        f"comment TransDiff point cloud, {CAMERA_FRAME}\n"
+        f"element vertex {len(points)}\n"
+        "property float x\nproperty float y\nproperty float z\n"
+        "property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n"
+    )
+    return write_atomic(path, lambda tmp: tmp.write_bytes(header.encode("ascii") + vertices.tobytes()))
+
+
+def uncertainty_description(maximum: float) -> str:
+    return f"TransDiff uncertainty (median absolute deviation of the samples), magma colour map, 0 to {maximum:g} m"
+
+
+def write_uncertainty_png(
+    path: str | Path, uncertainty: np.ndarray, maximum: float = UNCERTAINTY_MAX
+) -> Path:
+    """The uncertainty as a colour image on the fixed scale 0 .. ``maximum`` metres (stated in its metadata)."""
+    return write_atomic(
+        path,
+        lambda tmp: plt.imsave(
+            tmp,
+            uncertainty,
+            cmap="magma",
+            vmin=0.0,
+            vmax=maximum,
+            format="png",
+            metadata={"Description": uncertainty_description(maximum)},
+        ),
+    )
+
+
+def panel_figure(
+    rgb: np.ndarray,
+    raw_depth: np.ndarray,
+    depth: np.ndarray,
+    uncertainty: np.ndarray | None,
+    maximum: float = UNCERTAINTY_MAX,
+    title: str = "",
+):
+    """RGB | raw depth | completed depth | uncertainty; both depths on one colour scale, missing depth black."""
+    low, high = depth_range(raw_depth, depth)
+    height, width = depth.shape
+    figure, axes = plt.subplots(1, 4, figsize=(4 * 3.6, 3.6 * height / width + 0.6), squeeze=False)
+    axes = axes[0]
+    axes[0].imshow(np.clip(rgb, 0, 1))
+    depth_map = plt.get_cmap("turbo").with_extremes(bad="black")
+    for axis, image in zip(axes[1:3], (raw_depth, depth), strict=True):
+        handle = axis.imshow(np.ma.masked_less_equal(image, 0), cmap=depth_map, vmin=low, vmax=high)
+        figure.colorbar(handle, ax=axis, fraction=0.046, pad=0.02, label="m")
+    if uncertainty is not None:
+        handle = axes[3].imshow(uncertainty, cmap="magma", vmin=0.0, vmax=maximum)
+        figure.colorbar(handle, ax=axes[3], fraction=0.046, pad=0.02, label="m")
+    else:
+        axes[3].text(0.5, 0.5, "one sample:\nno uncertainty", ha="center", va="center")
+    for axis, name in zip(axes, ("RGB", "raw depth", "completed depth", "uncertainty"), strict=True):
+        axis.set_title(name)
+        axis.set_xticks([])
+        axis.set_yticks([])
+    if title:
+        figure.suptitle(title)
+    figure.tight_layout()
+    return figure
+
+
+def grasps_document(grasps: np.ndarray, world_from_camera: np.ndarray) -> dict:
+    return {
+        "frame": CAMERA_FRAME,
+        "format": "GraspNet 17 columns: " + ", ".join(GRASP_COLUMNS),
+        "table_world_from_camera": np.asarray(world_from_camera).tolist(),
+        "rows": np.asarray(grasps).tolist(),
+        "grasps": grasp_records(grasps),
+    }
+
+
+def _write_json(path: Path, payload: dict) -> Path:
+    return write_atomic(path, lambda tmp: tmp.write_text(json.dumps(payload, indent=2) + "\n"))
+
+
+def write_frame_outputs(
+    directory: str | Path,
+    frame: RGBDFrame,
+    result: FrameResult,
+    formats: Iterable[str] = OUTPUT_FORMATS,
+    info: dict | None = None,
+    uncertainty_max: float = UNCERTAINTY_MAX,
+) -> list[Path]:
+    """Write a frame's outputs (``formats`` of :data:`OUTPUT_FORMATS`, grasps when planned, ``frame.json``) into
+    ``directory``, all or nothing; ``info`` (settings, input files) goes into ``frame.json``. Returns the files."""
+    formats = set(formats)
+    unknown = formats - set(OUTPUT_FORMATS)
+    if unknown:
+        raise ValueError(f"unknown output formats {sorted(unknown)}; choose from {', '.join(OUTPUT_FORMATS)}")
+    directory = Path(directory)
+    uncertainty = result.uncertainty
+    with staged_directory(directory) as stage:
+        names: dict[str, Path] = {}
+        if "png" in formats:
+            names["depth_png"] = write_depth_png(stage / "depth.png", result.depth)
+        for array_format, write in (
+            ("exr", lambda p, a: write_exr(p, a, half=False)),
+            ("npy", lambda p, a: write_atomic(p, lambda tmp: np.save(tmp, a.astype(np.float32)))),
+        ):
+            if array_format in formats:
+                names[f"depth_{array_format}"] = write(stage / f"depth.{array_format}", result.depth)
+                if uncertainty is not None:
+                    names[f"uncertainty_{array_format}"] = write(
+                        stage / f"uncertainty.{array_format}", uncertainty
+                    )
+        points = None
+        if "ply" in formats:
+            cloud, colours = colored_points(frame.rgb, result.depth, result.K)
+            points = len(cloud)
+            names["cloud"] = write_ply(stage / "cloud.ply", cloud, colours)
+        if "uncertainty" in formats and uncertainty is not None:
+            names["uncertainty_png"] = write_uncertainty_png(
+                stage / "uncertainty.png", uncertainty, uncertainty_max
+            )
+        if "panel" in formats:
+            figure = panel_figure(
+                frame.rgb, frame.depth, result.depth, uncertainty, uncertainty_max, frame.name
+            )
+            names["panel"] = save_figure(figure, stage / "panel.png")
+        if result.grasps is not None:
+            names["grasps"] = _write_json(
+                stage / "grasps.json", grasps_document(result.grasps, result.world_from_camera)
+            )
+        summary = {
+            "name": frame.name,
+            "size": list(result.depth.shape),
+            "K": result.K.tolist(),
+            "frame": CAMERA_FRAME,
+            "depth_png_unit": "millimetres (uint16, 0 = missing)",
+            "uncertainty_png": uncertainty_description(uncertainty_max) if uncertainty is not None else None,
+            "points": points,
+            "grasps": None if result.grasps is None else len(result.grasps),
+            "files": {key: path.name for key, path in names.items()},
+        } | (info or {})
+        _write_json(stage / "frame.json", summary)
+        written = [*names.values(), stage / "frame.json"]
+    return [directory / path.name for path in written]
