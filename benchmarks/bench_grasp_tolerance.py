@@ -36,8 +36,9 @@ class BlendedSource(DepthSource):
 
     def estimate(self, observation) -> DepthEstimate:
         gt, glass = observation.gt_depth, observation.mask & (observation.gt_depth > 0)
-        estimate = self.source(observation)
-        blended = np.where(glass, gt + self.alpha * (estimate.depth - gt), gt).astype(np.float32)
+        blended = gt.copy()
+        if self.alpha:  # alpha 0 is the oracle: no need to run the method
+            blended[glass] += self.alpha * (self.source(observation).depth[glass] - gt[glass])
         self.errors.append(blended[glass] - gt[glass])
         return DepthEstimate(blended)
 

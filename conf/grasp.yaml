@@ -32,7 +32,7 @@ sources:
     steps: null        # DDIM steps (null: the model's)
     num_samples: null  # chains per frame; > 1 gives the uncertainty the planner's score uses (null: the model's)
     # the sensor's depth wherever it is valid outside the predicted glass mask (ClearGrasp's rule), TransDiff's inside
-    keep_raw_outside_mask: false
+    keep_raw_outside_mask: true
 
 benchmark:
   num_scenes: ${num_scenes}

@@ -4,7 +4,7 @@ Generates a small synthetic set (physically based glass renders, simulated senso
 baseline and TransDiff (depth autoencoder, refined-depth cache from the global optimization with ground-truth
 priors, latent diffusion), evaluates them, the raw sensor depth and the ClearGrasp global optimization with
 ground-truth priors on test-known and test-novel, and writes ``outputs/demo/REPORT.md`` with the metrics tables,
-a contact sheet of the data and pictures of predictions.
+a contact sheet of the data and pictures of predictions, and runs the grasp benchmark on a few scenes.
 """
 
 from __future__ import annotations
@@ -68,6 +68,25 @@ def _transdiff(out: Path, data: list[str], epochs: int) -> None:
     )
 
 
+def _grasp(out: Path, data_dir: Path, scenes: int) -> str:
+    """The grasp benchmark on a few scenes of the demo's glasses at its resolution: ground truth and TransDiff
+    (sensor depth kept off the predicted glass); returns the grasp table."""
+    _run(
+        "grasp",
+        "-m",
+        "method=ground_truth,transdiff",
+        f"num_scenes={scenes}",
+        "benchmark.scene.width=160",
+        "benchmark.scene.height=120",
+        "benchmark.scene.variants_per_shape=2",  # the demo profile's known glasses
+        "benchmark.spp=16",
+        f"benchmark.cache_dir={data_dir / '.cache'}",
+        f"sources.transdiff.checkpoint={read_metrics(out / 'transdiff')['best_checkpoint']}",
+        f"hydra.sweep.dir={out / 'grasp'}",
+    )
+    return (out / "grasp" / "grasp_table.md").read_text()
+
+
 def main(argv: list[str] | None = None) -> Path:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument(
@@ -76,6 +95,7 @@ def main(argv: list[str] | None = None) -> Path:
     parser.add_argument("--scenes", type=int, default=120, help="synthetic scenes to generate")
     parser.add_argument("--epochs", type=int, default=15, help="training epochs of the regression baseline")
     parser.add_argument("--diffusion-epochs", type=int, default=40, help="training epochs of TransDiff")
+    parser.add_argument("--grasp-scenes", type=int, default=3, help="grasp benchmark scenes (0: skip it)")
     args = parser.parse_args(argv)
     out = args.out.resolve()
     started = time.perf_counter()
@@ -89,7 +109,16 @@ def main(argv: list[str] | None = None) -> Path:
     )
     generated = time.perf_counter()
     data = [f"data.root={data_dir}"]
-    for run in ("regression", "raw", "cleargrasp_oracle", "autoencoder", "refine", "refined", "transdiff"):
+    for run in (
+        "regression",
+        "raw",
+        "cleargrasp_oracle",
+        "autoencoder",
+        "refine",
+        "refined",
+        "transdiff",
+        "grasp",
+    ):
         shutil.rmtree(out / run, ignore_errors=True)  # a demo run starts clean; the generated data is kept
     _run(
         "train",
@@ -117,6 +146,9 @@ def main(argv: list[str] | None = None) -> Path:
     shutil.copyfile(sorted((out / "regression" / "panels").glob("test_*.png"))[-1], out / "predictions.png")
     shutil.copyfile(sorted((out / "transdiff" / "panels").glob("test_*.png"))[-1], out / "transdiff.png")
     uncertainty = read_metrics(out / "transdiff")["test_uncertainty"]["overall"]
+    grasping = (
+        _grasp(out, data_dir, args.grasp_scenes) if args.grasp_scenes else "Skipped (`--grasp-scenes 0`).\n"
+    )
     shutil.copyfile(data_dir / "contact_sheet.png", out / "samples.png")
     finished = time.perf_counter()
     report = f"""# TransDiff platform demo
@@ -144,8 +176,15 @@ Its uncertainty (median absolute deviation of 5 chains) ranks its errors: AUSE o
 
 ![transdiff](transdiff.png)
 
+## Grasping in simulation
+
+{args.grasp_scenes} seeded scenes of the demo's glasses in PyBullet, a free-floating Panda hand, the antipodal
+planner on the depth of each method (`grasp/<n>/`: attempts.csv, strips/ pictures). At 160x120 and after a
+demo-sized training these rates say only that the loop runs; `make grasp` at 320x240 gives the benchmark.
+
+{grasping}
 Runs: `regression/`, `autoencoder/`, `transdiff/` (trainings: checkpoints, CSV log, panels, metrics.json),
-`refined/` (the refined-depth cache), `raw/` and `cleargrasp_oracle/` (evaluations), `data/` (the set, with its
+`refined/` (the refined-depth cache), `raw/` and `cleargrasp_oracle/` (evaluations), `grasp/`, `data/` (the set, with its
 `manifest.json`).
 """
     path = write_atomic(out / "REPORT.md", lambda tmp: tmp.write_text(report))

@@ -54,6 +54,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--image-size", type=int, nargs=2, metavar=("H", "W"),
         help=f"working resolution (default: the one the checkpoint was trained at, else {DEFAULT_IMAGE_SIZE})",
     )  # fmt: skip
+    model.add_argument(
+        "--keep-raw-outside-mask",
+        action="store_true",
+        help="keep the sensor's depth where valid outside the predicted glass mask (ClearGrasp's rule)",
+    )
     model.add_argument("--device", default="cpu", help="torch device (default cpu)")
     frames = parser.add_argument_group("input")
     source = frames.add_mutually_exclusive_group(required=True)
@@ -145,7 +150,12 @@ def load_pipeline(args: argparse.Namespace) -> TransDiffPipeline:
             raise DataFormatError(f"{flag} {path}: file does not exist{hint}")
     try:
         pipeline = TransDiffPipeline.from_checkpoint(
-            args.checkpoint, args.priors_checkpoint, args.device, args.steps, args.num_samples
+            args.checkpoint,
+            args.priors_checkpoint,
+            args.device,
+            args.steps,
+            args.num_samples,
+            args.keep_raw_outside_mask,
         )
     except (CheckpointError, ValueError) as error:  # ValueError: a model config that does not build
         raise DataFormatError(f"cannot load the model: {error}{hint}") from error
@@ -197,6 +207,7 @@ def run(args: argparse.Namespace, formats: list[str]) -> list[Path]:
         "image_size": list(args.image_size),
         "steps": pipeline.settings["steps"] or pipeline.model.inference_steps,
         "num_samples": pipeline.settings["num_samples"] or pipeline.model.num_samples,
+        "keep_raw_outside_mask": pipeline.keep_raw_outside_mask,
     }
     written = []
     progress = tqdm(frames, desc=PROG, unit="frame", disable=args.folder is None)
