@@ -274,3 +274,38 @@ def test_the_uncertainty_aware_score_avoids_uncertain_contacts(grasp_cache):
         segmentation=observation.instance,
     )
     assert favourite not in strict.grasps[:, 16] and strict.stats["rejected_uncertainty"] > 0
+
+
+def test_a_transdiff_checkpoint_runs_through_the_grasp_benchmark(grasp_cache, stage_runs, tmp_path):
+    """The toy TransDiff (64x80) on a scene rendered at its size, sensor depth kept off its predicted glass: the
+    round is logged and pictured (the toy model's depth is not meant to be grasped)."""
+    run = tmp_path / "run"
+    run_cli(
+        "grasp",
+        "method=transdiff",
+        "num_scenes=1",
+        "benchmark.threads=1",
+        "benchmark.spp=4",
+        f"benchmark.cache_dir={grasp_cache}",
+        "benchmark.scene.max_objects=1",
+        "benchmark.scene.shapes=[tumbler]",
+        "benchmark.scene.variants_per_shape=1",
+        "benchmark.scene.width=80",
+        "benchmark.scene.height=64",
+        f"checkpoints.priors={stage_runs['checkpoints']['priors']}",
+        f"sources.transdiff.checkpoint={stage_runs['checkpoints']['transdiff']}",
+        "sources.transdiff.steps=2",
+        "sources.transdiff.num_samples=2",
+        f"hydra.run.dir={run}",
+        timeout=300,
+    )
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert metrics["method"] == "transdiff" and metrics["grasp"]["rounds"] == 1
+    (round_,) = csv.DictReader((run / "rounds.csv").open())
+    assert round_["method"] == "transdiff" and round_["end"] in (
+        "cleared",
+        "no_grasp",
+        "failures",
+        "max_attempts",
+    )
+    assert (run / "strips" / "scene0000.png").is_file()
