@@ -60,12 +60,17 @@ def _transdiff(out: Path, data: list[str], epochs: int) -> None:
         "experiment=transdiff",
         *small,
         *oracle,
-        f"checkpoints.autoencoder={read_metrics(out / 'autoencoder')['best_checkpoint']}",
+        f"checkpoints.autoencoder={_checkpoint(out / 'autoencoder')}",
         f"data.refined_cache={out / 'refined'}",
         f"trainer.max_epochs={epochs}",
         "trainer.check_val_every_n_epoch=10",
         f"hydra.run.dir={out / 'transdiff'}",
     )
+
+
+def _checkpoint(run: Path) -> Path:
+    """The run's best checkpoint, or its last when it never validated (a short demo)."""
+    return Path(read_metrics(run).get("best_checkpoint") or run / "checkpoints" / "last.ckpt")
 
 
 def _grasp(out: Path, data_dir: Path, scenes: int) -> str:
@@ -81,7 +86,7 @@ def _grasp(out: Path, data_dir: Path, scenes: int) -> str:
         "benchmark.scene.variants_per_shape=2",  # the demo profile's known glasses
         "benchmark.spp=16",
         f"benchmark.cache_dir={data_dir / '.cache'}",
-        f"sources.transdiff.checkpoint={read_metrics(out / 'transdiff')['best_checkpoint']}",
+        f"sources.transdiff.checkpoint={_checkpoint(out / 'transdiff')}",
         f"hydra.sweep.dir={out / 'grasp'}",
     )
     return (out / "grasp" / "grasp_table.md").read_text()
