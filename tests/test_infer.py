@@ -156,6 +156,28 @@ def test_folder_mode_reads_either_layout(layout, request, tmp_path, capsys):
         assert summary["size"] == [96, 128]
 
 
+def test_a_capture_folder_needs_no_ground_truth_and_a_bad_frame_stops_it_before_any_output(
+    checkpoints, transcg_root, tmp_path, capsys
+):
+    """TransCG's layout without its -gt files (a user's own capture) completes; one empty depth image among the
+    frames is refused before the model runs, and nothing is written."""
+    root, _ = transcg_root
+    for gt in root.rglob("depth*-gt*.png"):
+        gt.unlink()
+    run = ["--checkpoint", checkpoints["transdiff"], "--folder", root, "--formats", "npy", "--steps", "1"]
+    run += ["--num-samples", "1"]
+    status, text = infer(capsys, *run, "--out", tmp_path / "ok")
+    assert status == 0, text
+    assert len(list((tmp_path / "ok").glob("*/depth.npy"))) == 6
+    view = root / "data" / "scene2" / "1" / "depth2.png"
+    cv2.imwrite(str(view), np.zeros((96, 128), np.uint16))
+    status, text = infer(capsys, *run, "--out", tmp_path / "bad")
+    assert status == 2 and "scene2/1/L515: depth holds no valid pixel" in text, text
+    assert not (tmp_path / "bad").exists()
+    status, text = infer(capsys, *run, "--out", tmp_path / "ok")
+    assert status == 2 and "is not empty: pass another folder, or --overwrite" in text
+
+
 def _bad(name: str, tmp_path, frame: dict) -> list[str]:
     """The arguments of one bad input; the checkpoint is never reached (inputs are checked first)."""
     rgb, depth, K = frame["arrays"]
@@ -216,7 +238,12 @@ def test_bad_checkpoints_are_refused(checkpoints, small_frame, tmp_path, capsys)
     source = ["--rgb", small_frame["rgb"], "--depth", small_frame["depth"], "--intrinsics", small_frame["K"]]
     corrupt = tmp_path / "corrupt.ckpt"
     corrupt.write_bytes(b"PK\x03\x04 truncated")
+    future = tmp_path / "future.ckpt"
+    stored = torch.load(checkpoints["transdiff"], map_location="cpu", weights_only=False)
+    stored["transdiff"]["format"] = 999
+    torch.save(stored, future)
     cases = {
+        future: "checkpoint format 999 but this version reads format",
         checkpoints["priors"]: "is a 'priors' checkpoint, expected a 'transdiff' one",
         corrupt: "not a readable checkpoint",
         tmp_path / "missing.ckpt": "missing.ckpt: file does not exist",
@@ -299,15 +326,34 @@ def test_keep_raw_outside_mask_restores_the_sensor_depth_off_the_glass(pipeline,
     keeping = TransDiffPipeline.from_checkpoint(
         checkpoints["transdiff"], checkpoints["priors"], steps=2, num_samples=2, keep_raw_outside_mask=True
     )
-    rgb, depth, K = plane_scene((64, 80))
-    depth[20:30, 30:40] = 0.0  # a hole: no sensor depth to keep there
-    plain, kept = pipeline.run_frame(rgb, depth, K, (64, 80)), keeping.run_frame(rgb, depth, K, (64, 80))
-    mask = torch.from_numpy(plain["mask_prob"])[None, None]
+    rgb, depth, K = plane_scene((128, 160))  # twice the working size: the sensor's own pixels come back
+    depth[40:60, 60:80] = 0.0  # a hole: no sensor depth to keep there
+    plain, kept = (
+        infer_frame(pipeline, rgb, depth, K, (64, 80)),
+        infer_frame(keeping, rgb, depth, K, (64, 80)),
+    )
+    mask = torch.from_numpy(plain.priors["mask_prob"])[None, None]
     glass = dilated_mask(mask, pipeline.model.refiner.mask_dilation_px)[0, 0].numpy()
     keep = ~glass & (depth > 0)
     assert keep.any() and (~keep).any()
-    np.testing.assert_array_equal(kept["depth"][keep], depth[keep])
-    np.testing.assert_array_equal(kept["depth"][~keep], plain["depth"][~keep])
+    np.testing.assert_array_equal(kept.depth[keep], depth[keep])
+    assert (kept.uncertainty[keep] == 0).all()
+    hole = np.s_[40:60, 60:80]  # nothing to keep there at either resolution: the completion shows through
+    np.testing.assert_array_equal(kept.depth[hole], plain.depth[hole])
+
+
+def test_bf16_inference_follows_float32_closely(pipeline, checkpoints):
+    from transdiff.pipeline import TransDiffPipeline
+
+    bf16 = TransDiffPipeline.from_checkpoint(
+        checkpoints["transdiff"], checkpoints["priors"], steps=2, num_samples=2, precision="bf16"
+    )
+    rgb, depth, K = plane_scene((64, 80))
+    full, half = pipeline.run_frame(rgb, depth, K, (64, 80)), bf16.run_frame(rgb, depth, K, (64, 80))
+    assert half["depth"].dtype == np.float32
+    assert np.abs(half["depth"] - full["depth"]).mean() < 0.01  # metres; bf16 keeps ~3 significant digits
+    with pytest.raises(ValueError, match="precision must be one of"):
+        TransDiffPipeline(pipeline.model, precision="16")
 
 
 def test_the_table_is_the_dominant_plane():

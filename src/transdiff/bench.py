@@ -358,6 +358,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "--threads", type=int, default=os.cpu_count(), help="torch threads (default all cores)"
     )
     parser.add_argument("--device", default="cpu")
+    parser.add_argument(
+        "--precision", default="32", choices=TransDiffPipeline.PRECISIONS, help="TransDiff's (bf16: autocast)"
+    )
     parser.add_argument("--out", type=Path, help="default outputs/bench/<YYYY-mm-dd_HH-MM-SS>")
     args = parser.parse_args(argv)
     if args.repeats < 1:
@@ -467,7 +470,9 @@ def _load_models(args: argparse.Namespace) -> tuple[TransDiffPipeline, DepthRegr
     if paths["regression"] is None:
         with suppress(FileNotFoundError):
             paths["regression"] = best_checkpoint(Path("outputs/cpu/regression"))
-    pipeline = TransDiffPipeline.from_checkpoint(paths["TransDiff"], paths["priors"], args.device)
+    pipeline = TransDiffPipeline.from_checkpoint(
+        paths["TransDiff"], paths["priors"], args.device, precision=args.precision
+    )
     regression = None
     if paths["regression"]:
         regression = model_from_checkpoint(paths["regression"], expected_stage=DepthRegression.stage)
@@ -519,7 +524,7 @@ def main(argv: list[str] | None = None) -> Path:
         header = f"""# TransDiff benchmark, {started}
 {checkpoints}
 - {platform.platform()}, {os.cpu_count()} CPUs, {args.threads} torch threads, device `{pipeline.device}`,
-  torch {torch.__version__}
+  precision {args.precision}, torch {torch.__version__}
 - load average (1 min): {load:.2f} at the start, {os.getloadavg()[0]:.2f} at the end; other work on the machine
   slows the timings
 

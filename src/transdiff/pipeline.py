@@ -21,13 +21,29 @@ from transdiff.models.cleargrasp import dilated_mask
 from transdiff.models.transdiff import TransDiff
 
 
+def keep_sensor_depth(out: dict, raw_depth: torch.Tensor, dilation_px: int) -> dict:
+    """``out`` with ``depth`` = the sensor's wherever it is valid outside the dilated predicted glass mask (and
+    ``uncertainty`` 0 there: that depth is not sampled); tensors (B, 1, H, W) of one size."""
+    keep = ~dilated_mask(out["mask_prob"].float(), dilation_px) & (raw_depth > 0)
+    out = out | {"depth": torch.where(keep, raw_depth, out["depth"])}
+    if "uncertainty" in out:
+        out["uncertainty"] = out["uncertainty"].masked_fill(keep, 0.0)
+    return out
+
+
 class TransDiffPipeline:
     """Wraps a :class:`TransDiff` model (and its refiner) for inference; ``steps`` and ``num_samples`` default to
     the model's ``inference_steps`` and ``num_samples``.
 
     ``keep_raw_outside_mask`` puts the sensor's depth back wherever it is valid outside the predicted transparent
     mask (dilated as for the global optimization), as ClearGrasp does: the diffusion's depth, decoded from H/4
-    latents, is smoother than the sensor on opaque surfaces, which a grasp planner sees as clutter."""
+    latents, is smoother than the sensor on opaque surfaces, which a grasp planner sees as clutter.
+
+    ``precision="bf16"`` runs the networks under bfloat16 autocast, as ``trainer.precision=bf16-mixed`` trains
+    and tests them (the codec's depth layers stay float32): faster on CPUs with AMX/AVX512-BF16 and on GPUs,
+    slower on CPUs without."""
+
+    PRECISIONS = ("32", "bf16")
 
     def __init__(
         self,
@@ -36,13 +52,22 @@ class TransDiffPipeline:
         steps: int | None = None,
         num_samples: int | None = None,
         keep_raw_outside_mask: bool = False,
+        precision: str = "32",
     ):
+        if precision not in self.PRECISIONS:
+            raise ValueError(f"precision must be one of {self.PRECISIONS}, got {precision!r}")
+        self.precision = precision
         self.device = torch.device(device)
         self.model = model.eval().to(self.device)
         if model.refiner is not None:
             model.refiner.to(self.device)
             model.refiner.setup("predict")  # load the priors network now: a bad checkpoint fails here
         self.settings = {"steps": steps, "num_samples": num_samples}
+        if keep_raw_outside_mask and model.refiner is None:
+            raise ValueError(
+                "keep_raw_outside_mask needs the predicted glass mask, and this model has no refiner (priors) "
+                "to predict it"
+            )
         self.keep_raw_outside_mask = keep_raw_outside_mask
 
     @classmethod
@@ -54,27 +79,28 @@ class TransDiffPipeline:
         steps: int | None = None,
         num_samples: int | None = None,
         keep_raw_outside_mask: bool = False,
+        precision: str = "32",
     ) -> TransDiffPipeline:
         """Load a ``transdiff`` checkpoint; ``priors_checkpoint`` replaces the priors checkpoint path stored in
         it (for a checkpoint moved to another machine)."""
         overrides = {"refiner": {"priors_checkpoint": str(priors_checkpoint)}} if priors_checkpoint else None
         model = model_from_checkpoint(checkpoint, expected_stage=TransDiff.stage, overrides=overrides)
-        return cls(model, device, steps, num_samples, keep_raw_outside_mask)
+        return cls(model, device, steps, num_samples, keep_raw_outside_mask, precision)
 
     @torch.no_grad()
     def __call__(self, batch: dict, generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
         """A batch of :class:`~transdiff.data.sample.DepthSample` -> depth, uncertainty, refined depth, priors."""
         batch = {k: v.to(self.device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
-        out = self.model.predict(batch, generator=generator, **self.settings)
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.precision == "bf16"):
+            out = self.model.predict(batch, generator=generator, **self.settings)
+        out = {k: v.float() for k, v in out.items()}
         if self.keep_raw_outside_mask:
             if "mask_prob" not in out:
                 raise ValueError(
-                    "keep_raw_outside_mask needs the predicted mask: this model takes its refined depth from a "
-                    "cache (run it with a refiner, i.e. a priors checkpoint)"
+                    "keep_raw_outside_mask needs the predicted mask, but this batch carried its refined depth "
+                    "(a refined-depth cache): pass batches without refined_depth"
                 )
-            raw = batch["raw_depth"]
-            keep = ~dilated_mask(out["mask_prob"].float(), self.model.refiner.mask_dilation_px) & (raw > 0)
-            out["depth"] = torch.where(keep, raw, out["depth"])
+            out = keep_sensor_depth(out, batch["raw_depth"], self.model.refiner.mask_dilation_px)
         return out
 
     def run_frame(

@@ -5,9 +5,10 @@
     transdiff-infer --checkpoint <ckpt> --folder cleargrasp-dataset-test-val/real-test --out completed/
 
 One frame writes its files into ``--out``; a folder (ClearGrasp's or TransCG's layout, detected) writes one
-sub-folder per frame. The files are listed in :mod:`transdiff.inference.outputs`. Every input is checked before
-the model loads; a bad input (file, unit, intrinsics, checkpoint) exits with status 2 and writes nothing. In a
-folder, the first bad frame stops the run; the frames before it keep their (complete) outputs.
+sub-folder per frame. The files are listed in :mod:`transdiff.inference.outputs`. Every input (each frame of a
+folder too) is checked before the model loads; a bad input (file, unit, intrinsics, checkpoint) exits with status
+2 and writes nothing. Each frame's files appear together once all are written, so a run stopped midway keeps the
+frames it finished.
 """
 
 from __future__ import annotations
@@ -60,6 +61,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="keep the sensor's depth where valid outside the predicted glass mask (ClearGrasp's rule)",
     )
     model.add_argument("--device", default="cpu", help="torch device (default cpu)")
+    model.add_argument(
+        "--precision",
+        default="32",
+        choices=TransDiffPipeline.PRECISIONS,
+        help="bf16: bfloat16 autocast, as bf16-mixed training tests (faster where the CPU/GPU has bf16 units)",
+    )
     frames = parser.add_argument_group("input")
     source = frames.add_mutually_exclusive_group(required=True)
     source.add_argument("--rgb", help="colour image (PNG or JPEG)")
@@ -75,7 +82,8 @@ def build_parser() -> argparse.ArgumentParser:
     for flag in FLAGS:
         frames.add_argument(f"--{flag}", type=float, help=f"{flag} in pixels, instead of --intrinsics")
     output = parser.add_argument_group("output")
-    output.add_argument("--out", required=True, help="output folder")
+    output.add_argument("--out", required=True, help="output folder (empty or new)")
+    output.add_argument("--overwrite", action="store_true", help="replace the outputs in a non-empty --out")
     output.add_argument(
         "--formats", default=",".join(OUTPUT_FORMATS), help="comma-separated subset of %(default)s"
     )
@@ -108,6 +116,8 @@ def check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -
         given = [
             name for name in ("depth", "depth_scale", "intrinsics", *FLAGS) if getattr(args, name) is not None
         ]
+        if args.nan_as_missing:
+            given.append("nan_as_missing")
         if given:
             parser.error(
                 f"--folder reads depth and intrinsics from its layout; drop --{given[0].replace('_', '-')}"
@@ -133,9 +143,13 @@ def check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -
         parser.error(f"--device {args.device!r}: {error}")
     if device.type == "cuda" and not torch.cuda.is_available():
         parser.error(f"--device {args.device}: no CUDA device here; use --device cpu")
+    if not args.uncertainty_max > 0:
+        parser.error("--uncertainty-max must be positive (metres at the top of the colour scale)")
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         parser.error(f"--out {out} exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()) and not args.overwrite:
+        parser.error(f"--out {out} is not empty: pass another folder, or --overwrite to replace its outputs")
     return formats
 
 
@@ -156,8 +170,10 @@ def load_pipeline(args: argparse.Namespace) -> TransDiffPipeline:
             args.steps,
             args.num_samples,
             args.keep_raw_outside_mask,
+            args.precision,
         )
-    except (CheckpointError, ValueError) as error:  # ValueError: a model config that does not build
+    # ValueError: a config that does not build or an option it cannot serve; RuntimeError: weights of another shape
+    except (CheckpointError, ValueError, RuntimeError) as error:
         raise DataFormatError(f"cannot load the model: {error}{hint}") from error
     args.image_size = tuple(args.image_size or pipeline.model.image_size or DEFAULT_IMAGE_SIZE)
     try:
@@ -200,6 +216,11 @@ def _frames(args: argparse.Namespace):
 def run(args: argparse.Namespace, formats: list[str]) -> list[Path]:
     """Read and check the input, load the model, complete and write every frame; returns the output folders."""
     frames = _frames(args)
+    if (
+        args.folder is not None
+    ):  # every frame is checked before anything runs (and read again when its turn comes)
+        for _, read, _ in tqdm(frames, desc=f"{PROG}: checking", unit="frame"):
+            read()
     pipeline = load_pipeline(args)
     planner = PlannerConfig(uncertainty_weight=args.uncertainty_weight)
     settings = {
@@ -208,6 +229,7 @@ def run(args: argparse.Namespace, formats: list[str]) -> list[Path]:
         "steps": pipeline.settings["steps"] or pipeline.model.inference_steps,
         "num_samples": pipeline.settings["num_samples"] or pipeline.model.num_samples,
         "keep_raw_outside_mask": pipeline.keep_raw_outside_mask,
+        "precision": pipeline.precision,
     }
     written = []
     progress = tqdm(frames, desc=PROG, unit="frame", disable=args.folder is None)

@@ -151,17 +151,24 @@ class ClearGrasp(FrameDataset):
     def read_frame(self, frame: Frame) -> DepthSample:
         return self._read_real(frame) if frame.extra["kind"] == "real" else self._read_synthetic(frame)
 
-    @staticmethod
-    def _read_real(frame: Frame) -> DepthSample:
+    def read_rgbd(self, frame: Frame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if frame.extra["kind"] != "real":
+            sample = self._read_synthetic(frame)  # its raw depth is made from the ground truth
+            return sample["rgb"].permute(1, 2, 0).numpy(), sample["raw_depth"][0].numpy(), sample["K"].numpy()
         files = frame.files
         rgb = read_rgb(files["rgb"])
         K, (width, height) = read_intrinsics_yaml(files["camera"])
         if (rgb.shape[0], rgb.shape[1]) != (height, width):
             K = scale_intrinsics(K, (height, width), rgb.shape[:2])
+        return rgb, read_exr_depth(files["raw_depth"]), K
+
+    def _read_real(self, frame: Frame) -> DepthSample:
+        files = frame.files
+        rgb, raw_depth, K = self.read_rgbd(frame)
         normals = files["normals"]
         return build_sample(
             rgb=rgb,
-            raw_depth=read_exr_depth(files["raw_depth"]),
+            raw_depth=raw_depth,
             gt_depth=read_exr_depth(files["gt_depth"]),
             mask=read_png(files["mask"]) > 0,
             normals=opengl_to_opencv_normals(read_exr(normals)[..., :3]) if normals.exists() else None,

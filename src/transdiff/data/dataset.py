@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch.utils.data import Dataset
 
@@ -55,6 +56,11 @@ class FrameDataset(Dataset):
 
     def read_frame(self, frame: Frame) -> DepthSample:
         raise NotImplementedError
+
+    def read_rgbd(self, frame: Frame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """What the camera gave, without the ground truth (a user's capture in the layout has none): RGB
+        (H, W, 3) in [0, 1], raw depth (H, W) metres (0 = missing), K (3, 3) of this image size."""
+        raise NotImplementedError(f"{self.name} frames cannot be read without their ground truth")
 
     def layout_hint(self) -> str:
         """One line that says what the reader expected to find under the root."""

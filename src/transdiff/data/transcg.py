@@ -88,17 +88,22 @@ class TransCG(FrameDataset):
                     )
         return frames
 
-    def read_frame(self, frame: Frame) -> DepthSample:
+    def read_rgbd(self, frame: Frame) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         files, scale = frame.files, frame.extra["depth_scale"]
         raw = read_png(files["raw_depth"], np.uint16).astype(np.float32) * scale
+        return read_rgb(files["rgb"]), raw, read_intrinsics_npy(files["camera"])
+
+    def read_frame(self, frame: Frame) -> DepthSample:
+        files, scale = frame.files, frame.extra["depth_scale"]
+        rgb, raw, K = self.read_rgbd(frame)
         gt = read_png(files["gt_depth"], np.uint16).astype(np.float32) * scale
         gt[gt < self.min_gt_depth] = 0.0
         return build_sample(
-            rgb=read_rgb(files["rgb"]),
+            rgb=rgb,
             raw_depth=raw,
             gt_depth=gt,
             mask=read_png(files["mask"]) > 0,
-            K=read_intrinsics_npy(files["camera"]),
+            K=K,
             sample_id=frame.sample_id,
             subset=frame.subset,
             source=str(files["rgb"].parent),

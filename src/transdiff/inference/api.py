@@ -13,6 +13,7 @@ Grasps are planned at the working resolution (the planner's cost grows with the 
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -21,7 +22,10 @@ import torch.nn.functional as F
 
 from transdiff.grasp.planner import PlannerConfig
 from transdiff.inference.grasping import plan_frame_grasps
-from transdiff.pipeline import TransDiffPipeline
+from transdiff.io import DataFormatError
+from transdiff.pipeline import TransDiffPipeline, keep_sensor_depth
+
+log = logging.getLogger(__name__)
 
 DEFAULT_IMAGE_SIZE = (240, 320)
 
@@ -68,6 +72,15 @@ def infer_frame(
     out = pipeline.run_frame(rgb, depth, K, image_size)
     working_K = out.pop("K")
     back = {key: resize_nearest(value, size) for key, value in out.items()}
+    if pipeline.keep_raw_outside_mask:  # again at the input size: the sensor's own pixels, not resized ones
+        full = {
+            k: torch.from_numpy(back[k])[None, None]
+            for k in ("depth", "uncertainty", "mask_prob")
+            if k in back
+        }
+        raw = torch.from_numpy(np.asarray(depth, dtype=np.float32))[None, None]
+        kept = keep_sensor_depth(full, raw, pipeline.model.refiner.mask_dilation_px)
+        back |= {k: v[0, 0].numpy() for k, v in kept.items()}
     result = FrameResult(
         depth=back.pop("depth"),
         uncertainty=back.pop("uncertainty", None),
@@ -75,8 +88,15 @@ def infer_frame(
         priors=back,
     )
     if grasps:
-        plan, result.world_from_camera = plan_frame_grasps(
-            out["depth"], working_K.astype(np.float64), out.get("uncertainty"), table_plane, planner_config
-        )
-        result.grasps = plan.grasps
+        try:
+            plan, result.world_from_camera = plan_frame_grasps(
+                out["depth"],
+                working_K.astype(np.float64),
+                out.get("uncertainty"),
+                table_plane,
+                planner_config,
+            )
+            result.grasps = plan.grasps
+        except DataFormatError as error:  # no table to plan on: the depth is still worth having
+            log.warning("no grasps planned: %s", error)
     return result

@@ -102,14 +102,23 @@ def check_depth(depth: np.ndarray, source: str, depth_scale: float | None = None
     scale = 1.0 if depth_scale is None else depth_scale
     median = float(np.median(valid))
     if median > MILLIMETRE_MEDIAN_THRESHOLD:
+        advice = (
+            "which looks like millimetres: pass --depth-scale 0.001"
+            if scale == 1.0
+            else "farther than depth sensors see: check --depth-scale (0.001 for millimetres, 0.00025 for an L515)"
+        )
         raise DataFormatError(
-            f"{source}: median depth is {median:.4g} m with depth scale {scale:g}, which looks like millimetres: "
-            f"pass --depth-scale {scale / 1000:g}"
+            f"{source}: median depth is {median:.4g} m with depth scale {scale:g}, {advice}"
         )
     if median < NEAR_MEDIAN_THRESHOLD:
+        advice = (
+            f"the file looks like metres already: pass --depth-scale {scale * 1000:g}"
+            if scale < 1.0
+            else "check the depth's unit (metres expected) and --depth-scale"
+        )
         raise DataFormatError(
             f"{source}: median depth is {median:.4g} m with depth scale {scale:g}, nearer than depth sensors "
-            f"see; the file looks like metres already: pass --depth-scale {scale * 1000:g}"
+            f"see; {advice}"
         )
     return depth
 
@@ -179,9 +188,15 @@ def folder_frames(root: str | Path) -> list[tuple[str, FrameDataset, int]]:
 
 
 def read_folder_frame(dataset: FrameDataset, index: int) -> RGBDFrame:
-    """One frame of a dataset reader (which checks sizes and units), with its intrinsics checked."""
+    """One frame of a dataset reader, without its ground truth (a capture in the layout may have none), with the
+    checks of a single frame: sizes, units, intrinsics."""
     frame = dataset.frames[index]
-    sample = dataset.read_frame(frame)
-    depth = sample["raw_depth"][0].numpy()
-    K = check_intrinsics(sample["K"].numpy(), depth.shape, source=f"{frame.sample_id} (intrinsics)")
-    return RGBDFrame(name=frame.sample_id, rgb=sample["rgb"].permute(1, 2, 0).numpy(), depth=depth, K=K)
+    rgb, depth, K = dataset.read_rgbd(frame)
+    if rgb.shape[:2] != depth.shape:
+        raise DataFormatError(
+            f"{frame.sample_id}: the RGB image is {rgb.shape[1]}x{rgb.shape[0]} but its depth is "
+            f"{depth.shape[1]}x{depth.shape[0]}"
+        )
+    check_depth(depth, frame.sample_id)
+    K = check_intrinsics(K, depth.shape, source=f"{frame.sample_id} (intrinsics)")
+    return RGBDFrame(name=frame.sample_id, rgb=rgb, depth=depth, K=K)

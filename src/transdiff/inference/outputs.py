@@ -54,8 +54,12 @@ def staged_directory(final: str | Path):
 
 
 def write_depth_png(path: str | Path, depth: np.ndarray) -> Path:
-    """uint16 millimetres (0 = missing), what depth cameras write; depth beyond 65.535 m is clipped."""
-    return write_image(path, np.clip(np.round(depth * 1000.0), 0, 65535).astype(np.uint16))
+    """uint16 millimetres (0 = missing), what depth cameras write; depth beyond 65.535 m, and NaN, are written as
+    missing rather than saturated."""
+    millimetres = np.round(np.nan_to_num(depth, nan=0.0, posinf=0.0) * 1000.0)
+    return write_image(
+        path, np.where(millimetres <= 65535, np.clip(millimetres, 0, None), 0).astype(np.uint16)
+    )
 
 
 def colored_points(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
