@@ -133,7 +133,7 @@ def measure(
     pipeline: TransDiffPipeline, frame: tuple, size: tuple[int, int], steps: int, chains: int, repeats: int
 ) -> Measurement:
     """Time ``repeats`` frames (after one warm-up) through the pipeline at ``size`` (H, W)."""
-    pipeline = TransDiffPipeline(pipeline.model, pipeline.device, steps, chains)
+    pipeline = TransDiffPipeline(pipeline.model, pipeline.device, steps, chains, precision=pipeline.precision)
     records, memory = [], []
     for repeat in range(repeats + 1):
         _reset_peak_memory(pipeline.device)
