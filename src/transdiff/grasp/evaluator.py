@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 
 import lightning as L
 import torch
@@ -60,6 +61,7 @@ class GraspEvaluator(L.LightningModule):
 
     def on_test_epoch_start(self) -> None:
         self.rows, self.rounds = [], []
+        self.started = time.perf_counter()
 
     def test_step(self, index, batch_idx: int) -> dict:
         index = int(index)
@@ -77,6 +79,7 @@ class GraspEvaluator(L.LightningModule):
 
     def on_test_epoch_end(self) -> None:
         self.summary = self.rollout.summarize(self.rows, self.rounds)
+        self.summary["seconds"] = time.perf_counter() - self.started  # wall time of the scenes, as rollout.run
         self.log_dict(
             {f"grasp/{k}": float(v) for k, v in self.summary.items() if not math.isnan(v)},
             batch_size=1,

@@ -27,6 +27,7 @@ COLUMNS = (
     ("rounds", "rounds", 1),
     ("plan_seconds", "plan (s)", 1),
     ("depth_seconds", "depth (s)", 1),
+    ("seconds", "wall (s)", 1),
 )
 
 
