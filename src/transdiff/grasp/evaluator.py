@@ -79,7 +79,9 @@ class GraspEvaluator(L.LightningModule):
 
     def on_test_epoch_end(self) -> None:
         self.summary = self.rollout.summarize(self.rows, self.rounds)
-        self.summary["seconds"] = time.perf_counter() - self.started  # wall time of the scenes, as rollout.run
+        self.summary["seconds"] = (
+            time.perf_counter() - self.started
+        )  # wall time of the scenes, as rollout.run
         self.log_dict(
             {f"grasp/{k}": float(v) for k, v in self.summary.items() if not math.isnan(v)},
             batch_size=1,
