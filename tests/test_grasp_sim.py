@@ -231,17 +231,24 @@ def test_the_evaluator_runs_scenes_in_lightnings_test_loop(grasp_cache):
     assert evaluator.rounds[0]["end"] == "cleared"
 
 
+def _one_tumbler_cli(cache: Path) -> list[str]:
+    """``transdiff-grasp`` overrides for one scene of one tumbler, one thread, the tests' V-HACD cache."""
+    return [
+        "num_scenes=1",
+        "benchmark.threads=1",
+        f"benchmark.cache_dir={cache}",
+        "benchmark.scene.max_objects=1",
+        "benchmark.scene.shapes=[tumbler]",
+        "benchmark.scene.variants_per_shape=1",
+    ]
+
+
 def test_transdiff_grasp_entry_point(grasp_cache, tmp_path):
     run = tmp_path / "run"
     run_cli(
         "grasp",
         "method=ground_truth",
-        "num_scenes=1",
-        "benchmark.threads=1",
-        f"benchmark.cache_dir={grasp_cache}",
-        "benchmark.scene.max_objects=1",
-        "benchmark.scene.shapes=[tumbler]",
-        "benchmark.scene.variants_per_shape=1",
+        *_one_tumbler_cli(grasp_cache),
         f"hydra.run.dir={run}",
         timeout=180,
     )
@@ -283,13 +290,8 @@ def test_a_transdiff_checkpoint_runs_through_the_grasp_benchmark(grasp_cache, st
     run_cli(
         "grasp",
         "method=transdiff",
-        "num_scenes=1",
-        "benchmark.threads=1",
+        *_one_tumbler_cli(grasp_cache),
         "benchmark.spp=4",
-        f"benchmark.cache_dir={grasp_cache}",
-        "benchmark.scene.max_objects=1",
-        "benchmark.scene.shapes=[tumbler]",
-        "benchmark.scene.variants_per_shape=1",
         "benchmark.scene.width=80",
         "benchmark.scene.height=64",
         f"checkpoints.priors={stage_runs['checkpoints']['priors']}",
