@@ -99,7 +99,7 @@ def run_cli(module: str, *args: str, cwd: Path | None = None, check: bool = True
     )
     if check and result.returncode != 0:
         raise AssertionError(
-            f"{module} {' '.join(args)} failed ({result.returncode}):\n{result.stdout[-3000:]}\n{result.stderr[-5000:]}"
+            f"{module} {' '.join(map(str, args))} failed ({result.returncode}):\n{result.stdout[-3000:]}\n{result.stderr[-5000:]}"
         )
     return result
 

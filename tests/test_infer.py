@@ -28,7 +28,7 @@ from transdiff.inference import (
     write_intrinsics,
 )
 from transdiff.inference import outputs as outputs_module
-from transdiff.io import DataFormatError, read_exr_depth, read_png
+from transdiff.io import DataFormatError, read_exr_depth, read_png, write_exr
 
 QUICK = ["--steps", "2", "--num-samples", "2"]
 SAMPLE = "000000153"
@@ -189,6 +189,9 @@ def _bad(name: str, tmp_path, frame: dict) -> list[str]:
         np.save(bad, depth * (1000 if name == "millimetres as metres" else 1))
     elif name == "NaN":
         np.save(bad, np.where(depth > 0.6, np.nan, depth))
+    elif name == "multi-channel EXR":
+        bad = tmp_path / "bad.exr"
+        write_exr(bad, np.stack([depth, depth * 0 + 0.5, depth], axis=-1), half=False)
     elif name == "empty depth":
         np.save(bad, np.zeros_like(depth))
     elif name == "png without a scale":
@@ -216,6 +219,7 @@ BAD_INPUTS = {
     "metres with a mm scale": "looks like metres already: pass --depth-scale 1",
     "NaN": "NaN/inf pixels; mark missing depth with 0, or pass --nan-as-missing",
     "empty depth": "depth holds no valid pixel",
+    "multi-channel EXR": "the EXR holds 3 different channels; pass a depth EXR with one channel",
     "png without a scale": "a 16-bit PNG depth needs --depth-scale",
     "missing intrinsics": "missing intrinsics: pass --intrinsics FILE",
     "folder in no layout": "holds neither TransCG's metadata.json nor frames in ClearGrasp's layout",

@@ -60,7 +60,15 @@ def read_depth(
             )
         stored = read_png(path, np.uint16).astype(np.float32)
     elif suffix == ".exr":
-        stored = read_exr(path)[..., 0]
+        channels = read_exr(path)
+        first = np.broadcast_to(channels[..., :1], channels.shape)
+        if not np.array_equal(first, channels, equal_nan=True):
+            # e.g. a render's RGBA + Z: which channel holds the depth is a guess this reader will not make
+            raise DataFormatError(
+                f"{path}: the EXR holds {channels.shape[-1]} different channels; pass a depth EXR with one "
+                "channel (or R = G = B, as ClearGrasp's), or the depth as .npy"
+            )
+        stored = channels[..., 0]
     elif suffix == ".npy":
         try:
             stored = np.load(path)
