@@ -20,6 +20,9 @@ from transdiff.experiment import model_from_checkpoint
 from transdiff.models.cleargrasp import dilated_mask
 from transdiff.models.transdiff import TransDiff
 
+#: the working resolution (H, W) of a checkpoint that does not record the one it was trained at
+DEFAULT_IMAGE_SIZE = (240, 320)
+
 
 def keep_sensor_depth(out: dict, raw_depth: torch.Tensor, dilation_px: int) -> dict:
     """``out`` with ``depth`` = the sensor's wherever it is valid outside the dilated predicted glass mask (and
@@ -87,6 +90,11 @@ class TransDiffPipeline:
         model = model_from_checkpoint(checkpoint, expected_stage=TransDiff.stage, overrides=overrides)
         return cls(model, device, steps, num_samples, keep_raw_outside_mask, precision)
 
+    @property
+    def image_size(self) -> tuple[int, int]:
+        """The resolution the model was trained at (checkpoints record it), else :data:`DEFAULT_IMAGE_SIZE`."""
+        return tuple(self.model.image_size or DEFAULT_IMAGE_SIZE)
+
     @torch.no_grad()
     def __call__(self, batch: dict, generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
         """A batch of :class:`~transdiff.data.sample.DepthSample` -> depth, uncertainty, refined depth, priors."""
@@ -108,10 +116,11 @@ class TransDiffPipeline:
         rgb: np.ndarray,
         depth: np.ndarray,
         K: np.ndarray,
-        image_size: tuple[int, int] = (240, 320),
+        image_size: tuple[int, int] | None = None,
     ) -> dict[str, np.ndarray]:
         """One camera frame: ``rgb`` (H, W, 3) uint8 or float in [0, 1], ``depth`` (H, W) metres (0 = missing),
-        ``K`` (3, 3). Runs at ``image_size`` (H, W); returns (h, w[, c]) arrays at that size and its ``K``."""
+        ``K`` (3, 3). Runs at ``image_size`` (H, W; default :attr:`image_size`); returns (h, w[, c]) arrays at
+        that size and its ``K``."""
         rgb = np.asarray(rgb)
         if rgb.ndim != 3 or rgb.shape[2] != 3:
             raise ValueError(f"rgb must be (H, W, 3), got shape {rgb.shape}")
@@ -134,7 +143,7 @@ class TransDiffPipeline:
             sample_id="frame",
             subset="frame",
         )
-        sample = resize_sample(sample, image_size)
+        sample = resize_sample(sample, tuple(image_size or self.image_size))
         batch = {k: v[None] if isinstance(v, torch.Tensor) else [v] for k, v in sample.items()}
         out = self(batch)
         arrays = {k: v[0].float().cpu().numpy() for k, v in out.items()}

@@ -25,12 +25,12 @@ from tqdm import tqdm
 from transdiff.callbacks.predictions import safe_name
 from transdiff.experiment import CheckpointError
 from transdiff.grasp.planner import PlannerConfig
-from transdiff.inference.api import DEFAULT_IMAGE_SIZE, infer_frame
+from transdiff.inference.api import infer_frame
 from transdiff.inference.frames import folder_frames, read_folder_frame, read_frame
 from transdiff.inference.intrinsics import intrinsics_from_values, read_intrinsics
 from transdiff.inference.outputs import OUTPUT_FORMATS, UNCERTAINTY_MAX, write_frame_outputs
 from transdiff.io import DataFormatError
-from transdiff.pipeline import TransDiffPipeline
+from transdiff.pipeline import DEFAULT_IMAGE_SIZE, TransDiffPipeline
 
 PROG = "transdiff-infer"
 FLAGS = ("fx", "fy", "cx", "cy")
@@ -175,7 +175,7 @@ def load_pipeline(args: argparse.Namespace) -> TransDiffPipeline:
     # ValueError: a config that does not build or an option it cannot serve; RuntimeError: weights of another shape
     except (CheckpointError, ValueError, RuntimeError) as error:
         raise DataFormatError(f"cannot load the model: {error}{hint}") from error
-    args.image_size = tuple(args.image_size or pipeline.model.image_size or DEFAULT_IMAGE_SIZE)
+    args.image_size = tuple(args.image_size or pipeline.image_size)
     try:
         pipeline.model.latent_size(args.image_size)
     except ValueError as error:

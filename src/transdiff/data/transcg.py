@@ -32,10 +32,13 @@ class TransCG(FrameDataset):
             raise ValueError(f"unknown TransCG cameras {sorted(unknown)}; choose from D435, L515")
         self.cameras = tuple(cameras)
         self.min_gt_depth = min_gt_depth
+        super().__init__(self.data_root(root), split, image_size)
+
+    @staticmethod
+    def data_root(root: str | Path) -> Path:
+        """The folder holding ``metadata.json``: ``root`` itself, or its ``data/`` as the download unpacks."""
         root = Path(root).expanduser()
-        if (root / "data" / "metadata.json").is_file():
-            root = root / "data"
-        super().__init__(root, split, image_size)
+        return root / "data" if (root / "data" / "metadata.json").is_file() else root
 
     def layout_hint(self) -> str:
         return (

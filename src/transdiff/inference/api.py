@@ -27,8 +27,6 @@ from transdiff.pipeline import TransDiffPipeline, keep_sensor_depth
 
 log = logging.getLogger(__name__)
 
-DEFAULT_IMAGE_SIZE = (240, 320)
-
 
 @dataclass
 class FrameResult:
@@ -65,10 +63,9 @@ def infer_frame(
     planner_config: PlannerConfig | None = None,
 ) -> FrameResult:
     """Run ``pipeline`` on one frame (``rgb`` (H, W, 3), ``depth`` (H, W) metres, 0 = missing, ``K`` (3, 3)) at
-    ``image_size`` (default: the model's training resolution); with ``grasps``, plan grasps on the completed depth (table: ``table_plane`` or the dominant
-    plane, see :mod:`transdiff.inference.grasping`)."""
+    ``image_size`` (default: the model's training resolution); with ``grasps``, plan grasps on the completed
+    depth (table: ``table_plane`` or the dominant plane, see :mod:`transdiff.inference.grasping`)."""
     size = np.asarray(depth).shape
-    image_size = tuple(image_size or pipeline.model.image_size or DEFAULT_IMAGE_SIZE)
     out = pipeline.run_frame(rgb, depth, K, image_size)
     working_K = out.pop("K")
     back = {key: resize_nearest(value, size) for key, value in out.items()}

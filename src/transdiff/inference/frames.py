@@ -162,18 +162,14 @@ class _ClearGraspFolder(ClearGrasp):
         return self.frames_of(self._discover())
 
 
-def _transcg_metadata(root: Path) -> Path | None:
-    return next((p for p in (root / "metadata.json", root / "data" / "metadata.json") if p.is_file()), None)
-
-
 def folder_datasets(root: str | Path) -> list[FrameDataset]:
     """Readers of a folder: TransCG's layout when it holds TransCG's ``metadata.json`` (every scene of its train
     and test lists), else ClearGrasp's (real or synthetic folders, anywhere below it), at full resolution."""
     root = Path(root).expanduser()
     if not root.is_dir():
         raise DataFormatError(f"{root}: --folder is not a directory")
-    metadata = _transcg_metadata(root)
-    if metadata is not None:
+    metadata = TransCG.data_root(root) / "metadata.json"
+    if metadata.is_file():
         try:
             lists = json.loads(metadata.read_text())
         except json.JSONDecodeError as error:
