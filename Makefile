@@ -13,7 +13,7 @@ export WANDB_MODE ?= offline
 export WANDB_SILENT ?= true
 
 .DEFAULT_GOAL := help
-.PHONY: help install test train eval sweep resume tables data demo grasp bench bench-globalopt lint clean-outputs
+.PHONY: help install llvm test train eval sweep resume tables data demo grasp bench bench-globalopt lint clean-outputs
 
 help: ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-14s %s\n", $$1, $$2}'
@@ -24,9 +24,25 @@ $(BIN)/.installed: pyproject.toml
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet $(TORCH_SPEC)
 	$(BIN)/pip install --quiet -e '.[dev]'
+	@$(MAKE) --no-print-directory llvm
 	touch $@
 
-install: $(BIN)/.installed ## create .venv with torch and the package (editable, dev extras)
+install: $(BIN)/.installed ## create .venv with torch and the package (editable, dev extras), and libllvm19 if allowed
+
+# Mitsuba's llvm_ad_rgb variant renders 3-4x faster than scalar_rgb, and needs an LLVM that can compile Dr.Jit's
+# kernels: Debian 12 ships LLVM 14 and 15, which cannot; its libllvm19 package (Ubuntu has it too) can. Never fails:
+# without it the renderer probes the LLVM it finds and falls back to scalar_rgb (transdiff.synth.render).
+llvm: ## install Debian/Ubuntu's libllvm19 (3-4x faster rendering) when root or passwordless sudo may, else say how
+	@if dpkg-query -W -f='$${Status}' libllvm19 2>/dev/null | grep -q 'ok installed'; then exit 0; fi; \
+	if ! command -v apt-get >/dev/null; then \
+		echo "note: Mitsuba renders 3-4x faster with LLVM 19: install it and set DRJIT_LIBLLVM_PATH to its libLLVM"; \
+		exit 0; fi; \
+	if [ "$$(id -u)" = 0 ]; then sudo=; elif sudo -n true 2>/dev/null; then sudo="sudo -n"; else \
+		echo "note: for Mitsuba's 3-4x faster renderer (llvm_ad_rgb) run: sudo apt-get install libllvm19"; \
+		exit 0; fi; \
+	echo "installing libllvm19 with apt-get (Mitsuba's 3-4x faster renderer, llvm_ad_rgb)"; \
+	($$sudo apt-get update -qq && $$sudo env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libllvm19 >/dev/null) \
+		|| echo "note: apt-get could not install libllvm19: Mitsuba renders with scalar_rgb, 3-4x slower"
 
 test: install ## run the test suite
 	$(BIN)/pytest -q
