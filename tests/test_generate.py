@@ -222,6 +222,58 @@ def test_other_settings_in_the_same_folder_are_refused(generated, cache_dir):
     assert result.returncode != 0 and "generated with other settings" in result.stderr
 
 
+#: Debian 12's LLVM 15: Dr.Jit loads it, then aborts the process on the first kernel with a float minimum
+LLVM_15 = Path("/usr/lib/x86_64-linux-gnu/libLLVM-15.so")
+
+
+@pytest.fixture(scope="module")
+def on_llvm_15(tmp_path_factory, cache_dir) -> tuple[subprocess.CompletedProcess, Path, dict]:
+    """A scene generated with Dr.Jit pointed at LLVM 15 and an empty probe cache: the run, its set and its
+    environment."""
+    if not LLVM_15.exists():
+        pytest.skip(
+            f"{LLVM_15} (an LLVM that loads but cannot compile Mitsuba's kernels) is not on this machine"
+        )
+    env = _env() | {"DRJIT_LIBLLVM_PATH": str(LLVM_15), "XDG_CACHE_HOME": str(tmp_path_factory.mktemp("xdg"))}
+    env.pop("TRANSDIFF_MITSUBA_VARIANT", None)
+    out = tmp_path_factory.mktemp("llvm-15") / "set"
+    command = generate_command(out, cache_dir, "num_scenes=1", "workers=1", "contact_sheet=false")
+    return subprocess.run(command, env=env, capture_output=True, text=True, timeout=600), out, env
+
+
+def test_an_llvm_that_cannot_compile_the_kernels_renders_with_scalar_and_says_so(on_llvm_15):
+    result, out, env = on_llvm_15
+    assert result.returncode == 0, result.stderr[-4000:]
+    said = result.stdout + result.stderr
+    assert "Mitsuba renders with scalar_rgb" in said
+    assert "libLLVM-15" in said and "cannot compile Mitsuba's kernels" in said and "fminimum" in said
+    assert "apt-get install libllvm19" in said
+    assert _meta(out, "000000")["variant"] == "scalar_rgb"
+    verdicts = json.loads((Path(env["XDG_CACHE_HOME"]) / "transdiff" / "llvm-probe.json").read_text())
+    assert [v for k, v in verdicts.items() if "libLLVM-15" in k][0].startswith("cannot compile")
+
+
+def test_a_worker_that_crashes_is_reported_with_its_scene(on_llvm_15, cache_dir, tmp_path):
+    _, _, env = on_llvm_15
+    cache = tmp_path / "xdg" / "transdiff" / "llvm-probe.json"
+    cache.parent.mkdir(parents=True)
+    verdicts = json.loads((Path(env["XDG_CACHE_HOME"]) / "transdiff" / "llvm-probe.json").read_text())
+    cache.write_text(json.dumps(dict.fromkeys(verdicts)))  # as if the probe had passed LLVM 15
+    result = subprocess.run(
+        generate_command(tmp_path / "set", cache_dir, "num_scenes=1", "workers=1", "contact_sheet=false"),
+        env=env | {"XDG_CACHE_HOME": str(tmp_path / "xdg")},
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert result.returncode != 0 and "LLVM ERROR" in result.stderr
+    assert (
+        "RuntimeError: a worker process crashed (Fatal Python error: Aborted) while generating scene 000000"
+        in (result.stderr)
+    )
+    assert "variant=scalar_rgb" in result.stderr
+
+
 def test_the_reader_yields_the_sample_contract_with_known_and_novel_subsets(generated):
     test = SyntheticGlass(generated, "test", image_size=(48, 64))
     assert set(test.subsets) <= {"test-known", "test-novel"}

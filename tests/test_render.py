@@ -1,5 +1,5 @@
 """The Mitsuba renderer: geometry exact per pixel centre (checked against an independent numpy ray cast), the RGB
-aligned with it and showing the glass, and the variant fallback."""
+aligned with it and showing the glass, the same geometry in both variants, and the variant fallback."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import trimesh
 
 from raycast import cast, pixel_rays
 from transdiff.synth import render as render_module
-from transdiff.synth.render import RenderOutput, choose_variant, render
+from transdiff.synth.render import RenderOutput, choose_variant, render, resolve_variant
 from transdiff.synth.scene import (
     Camera,
     GlassMaterial,
@@ -172,17 +172,37 @@ def test_environment_is_z_up_and_seen_from_inside():
     assert np.all(out.instance == -1) and np.all(out.depth == 0)
 
 
-def test_scalar_variant_matches_and_fallback(monkeypatch):
+def test_scalar_variant_matches_the_llvm_variant():
+    problem = render_module._llvm_problem()
+    if problem is not None:
+        pytest.skip(f"llvm_ad_rgb cannot render here, nothing to compare scalar_rgb with: {problem}")
     scene = build_scene(width=40, height=30)
     scalar = render(scene, spp=4, variant="scalar_rgb")
     assert scalar.variant == "scalar_rgb" and mi.variant() == "scalar_rgb"
-    vector = render(scene, spp=4)
+    vector = render(scene, spp=4, variant="llvm_ad_rgb")
+    assert vector.variant == "llvm_ad_rgb" and mi.variant() == "llvm_ad_rgb"
     assert np.array_equal(scalar.instance, vector.instance)
     np.testing.assert_allclose(scalar.depth, vector.depth, atol=1e-4)
     np.testing.assert_allclose(scalar.depth_behind, vector.depth_behind, atol=1e-4)
-    monkeypatch.setattr(render_module, "_llvm_usable", lambda: False)
-    assert choose_variant("auto") == "scalar_rgb"
-    with pytest.warns(RuntimeWarning, match="no usable LLVM"):
-        assert choose_variant("llvm_ad_rgb") == "scalar_rgb"
-    with pytest.raises(ValueError):
+
+
+def test_variant_falls_back_to_scalar_with_the_fix_and_obeys_the_environment(monkeypatch):
+    monkeypatch.delenv(render_module.VARIANT_ENV, raising=False)
+    monkeypatch.setattr(render_module, "_llvm_problem", lambda: "Dr.Jit found no LLVM library")
+    for preferred in ("auto", "llvm_ad_rgb"):
+        with pytest.warns(
+            RuntimeWarning, match="found no LLVM library; rendering with scalar_rgb.*libllvm19"
+        ):
+            assert choose_variant(preferred) == "scalar_rgb"
+    with pytest.raises(ValueError, match="use 'auto'"):
         choose_variant("cuda_ad_spectral")
+
+    def no_probe():
+        raise AssertionError("scalar_rgb was asked for: LLVM needs no probe")
+
+    monkeypatch.setattr(render_module, "_llvm_problem", no_probe)
+    monkeypatch.setenv(render_module.VARIANT_ENV, "scalar_rgb")
+    assert resolve_variant("auto") == "scalar_rgb"
+    monkeypatch.setenv(render_module.VARIANT_ENV, "scalar")
+    with pytest.raises(ValueError, match=r"'scalar' \(from \$TRANSDIFF_MITSUBA_VARIANT\)"):
+        resolve_variant("auto")

@@ -9,14 +9,17 @@ multirun or a cluster; each shard rewrites the manifest from what is on disk whe
 
 from __future__ import annotations
 
+import faulthandler
 import hashlib
 import json
 import logging
 import os
 import shutil
+import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass, field
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import asdict, dataclass, field, replace
 from multiprocessing import get_context
 from pathlib import Path
 
@@ -306,6 +309,7 @@ def generate_sample(config: GeneratorConfig, sample_id: str, split: str, seed: i
             for o in scene.objects
         ],
         "sensor_fractions": {str(k): v for k, v in fractions.items()},
+        "variant": rendered.variant,
         "seconds": round(time.perf_counter() - started, 3),
     }
     _write_sample(root / "samples" / sample_id, frame, meta)
@@ -381,13 +385,92 @@ def generate(config: GeneratorConfig) -> dict:
     threads = max(1, (os.cpu_count() or 1) // workers)
     log.info("%d scenes to generate in %s with %d workers", len(todo), root, workers)
     if todo:
-        with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
-            futures = [pool.submit(generate_sample, config, *task, threads) for task in todo]
-            for future in tqdm(
-                as_completed(futures), total=len(futures), desc=f"scenes -> {root}", unit="scene"
-            ):
-                future.result()
+        from transdiff.synth.render import resolve_variant
+
+        variant = resolve_variant(config.variant)  # probed here once, not in every worker
+        log.info("Mitsuba renders with %s", variant)
+        _generate_in_workers(replace(config, variant=variant), todo, workers, threads)
     return write_manifest(config)
+
+
+def _generate_in_workers(
+    config: GeneratorConfig, todo: list[tuple[str, str, int]], workers: int, threads: int
+) -> None:
+    """Generate ``todo`` in ``workers`` spawned processes. A worker that dies (a crash in native code, or a kill)
+    breaks the whole pool, and the pool cannot say whose scene it was: so the workers announce each scene they
+    start, and a worker that crashes leaves Python's fault report in a file of its own, which together name the
+    scene in the error."""
+    context = get_context("spawn")
+    announced = context.SimpleQueue()
+    scene_of = {sample_id: (split, seed) for sample_id, split, seed in todo}
+    in_progress: dict[int, str] = {}  # worker pid -> the sample it works on
+    with (
+        tempfile.TemporaryDirectory(prefix="transdiff-workers-") as reports,
+        ProcessPoolExecutor(
+            workers, mp_context=context, initializer=_start_worker, initargs=(announced, reports)
+        ) as pool,
+    ):
+        futures = {pool.submit(_announce_and_generate, config, *task, threads): task[0] for task in todo}
+        progress = tqdm(
+            as_completed(futures), total=len(futures), desc=f"scenes -> {config.out_dir}", unit="scene"
+        )
+        for future in progress:
+            sample_id = futures[future]
+            while not announced.empty():
+                pid, started = announced.get()
+                in_progress[pid] = started
+            try:
+                future.result()
+            except BrokenProcessPool as error:
+                raise RuntimeError(_worker_died(in_progress, Path(reports), scene_of)) from error
+            except Exception as error:
+                split, seed = scene_of[sample_id]
+                error.add_note(f"while generating scene {sample_id} (split {split}, seed {seed})")
+                raise
+            in_progress = {pid: done for pid, done in in_progress.items() if done != sample_id}
+
+
+def _worker_died(in_progress: dict[int, str], reports: Path, scene_of: dict[str, tuple[str, int]]) -> str:
+    """What to say when a worker died: the scene it was generating (all those in progress when it was killed
+    rather than crashed, which leaves no fault report), what it reported, and what to do."""
+    faults = {
+        pid: report.read_text().splitlines()[0]
+        for pid in in_progress
+        if (report := reports / f"{pid}.txt").is_file() and report.stat().st_size
+    }
+    suspects = sorted(in_progress[pid] for pid in faults) or sorted(in_progress.values())
+    scenes = ", ".join(f"{i} (split {scene_of[i][0]}, seed {scene_of[i][1]})" for i in suspects)
+    if faults:
+        what = f"crashed ({'; '.join(sorted(set(faults.values())))}) while generating scene {scenes}"
+    elif suspects:
+        what = f"was killed (out of memory?) while generating one of the scenes in progress, {scenes}"
+    else:
+        what = "died before it started a scene"
+    return (
+        f"a worker process {what}; its own output above says why. 'LLVM ERROR' there means Dr.Jit's LLVM "
+        "cannot compile a Mitsuba kernel: rerun with variant=scalar_rgb (or TRANSDIFF_MITSUBA_VARIANT=scalar_rgb), "
+        "or install LLVM 19 (`apt-get install libllvm19`). The samples written so far are kept: a rerun "
+        "continues from them."
+    )
+
+
+_announced = None  # in a worker: the queue on which it announces (pid, sample id) of each scene it starts
+_fault_report = None  # in a worker: the file that Python's fault handler writes to if the process crashes
+
+
+def _start_worker(queue, reports: str) -> None:
+    """Worker initializer: keep the announcement queue, and send a crash's fault report to the worker's file."""
+    global _announced, _fault_report
+    _announced = queue
+    _fault_report = open(Path(reports) / f"{os.getpid()}.txt", "w")  # open for the life of the process
+    faulthandler.enable(_fault_report)
+
+
+def _announce_and_generate(
+    config: GeneratorConfig, sample_id: str, split: str, seed: int, threads: int
+) -> str:
+    _announced.put((os.getpid(), sample_id))
+    return generate_sample(config, sample_id, split, seed, threads)
 
 
 def config_from_hydra(cfg) -> GeneratorConfig:

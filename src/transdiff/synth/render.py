@@ -27,17 +27,26 @@ Conventions (shared with the rest of the project):
   is trivially invertible below the clip.
 
 Variants and processes: :func:`choose_variant` prefers ``llvm_ad_rgb`` (vectorised, ~3x faster) and falls back to
-``scalar_rgb`` when no usable LLVM is found. The caller renders one scene per worker process; importing this
-module touches no Mitsuba state, and the variant is set on the first render in each process (whose first LLVM
-render also compiles its kernels, about 0.8 s; Dr.Jit caches them in memory and on disk). Both ``spawn`` and
-``fork`` workers were tested here, the latter also after the parent had rendered.
+``scalar_rgb``, with a warning, when Dr.Jit's LLVM backend cannot render: no LLVM library, or one that loads but
+cannot compile the kernels (Debian 12's LLVM 15 aborts the process on the first ``dr.minimum``), which a tiny
+render in a short-lived subprocess finds out once per library (:func:`resolve_variant`).
+``$TRANSDIFF_MITSUBA_VARIANT`` says what "auto" stands for in every process that renders (``scalar_rgb`` forces
+the scalar renderer). The caller renders one scene per worker process; importing this module touches no Mitsuba
+state, and the variant is set on the first render in each process (whose first LLVM render also compiles its
+kernels, about 0.8 s; Dr.Jit caches them in memory and on disk). Both ``spawn`` and ``fork`` workers were tested
+here, the latter also after the parent had rendered.
 """
 
 from __future__ import annotations
 
 import functools
+import json
 import math
 import os
+import re
+import signal
+import subprocess
+import sys
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,12 +56,30 @@ import mitsuba as mi
 import numpy as np
 import trimesh
 
-from transdiff.synth.scene import Camera, GlassMaterial, Light, OpaqueMaterial, PlacedObject, Scene, Table
+from transdiff.io import write_atomic
+from transdiff.synth.scene import (
+    Camera,
+    GlassMaterial,
+    Light,
+    OpaqueMaterial,
+    PlacedObject,
+    Scene,
+    Table,
+    look_at,
+)
 
 #: Debian 12's default LLVM (14) is too old for Dr.Jit; Debian's ``libllvm19`` package installs this one.
 DEBIAN_LLVM = Path("/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1")
 VECTOR_VARIANT = "llvm_ad_rgb"
 SCALAR_VARIANT = "scalar_rgb"
+#: what the variant "auto" stands for, where set: scalar_rgb forces the scalar renderer in every process
+VARIANT_ENV = "TRANSDIFF_MITSUBA_VARIANT"
+LLVM_FIX = (
+    "install LLVM 19 (Debian/Ubuntu: `apt-get install libllvm19`, which `make install` does as root) "
+    "or point DRJIT_LIBLLVM_PATH at a newer libLLVM"
+)
+#: the probe renders a few pixels; its first LLVM compilation takes seconds, so this only catches a hang
+PROBE_TIMEOUT_S = 300
 
 #: Meshes are flat-shaded across edges sharper than this and smooth-shaded elsewhere, so that a tessellated
 #: cylinder refracts like a cylinder while its rim stays a rim.
@@ -77,44 +104,157 @@ class RenderOutput:
     variant: str  # the Mitsuba variant that rendered it
 
 
-@functools.cache
-def _llvm_usable() -> bool:
-    """Whether Dr.Jit can start its LLVM backend (asked once per process: the answer cannot change). The library
-    path must be set before the backend first initialises, which is why this runs before any LLVM variant is
-    selected."""
-    if "DRJIT_LIBLLVM_PATH" not in os.environ and DEBIAN_LLVM.exists():
-        os.environ["DRJIT_LIBLLVM_PATH"] = str(DEBIAN_LLVM)
-    return bool(dr.has_backend(dr.JitBackend.LLVM))
-
-
 def choose_variant(preferred: str = "auto", threads: int | None = None) -> str:
-    """Select (once per process, and again only if a different one is asked for) and return the Mitsuba variant.
-
-    ``preferred`` is "auto" (LLVM when usable, else scalar), ``llvm_ad_rgb`` (falls back to scalar with a warning
-    when LLVM is missing, so a machine without it still renders) or ``scalar_rgb``. ``threads`` caps Dr.Jit's
-    thread pool, which runs both the LLVM kernels and Mitsuba's scalar render loop: with one worker process per
-    core, each worker should ask for 1.
+    """Select (once per process, and again only if a different one is asked for) and return the Mitsuba variant
+    that :func:`resolve_variant` makes of ``preferred``. ``threads`` caps Dr.Jit's thread pool, which runs both
+    the LLVM kernels and Mitsuba's scalar render loop: with one worker process per core, each worker should ask
+    for 1.
     """
     global _thread_count
-    if preferred not in ("auto", VECTOR_VARIANT, SCALAR_VARIANT):
-        raise ValueError(
-            f"unsupported variant {preferred!r}: use 'auto', {VECTOR_VARIANT!r} or {SCALAR_VARIANT!r}"
-        )
-    variant = preferred
-    if preferred in ("auto", VECTOR_VARIANT) and not _llvm_usable():
-        if preferred == VECTOR_VARIANT:
-            warnings.warn(
-                "Dr.Jit found no usable LLVM; rendering with scalar_rgb", RuntimeWarning, stacklevel=2
-            )
-        variant = SCALAR_VARIANT
-    elif preferred == "auto":
-        variant = VECTOR_VARIANT
+    variant = resolve_variant(preferred)
     if mi.variant() != variant:
         mi.set_variant(variant)
     if threads is not None and threads != _thread_count:
         dr.set_thread_count(max(1, int(threads)))
         _thread_count = threads
     return variant
+
+
+def resolve_variant(preferred: str = "auto") -> str:
+    """The variant ``preferred`` comes to on this machine, without selecting it. "auto" is
+    ``$TRANSDIFF_MITSUBA_VARIANT`` where set, else ``llvm_ad_rgb``; ``llvm_ad_rgb`` becomes ``scalar_rgb``, with a
+    warning that says why and how to fix it, where Dr.Jit's LLVM backend cannot render (so that a machine without
+    a good LLVM still renders, and no process dies on a kernel LLVM cannot compile)."""
+    requested = (os.environ.get(VARIANT_ENV) or "auto") if preferred == "auto" else preferred
+    if requested not in ("auto", VECTOR_VARIANT, SCALAR_VARIANT):
+        source = f" (from ${VARIANT_ENV})" if preferred == "auto" else ""
+        raise ValueError(
+            f"unsupported Mitsuba variant {requested!r}{source}: use 'auto', {VECTOR_VARIANT!r} or {SCALAR_VARIANT!r}"
+        )
+    if requested == SCALAR_VARIANT:
+        return SCALAR_VARIANT
+    problem = _llvm_problem()
+    if problem is None:
+        return VECTOR_VARIANT
+    warnings.warn(
+        f"{problem}; rendering with {SCALAR_VARIANT} (3-4x slower). For {VECTOR_VARIANT}, {LLVM_FIX}.",
+        RuntimeWarning,
+        stacklevel=2,
+    )
+    return SCALAR_VARIANT
+
+
+@functools.cache
+def _llvm_problem() -> str | None:
+    """Why Mitsuba cannot render with Dr.Jit's LLVM backend in this process (None: it can); asked once per
+    process, before any LLVM variant is selected, since the library path must be set before the backend first
+    initialises. A library that loads is not enough (LLVM 15 loads, then aborts the process on the first kernel
+    with a float ``minimum``), so a subprocess renders a tiny scene with it; its verdict is kept on disk per
+    library file, Dr.Jit and Mitsuba version."""
+    if "DRJIT_LIBLLVM_PATH" not in os.environ and DEBIAN_LLVM.exists():
+        os.environ["DRJIT_LIBLLVM_PATH"] = str(DEBIAN_LLVM)
+    if not dr.has_backend(dr.JitBackend.LLVM):
+        return "Dr.Jit found no LLVM library"
+    library = _loaded_llvm_library()
+    described = f"{library or 'libLLVM'}, LLVM {'.'.join(map(str, dr.detail.llvm_version()))}"
+    key = "|".join(
+        [
+            described,
+            str(os.stat(library).st_mtime_ns) if library else "",
+            f"drjit {dr.__version__}",
+            f"mitsuba {mi.__version__}",
+        ]
+    )
+    cache = llvm_probe_cache()
+    try:
+        verdicts = json.loads(cache.read_text())
+    except (OSError, ValueError):
+        verdicts = {}
+    if key not in verdicts:
+        failure, settled = _probe_llvm(library)
+        if not settled:
+            return f"Dr.Jit's LLVM backend ({described}) {failure}"
+        verdicts[key] = failure
+        try:
+            write_atomic(cache, lambda tmp: tmp.write_text(json.dumps(verdicts, indent=1)))
+        except OSError:
+            pass  # an unwritable cache costs a probe per process, nothing else
+    failure = verdicts[key]
+    return None if failure is None else f"Dr.Jit's LLVM backend ({described}) {failure}"
+
+
+def llvm_probe_cache() -> Path:
+    """Where the LLVM probe's verdicts are kept (a user cache: they are facts about this machine)."""
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "transdiff" / "llvm-probe.json"
+
+
+def _loaded_llvm_library() -> str | None:
+    """The libLLVM file that Dr.Jit loaded into this process, from its memory map (None where there is none)."""
+    try:
+        with open("/proc/self/maps") as maps:
+            for line in maps:
+                fields = line.split(maxsplit=5)
+                if len(fields) == 6 and "/libLLVM" in fields[5]:
+                    return os.path.realpath(fields[5].strip())
+    except OSError:
+        pass
+    return None
+
+
+def _probe_llvm(library: str | None) -> tuple[str | None, bool]:
+    """Render :func:`_probe_scene` with ``llvm_ad_rgb`` in a subprocess on ``library``: what went wrong (None:
+    nothing), and whether that is a settled fact (a timeout may be a busy machine)."""
+    env = os.environ | ({"DRJIT_LIBLLVM_PATH": library} if library else {})
+    command = [sys.executable, "-c", "from transdiff.synth.render import _render_probe; _render_probe()"]
+    try:
+        done = subprocess.run(command, env=env, capture_output=True, text=True, timeout=PROBE_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        return f"did not render a tiny scene within {PROBE_TIMEOUT_S} s", False
+    if done.returncode == 0:
+        return None, True
+    lines = [line.strip() for line in done.stderr.splitlines() if line.strip()]
+    said = next((line for line in lines if "LLVM ERROR" in line), lines[-1] if lines else "no output")
+    said = re.sub(r" ?0x[0-9a-f]+:?", "", said).rstrip(", ")  # LLVM's node addresses say nothing here
+    how = (
+        f"killed by {signal.Signals(-done.returncode).name}"
+        if done.returncode < 0
+        else f"exit status {done.returncode}"
+    )
+    return f"cannot compile Mitsuba's kernels ({said}; {how})", True
+
+
+def _render_probe() -> None:
+    """The probe's subprocess: :func:`_probe_scene` with ``llvm_ad_rgb``. An LLVM that cannot compile a kernel
+    aborts this process, not a worker's."""
+    mi.set_variant(VECTOR_VARIANT)
+    low = np.asarray(dr.minimum(mi.Float([1.0, 3.0]), mi.Float([2.0, 0.5])))  # the kernel LLVM 15 fails on
+    out = _render(_probe_scene(), spp=2, max_depth=12, exposure=1.0, variant=VECTOR_VARIANT)
+    if not (np.array_equal(low, [1.0, 0.5]) and np.isfinite(out.rgb).all() and (out.instance == 1).any()):
+        sys.exit(f"a tiny {VECTOR_VARIANT} render came out wrong")
+
+
+def _probe_scene() -> Scene:
+    """A few pixels of what the generator renders: smooth and rough glass, an opaque box, the textured table,
+    both kinds of light and an environment map."""
+    cylinder = trimesh.creation.cylinder(radius=0.04, height=0.1, sections=12)
+    cylinder.apply_translation((0.0, 0.0, 0.05))
+    sphere = trimesh.creation.icosphere(subdivisions=1, radius=0.03)
+    sphere.apply_translation((0.08, 0.0, 0.03))
+    box = trimesh.creation.box(extents=(0.05, 0.05, 0.05))
+    box.apply_translation((-0.1, 0.05, 0.025))
+    objects = [
+        PlacedObject("glass", cylinder, np.eye(4), GlassMaterial(), 1),
+        PlacedObject("rough glass", sphere, np.eye(4), GlassMaterial(roughness=0.05), 2),
+        PlacedObject("box", box, np.eye(4), OpaqueMaterial(), 3),
+    ]
+    K = np.array([[20.0, 0.0, 11.5], [0.0, 20.0, 8.5], [0.0, 0.0, 1.0]])
+    camera = Camera(K, 24, 18, look_at(np.array([0.4, 0.0, 0.3]), np.array([0.0, 0.0, 0.04])))
+    lights = [
+        Light("area", (0.2, -0.3, 0.9), (12.0, 12.0, 11.0)),
+        Light("point", (0.0, 0.3, 0.6), (2.0, 2.0, 2.0)),
+    ]
+    texture = np.indices((8, 8)).sum(axis=0)[..., None] % 2 * np.array([0.7, 0.6, 0.5]) + 0.1
+    return Scene(objects, Table(texture), camera, lights, np.full((8, 16, 3), 0.5, np.float32))
 
 
 def render(
@@ -132,7 +272,11 @@ def render(
     The Mitsuba scene is rebuilt from ``scene`` on every call (scenes differ per task); what is reused across
     calls in a process is the variant, the thread pool and Dr.Jit's compiled kernels.
     """
-    chosen = choose_variant(variant, threads)
+    return _render(scene, spp, max_depth, exposure, choose_variant(variant, threads))
+
+
+def _render(scene: Scene, spp: int, max_depth: int, exposure: float, variant: str) -> RenderOutput:
+    """:func:`render` in the variant already selected."""
     cam = scene.camera
     table_shapes = _table_shapes(scene.table)
     object_shapes = {f"object_{o.instance_id}": _object_shape(o) for o in scene.objects}
@@ -151,7 +295,7 @@ def render(
     linear = np.asarray(mi.render(mi_scene, seed=int(scene.seed), spp=int(spp)), dtype=np.float32)[..., :3]
     rgb = _srgb_encode(np.clip(np.nan_to_num(linear * exposure, nan=0.0, posinf=1.0), 0.0, 1.0))
 
-    return _geometry(scene, table_shapes, object_shapes, rgb, chosen)
+    return _geometry(scene, table_shapes, object_shapes, rgb, variant)
 
 
 def render_geometry(scene: Scene, variant: str = "auto", threads: int | None = None) -> RenderOutput:
