@@ -16,7 +16,8 @@ num_shards: 1
 workers: null
 # convex decompositions of the glasses; null = <out_dir>/.cache (sets may share one)
 cache_dir: null
-# mitsuba variant: auto (llvm_ad_rgb when LLVM 19 is found, else scalar_rgb), scalar_rgb, llvm_ad_rgb
+# mitsuba variant: auto (llvm_ad_rgb where Dr.Jit's LLVM passes a tiny test render, else scalar_rgb with a warning;
+# $TRANSDIFF_MITSUBA_VARIANT, where set, says what auto means), scalar_rgb, llvm_ad_rgb
 variant: auto
 split_fractions: {train: 0.7, val: 0.1, test-known: 0.1, test-novel: 0.1}
 # boundary labels: a depth jump (m) that makes an occlusion boundary, and the line half-width (px)

@@ -203,7 +203,8 @@ def _loaded_llvm_library() -> str | None:
 
 def _probe_llvm(library: str | None) -> tuple[str | None, bool]:
     """Render :func:`_probe_scene` with ``llvm_ad_rgb`` in a subprocess on ``library``: what went wrong (None:
-    nothing), and whether that is a settled fact (a timeout may be a busy machine)."""
+    nothing), and whether that is a settled fact about the library (a timeout may be a busy machine, and a Python
+    error in the subprocess says nothing about LLVM)."""
     env = os.environ | ({"DRJIT_LIBLLVM_PATH": library} if library else {})
     command = [sys.executable, "-c", "from transdiff.synth.render import _render_probe; _render_probe()"]
     try:
@@ -215,12 +216,11 @@ def _probe_llvm(library: str | None) -> tuple[str | None, bool]:
     lines = [line.strip() for line in done.stderr.splitlines() if line.strip()]
     said = next((line for line in lines if "LLVM ERROR" in line), lines[-1] if lines else "no output")
     said = re.sub(r" ?0x[0-9a-f]+:?", "", said).rstrip(", ")  # LLVM's node addresses say nothing here
-    how = (
-        f"killed by {signal.Signals(-done.returncode).name}"
-        if done.returncode < 0
-        else f"exit status {done.returncode}"
-    )
-    return f"cannot compile Mitsuba's kernels ({said}; {how})", True
+    killed = done.returncode < 0
+    how = f"killed by {signal.Signals(-done.returncode).name}" if killed else f"exit status {done.returncode}"
+    if "LLVM ERROR" in said:
+        return f"cannot compile Mitsuba's kernels ({said}; {how})", True
+    return f"failed a tiny {VECTOR_VARIANT} render ({said}; {how})", killed
 
 
 def _render_probe() -> None:
