@@ -23,7 +23,7 @@ from transdiff.models.diffusion import (
     training_target,
 )
 from transdiff.models.losses import ScaleInvariantLoss
-from transdiff.models.rvcdb import RVCDB, LightDepthDecoder, VisualCondition
+from transdiff.models.rvcdb import RVCDB, GuidedDepthDecoder, LightDepthDecoder, VisualCondition
 from transdiff.models.transdiff import TransDiff
 
 
@@ -41,7 +41,7 @@ def tiny_transdiff(**settings) -> TransDiff:
         codec=random_codec(),
         condition=partial(VisualCondition, channels=16, widths=(8, 16)),
         denoiser=partial(RVCDB, channels=32, num_blocks=2, attention_heads=2),
-        decoder=partial(LightDepthDecoder, channels=8),
+        decoder=partial(GuidedDepthDecoder, channels=8),
         optimizer=partial(torch.optim.AdamW, lr=3e-3),
         inference_steps=4,
     )
@@ -236,16 +236,22 @@ def test_scale_invariant_loss_against_hand_computed_values():
 def test_components_forward_and_backward(use_refined_depth):
     condition = VisualCondition(channels=16, widths=(8, 16, 16), use_refined_depth=use_refined_depth)
     denoiser = RVCDB(latent_channels=4, condition_channels=16, channels=32, num_blocks=2, attention_heads=2)
-    decoder = LightDepthDecoder(latent_channels=4, channels=8, downsample=4)
+    decoders = [
+        cls(latent_channels=4, channels=8, downsample=4) for cls in (LightDepthDecoder, GuidedDepthDecoder)
+    ]
     batch = scene_batch(2, (32, 48))
-    c = condition(batch["rgb"], batch["refined_depth"], (8, 12))
+    refined = batch["refined_depth"] if use_refined_depth else None
+    c = condition(batch["rgb"], refined, (8, 12))
     assert c.shape == (2, 16, 8, 12)
     out = denoiser(torch.randn(2, 4, 8, 12), torch.tensor([3, 900]), c)
     assert out.shape == (2, 4, 8, 12)
-    depth = decoder(out)
-    assert depth.shape == (2, 1, 32, 48) and float(depth.min()) >= 0 and float(depth.max()) <= 3.0
-    depth.mean().backward()
-    for module in (condition, denoiser, decoder):
+    depths = [decoder(out, batch["rgb"], refined) for decoder in decoders]
+    for depth in depths:
+        assert depth.shape == (2, 1, 32, 48) and float(depth.min()) >= 0 and float(depth.max()) <= 3.0
+    # the guided decoder starts as the identity on the refined depth (a constant depth without one)
+    assert torch.equal(depths[1], refined if use_refined_depth else torch.full_like(depths[1], 1.5))
+    sum(depth.mean() for depth in depths).backward()
+    for module in (condition, denoiser, *decoders):
         grads = [p.grad for p in module.parameters() if p.requires_grad]
         assert grads and all(g is not None for g in grads), type(module).__name__
     if not use_refined_depth:
@@ -307,8 +313,9 @@ def test_overfitting_one_scene_drives_the_depth_error_near_zero():
     model.eval()
     after = float((model.predict_depth(batch) - batch["gt_depth"]).square().mean().sqrt())
     # what the (untrained, frozen) latent space itself allows: the decoder on the ground truth's latent
-    floor = float((model.decode(model.gt_latents(batch)) - batch["gt_depth"]).square().mean().sqrt())
-    assert after < 0.04 * before, (before, after)
+    decoded = model.decode(model.gt_latents(batch), batch["rgb"], batch["refined_depth"])
+    floor = float((decoded - batch["gt_depth"]).square().mean().sqrt())
+    assert after < 0.2 * before, (before, after)  # before: the refined depth, which the decoder starts from
     assert after < 1.2 * floor + 0.002, (after, floor)
 
 
@@ -360,3 +367,32 @@ def test_pipeline_runs_a_camera_frame_through_the_oracle_refiner(tmp_path):
         pipeline.run_frame(np.zeros((48, 64, 3), np.uint8), depth * 1000, K)
     with pytest.raises(ValueError, match="3x3"):
         pipeline.run_frame(np.zeros((48, 64, 3), np.uint8), depth, K[:2])
+
+
+def _train_on_a_flat_table(decoder, steps: int = 40) -> torch.Tensor:
+    """Prediction minus truth on a tilted, featureless plane after a short training (refined depth 2 cm off)."""
+    from functools import partial
+
+    torch.manual_seed(0)
+    model = tiny_transdiff(decoder=partial(decoder, channels=8))
+    batch = scene_batch(2, (32, 48))
+    plane = (0.9 + 0.2 * torch.linspace(0, 1, 32)[None, None, :, None]).expand_as(batch["gt_depth"])
+    batch |= {"gt_depth": plane, "refined_depth": plane + 0.02, "mask": torch.zeros_like(batch["mask"])}
+    batch["rgb"] = torch.full_like(batch["rgb"], 0.5)
+    optimizer = model.configure_optimizers()
+    model.train()
+    for _ in range(steps):
+        loss = model.training_step(batch, 0)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    return (model.eval().predict_depth(batch) - plane).detach()
+
+
+def test_the_guided_decoder_draws_no_grid_on_a_plane():
+    """The light decoder's transposed convolutions leave a periodic pattern; the guided decoder's
+    resize-convolutions over the refined depth do not (spread of the error on the plane under 1 mm)."""
+    guided = _train_on_a_flat_table(GuidedDepthDecoder)
+    light = _train_on_a_flat_table(LightDepthDecoder)
+    assert float(guided.std()) < 0.001, float(guided.std())
+    assert float(light.std()) > float(guided.std())

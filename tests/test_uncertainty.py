@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from transdiff.callbacks.metrics import DepthMetricsLogger, nest_results
-from transdiff.experiment import uncertainty_sections
+from transdiff.experiment import group_sections
 from transdiff.metrics.uncertainty import (
     MIN_PIXELS,
     SPARSIFICATION_FRACTIONS,
@@ -148,6 +148,7 @@ class _Frames(torch.utils.data.Dataset):
         return {
             "gt_depth": torch.full((1, 8, 8), 1.0 + i / 10),
             "mask": mask,
+            "glass_ids": mask.to(torch.int32),  # one glass of 32 pixels a frame
             "index": i,
             "subset_index": i % 2,
         }
@@ -199,9 +200,10 @@ def test_the_callback_logs_uncertainty_metrics_apart_from_the_depth_metrics():
     assert nest_results("test", logged) == nest_results("test", depth_keys) == nest_results("test", without)
     assert set(nest_results("test", logged)) == {"transparent", "all"}
 
-    section = uncertainty_sections({"test": logged})["test_uncertainty"]
+    section = group_sections({"test": logged})["test_uncertainty"]
     assert section["overall"]["num_images"] == 6
     assert section["overall"]["ause_rmse"] == logged["test/uncertainty/ause_rmse"]
     assert set(section["per_subset"]) == set(_Frames.subsets)
     assert section["per_subset"]["test-known"]["num_images"] == 3
-    assert uncertainty_sections({"test": without}) == {}
+    assert set(group_sections({"test": without})) == {"test_glass"}
+    assert group_sections({"test": without})["test_glass"]["overall"]["num_glasses"] == 6

@@ -16,3 +16,12 @@ inertia_weight: 1000.0
 smoothness_weight: 0.001
 tangent_weight: 1.0
 solver: auto
+# raw depths on the predicted glass in front of the dominant plane of the kept raw depth (the sensor's hits on the
+# glass, not the table seen through it) stay as weak data (transdiff.geometry.support); null = ClearGrasp's rule
+surface_hits:
+  _target_: transdiff.geometry.support.SurfaceHitsConfig
+  inlier_m: 0.01
+  min_share: 0.2
+  min_height_m: 0.01
+  weight: 0.3
+  outlier_m: 0.03

@@ -50,12 +50,15 @@ denoiser:
   num_blocks: 4
   attention_heads: 4
   attention_downsample: 2
-# the light depth decoder (1x1 conv, 3x3 transposed convs, sigmoid); null decodes with the frozen codec
+# the depth decoder: GuidedDepthDecoder (resize-convolutions from the latent, full-resolution RGB and refined-depth
+# features, a bounded correction of the refined depth) or LightDepthDecoder (the paper's: 1x1 conv, 3x3 transposed
+# convs, sigmoid; a period-4 grid); null decodes with the frozen codec
 decoder:
-  _target_: transdiff.models.rvcdb.LightDepthDecoder
+  _target_: transdiff.models.rvcdb.GuidedDepthDecoder
   _partial_: true
-  # it runs at up to full resolution: 64 channels cost ~5.6 GFLOP per 320x240 frame, 16 channels 0.35
+  # it runs at full resolution: 16 channels cost ~0.2 GFLOP per 320x240 frame
   channels: 16
+  max_residual: 0.5
 optimizer:
   _target_: torch.optim.AdamW
   _partial_: true

@@ -20,7 +20,13 @@ from lightning.pytorch.utilities import rank_zero_only
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import ConfigKeyError
 
-from transdiff.callbacks.metrics import GLOBAL_STEP_KEY, DepthMetricsLogger, nest_results, nest_uncertainty
+from transdiff.callbacks.metrics import (
+    GLOBAL_STEP_KEY,
+    GROUP_FIELDS,
+    DepthMetricsLogger,
+    nest_group,
+    nest_results,
+)
 from transdiff.callbacks.predictions import SavePredictions
 from transdiff.io import write_atomic
 from transdiff.metrics.priors import priors_results
@@ -181,13 +187,15 @@ def priors_sections(logged: dict[str, Mapping[str, float]]) -> dict[str, dict[st
     }
 
 
-def uncertainty_sections(logged: dict[str, Mapping[str, float]]) -> dict[str, dict]:
-    """``{"<loop>_uncertainty": {"overall": ..., "per_subset": ...}}`` for each loop that logged uncertainty
-    metrics (a model whose evaluation steps return ``"uncertainty"``)."""
+def group_sections(logged: dict[str, Mapping[str, float]]) -> dict[str, dict]:
+    """``{"<loop>_<group>": {"overall": ..., "per_subset": ...}}`` for each loop (val, test) and each group of
+    metrics it logged beside the depth metrics: ``glass`` (error per glass object) and ``uncertainty`` (a model
+    whose evaluation steps return ``"uncertainty"``)."""
     return {
-        f"{loop}_uncertainty": results
+        f"{loop}_{group}": results
         for loop, values in logged.items()
-        if (results := nest_uncertainty(loop, values))
+        for group in GROUP_FIELDS
+        if (results := nest_group(loop, group, values))
     }
 
 
@@ -238,7 +246,7 @@ def train(cfg: DictConfig) -> float | None:
                 "test": nest_results("test", tested),
             }
             | priors_sections({"val": fitted, "test": tested})
-            | uncertainty_sections({"val": fitted, "test": tested})
+            | group_sections({"val": fitted, "test": tested})
         )
         write_metrics(run_dir, payload)
     finally:
@@ -283,7 +291,7 @@ def evaluate(cfg: DictConfig) -> dict:
                 "test": nest_results("test", tested),
             }
             | priors_sections({"test": tested})
-            | uncertainty_sections({"test": tested})
+            | group_sections({"test": tested})
         )
         write_metrics(run_dir, payload)
     finally:

@@ -5,8 +5,9 @@ The logged values are the one channel that every Lightning strategy brings back 
 
 Names: ``<stage>/<metric>`` on transparent pixels (the headline), ``<stage>/all/<metric>`` on every pixel with
 ground truth, ``<stage>[/all]/subset/<subset>/<metric>`` per dataset subset, and ``<stage>[...]/num_images``.
-A step whose output also holds ``"uncertainty"`` adds ``<stage>/uncertainty[/subset/<subset>]/<name>``
-(:mod:`transdiff.metrics.uncertainty`), which the depth metrics' names never include.
+Beside them, ``<stage>/glass[/subset/<subset>]/<name>``: the error per glass object
+(:mod:`transdiff.metrics.glass`); and, for a step whose output also holds ``"uncertainty"``,
+``<stage>/uncertainty[/subset/<subset>]/<name>`` (:mod:`transdiff.metrics.uncertainty`).
 """
 
 from __future__ import annotations
@@ -18,12 +19,15 @@ from lightning.pytorch.utilities import rank_zero_info
 
 from transdiff.callbacks.panels import has_depth
 from transdiff.metrics.depth import METRIC_NAMES, DepthMetrics
+from transdiff.metrics.glass import GLASS_NAMES, GlassMetrics
+from transdiff.metrics.glass import LOG_GROUP as GLASS_GROUP
 from transdiff.metrics.uncertainty import LOG_GROUP as UNCERTAINTY_GROUP
 from transdiff.metrics.uncertainty import UNCERTAINTY_NAMES, UncertaintyMetrics
 
 GLOBAL_STEP_KEY = "trainer/global_step"
 FIELDS = (*METRIC_NAMES, "num_images")
 UNCERTAINTY_FIELDS = (*UNCERTAINTY_NAMES, "num_images")
+GLASS_FIELDS = (*GLASS_NAMES, "num_glasses")
 
 
 def _flatten_summary(
@@ -69,7 +73,7 @@ def nest_results(stage: str, logged: Mapping[str, float]) -> dict:
     nested: dict = {}
     for key, value in logged.items():
         parts = key.split("/")
-        if parts[0] != stage or parts[-1] not in FIELDS or parts[1] == UNCERTAINTY_GROUP:
+        if parts[0] != stage or parts[-1] not in FIELDS or parts[1] in GROUP_FIELDS:
             continue
         rest = parts[1:-1]
         region = "transparent"
@@ -79,23 +83,26 @@ def nest_results(stage: str, logged: Mapping[str, float]) -> dict:
     return nested
 
 
-def flatten_uncertainty(
-    stage: str, computed: dict, subset_names: list[str], per_subset: bool = True
+#: The groups of names logged beside the depth metrics: ``<stage>/<group>[/subset/<subset>]/<field>``.
+GROUP_FIELDS = {UNCERTAINTY_GROUP: UNCERTAINTY_FIELDS, GLASS_GROUP: GLASS_FIELDS}
+
+
+def flatten_group(
+    stage: str, group: str, computed: dict, subset_names: list[str], per_subset: bool = True
 ) -> dict[str, float]:
-    """Logged names of an :meth:`UncertaintyMetrics.compute` result: ``<stage>/uncertainty/...``."""
-    prefix = f"{stage}/{UNCERTAINTY_GROUP}"
-    return _flatten_summary(prefix, computed, UNCERTAINTY_FIELDS, subset_names, per_subset)
+    """Logged names of a ``{"overall", "groups"}`` result of one of ``GROUP_FIELDS``' metrics."""
+    return _flatten_summary(f"{stage}/{group}", computed, GROUP_FIELDS[group], subset_names, per_subset)
 
 
-def nest_uncertainty(stage: str, logged: Mapping[str, float]) -> dict:
-    """The inverse of :func:`flatten_uncertainty`: ``{"overall": {...}, "per_subset": {...}}``, or ``{}`` when
-    the loop logged no uncertainty metrics."""
-    prefix = f"{stage}/{UNCERTAINTY_GROUP}/"
+def nest_group(stage: str, group: str, logged: Mapping[str, float]) -> dict:
+    """The inverse of :func:`flatten_group`: ``{"overall": {...}, "per_subset": {...}}``, or ``{}`` when the loop
+    logged nothing of that group."""
+    prefix = f"{stage}/{group}/"
     entry = _new_entry()
     for key, value in logged.items():
         if key.startswith(prefix):
             *rest, field = key.removeprefix(prefix).split("/")
-            if field in UNCERTAINTY_FIELDS:
+            if field in GROUP_FIELDS[group]:
                 _nest_value(entry, rest, field, value)
     return entry if entry["overall"] else {}
 
@@ -106,30 +113,30 @@ def _subset_names(dataloaders) -> list[str]:
 
 
 class DepthMetricsLogger(L.Callback):
-    """Updates a :class:`DepthMetrics` from each evaluation step's ``{"depth": ...}`` output (and an
-    :class:`UncertaintyMetrics` when it also holds ``"uncertainty"``) and logs the results at the end of each
-    validation and test epoch (synchronised across processes)."""
+    """Updates a :class:`DepthMetrics` and a :class:`GlassMetrics` from each evaluation step's ``{"depth": ...}``
+    output (and an :class:`UncertaintyMetrics` when it also holds ``"uncertainty"``) and logs the results at the
+    end of each validation and test epoch (synchronised across processes)."""
 
     def __init__(self, per_subset: bool = True):
         super().__init__()
         self.per_subset = per_subset
         self.metrics = {"val": DepthMetrics(), "test": DepthMetrics()}
-        self.uncertainty = {"val": UncertaintyMetrics(), "test": UncertaintyMetrics()}
+        self.groups = {
+            stage: {GLASS_GROUP: GlassMetrics(), UNCERTAINTY_GROUP: UncertaintyMetrics()}
+            for stage in ("val", "test")
+        }
 
     def _update(self, stage: str, pl_module: L.LightningModule, outputs: dict | None, batch: dict) -> None:
         if not has_depth(outputs):
             return  # a stage that predicts no depth (the geometry priors) has no depth metrics
         depth = outputs["depth"].detach()
-        metric = self.metrics[stage].to(pl_module.device)
-        metric.update(depth, batch["gt_depth"], batch["mask"], batch["index"], batch["subset_index"])
+        where = (batch["index"], batch["subset_index"])
+        self.metrics[stage].to(pl_module.device).update(depth, batch["gt_depth"], batch["mask"], *where)
+        groups = self.groups[stage]
+        groups[GLASS_GROUP].to(pl_module.device).update(depth, batch["gt_depth"], batch["glass_ids"], *where)
         if outputs.get("uncertainty") is not None:
-            self.uncertainty[stage].to(pl_module.device).update(
-                depth,
-                outputs["uncertainty"].detach(),
-                batch["gt_depth"],
-                batch["mask"],
-                batch["index"],
-                batch["subset_index"],
+            groups[UNCERTAINTY_GROUP].to(pl_module.device).update(
+                depth, outputs["uncertainty"].detach(), batch["gt_depth"], batch["mask"], *where
             )
 
     def _finish(self, stage: str, pl_module: L.LightningModule, dataloaders) -> None:
@@ -146,19 +153,20 @@ class DepthMetricsLogger(L.Callback):
             + ", ".join(f"{m} {headline[m]:.4f}" for m in METRIC_NAMES)
             + f" ({headline['num_images']} images)"
         )
-        uncertainty = self.uncertainty[stage]
-        if uncertainty.update_count == 0:
-            return
-        computed = uncertainty.compute()
-        uncertainty.reset()
-        logged = flatten_uncertainty(stage, computed, subset_names, self.per_subset)
-        pl_module.log_dict(logged, sync_dist=False)
-        headline = computed["overall"]
-        rank_zero_info(
-            f"{stage} uncertainty: "
-            + ", ".join(f"{m} {headline[m]:.4f}" for m in UNCERTAINTY_NAMES)
-            + f" ({headline['num_images']} images)"
-        )
+        for group, metric in self.groups[stage].items():
+            if metric.update_count == 0:
+                continue
+            computed = metric.compute()
+            metric.reset()
+            pl_module.log_dict(
+                flatten_group(stage, group, computed, subset_names, self.per_subset), sync_dist=False
+            )
+            headline, (*names, count) = computed["overall"], GROUP_FIELDS[group]
+            rank_zero_info(
+                f"{stage} {group}: "
+                + ", ".join(f"{name} {headline[name]:.4f}" for name in names)
+                + f" ({headline[count]} {count.removeprefix('num_')})"
+            )
 
     def on_train_epoch_end(self, trainer, pl_module):
         pl_module.log(GLOBAL_STEP_KEY, float(trainer.global_step))

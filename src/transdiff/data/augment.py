@@ -30,7 +30,16 @@ class BatchAugmentation(nn.Module):
     def forward(self, batch: dict) -> dict:
         out = dict(batch)
         out["rgb"] = self.color(batch["rgb"]).clamp(0, 1)
-        images = ("rgb", "raw_depth", "gt_depth", "mask", "boundaries", "normals", "refined_depth")
+        images = (
+            "rgb",
+            "raw_depth",
+            "gt_depth",
+            "mask",
+            "boundaries",
+            "normals",
+            "glass_ids",
+            "refined_depth",
+        )
         spatial = [key for key in images if key in batch]
         stacked = torch.cat([out[key].to(torch.float32) for key in spatial], dim=1)
         stacked = self.flip(stacked)

@@ -49,6 +49,7 @@ def cache_key(model: ClearGraspBaseline, image_size: tuple[int, int] | None) -> 
         "mask_dilation_px": model.mask_dilation_px,
         "min_boundary_weight": model.min_boundary_weight,
         "depth2depth": asdict(model.depth2depth),
+        "surface_hits": asdict(model.surface_hits) if model.surface_hits is not None else None,
         "image_size": list(image_size) if image_size is not None else None,
     }
 

@@ -7,6 +7,7 @@ from typing import TypedDict
 import numpy as np
 import torch
 import torch.nn.functional as F
+from scipy import ndimage
 
 from transdiff.geometry.camera import scale_intrinsics
 from transdiff.io import DataFormatError, check_depth_metres
@@ -24,6 +25,7 @@ class DepthSample(TypedDict):
     - ``mask``: (1, H, W) bool, True on transparent objects
     - ``boundaries``: (1, H, W) int64, 0 background, 1 occlusion boundary, 2 contact edge, -1 unlabelled
     - ``normals``: (3, H, W) float32 unit vectors, OpenCV camera frame (x right, y down, z forward), 0 = unknown
+    - ``glass_ids``: (1, H, W) int32, one id per transparent object (:func:`label_glasses`), 0 off the glass
     - ``K``: (3, 3) float32 intrinsics of this (resized) image
     - ``sample_id``: str, unique within the dataset; ``subset``: str, e.g. ``real-test/d435``
     - ``subset_index``: int, position of ``subset`` in the dataset's ``subsets``; ``index``: int, dataset index
@@ -37,11 +39,25 @@ class DepthSample(TypedDict):
     mask: torch.Tensor
     boundaries: torch.Tensor
     normals: torch.Tensor
+    glass_ids: torch.Tensor
     K: torch.Tensor
     sample_id: str
     subset: str
     subset_index: int
     index: int
+
+
+def label_glasses(mask: np.ndarray, instance: np.ndarray | None = None) -> np.ndarray:
+    """(H, W) int32 ids of the transparent objects, for per-object metrics: the dataset's ``instance`` ids inside
+    ``mask`` where it has them, else the 8-connected components of ``mask`` numbered from 1 (touching glasses then
+    count as one)."""
+    mask = np.asarray(mask, dtype=bool)
+    if instance is None:
+        labels, _ = ndimage.label(mask, structure=np.ones((3, 3), dtype=bool))
+        return labels.astype(np.int32)
+    if instance.shape[:2] != mask.shape:
+        raise DataFormatError(f"instance ids {instance.shape} and mask {mask.shape} must have the same size")
+    return np.where(mask, instance, 0).astype(np.int32)
 
 
 def build_sample(
@@ -57,12 +73,14 @@ def build_sample(
     index: int = 0,
     boundaries: np.ndarray | None = None,
     normals: np.ndarray | None = None,
+    instance: np.ndarray | None = None,
     source: str = "",
 ) -> DepthSample:
     """Check a frame read from disk (H, W[, C] numpy arrays) and pack it as a :class:`DepthSample`.
 
     ``source`` names the files the arrays came from, so every error points at them. ``gt_depth=None`` (a camera
-    frame to predict on, without ground truth) gives an all-missing ground truth.
+    frame to predict on, without ground truth) gives an all-missing ground truth. ``instance``: per-pixel object
+    ids, where the dataset has them (see :func:`label_glasses`).
     """
     source = source or sample_id
     height, width = rgb.shape[:2]
@@ -73,6 +91,8 @@ def build_sample(
         parts["boundaries"] = boundaries
     if normals is not None:
         parts["normals"] = normals
+    if instance is not None:
+        parts["instance ids"] = instance
     for name, array in parts.items():
         if array.shape[:2] != (height, width):
             raise DataFormatError(
@@ -97,6 +117,7 @@ def build_sample(
         mask=torch.from_numpy(mask.astype(bool))[None],
         boundaries=torch.from_numpy(boundaries.astype(np.int64))[None],
         normals=torch.from_numpy(np.ascontiguousarray(np.nan_to_num(normals).transpose(2, 0, 1), np.float32)),
+        glass_ids=torch.from_numpy(label_glasses(mask, instance))[None],
         K=torch.as_tensor(K, dtype=torch.float32),
         sample_id=sample_id,
         subset=subset,
@@ -122,7 +143,7 @@ def resize_sample(sample: DepthSample, size: tuple[int, int] | None) -> DepthSam
     )[0].clamp(0, 1)
     for key in ("raw_depth", "gt_depth", "normals"):
         out[key] = F.interpolate(sample[key][None], size=size, mode="nearest-exact")[0]
-    for key in ("mask", "boundaries"):
+    for key in ("mask", "boundaries", "glass_ids"):
         resized = F.interpolate(sample[key][None].to(torch.float32), size=size, mode="nearest-exact")[0]
         out[key] = resized.to(sample[key].dtype)
     out["K"] = scale_intrinsics(sample["K"], (height, width), tuple(size))

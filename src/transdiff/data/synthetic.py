@@ -50,6 +50,7 @@ class SyntheticGlass(FrameDataset):
                     "normals": folder / "normals.exr",
                     "mask": folder / "mask.png",
                     "boundaries": folder / "boundaries.png",
+                    "instance": folder / "instance.png",
                 }
                 frames.append(Frame(sample_id=f"{subset}/{sample_id}", subset=subset, files=files))
         return frames
@@ -63,6 +64,7 @@ class SyntheticGlass(FrameDataset):
             mask=read_png(files["mask"]) > 0,
             boundaries=read_png(files["boundaries"]).astype(np.int64),
             normals=read_exr(files["normals"])[..., :3],
+            instance=read_png(files["instance"]).astype(np.int32),
             K=self.K,
             sample_id=frame.sample_id,
             subset=frame.subset,

@@ -28,3 +28,17 @@ def intrinsics_from_fov(width: int, height: int, fov_x: float, fov_y: float) -> 
     fx = width / (2.0 * np.tan(fov_x / 2.0))
     fy = height / (2.0 * np.tan(fov_y / 2.0))
     return np.array([[fx, 0.0, (width - 1) / 2.0], [0.0, fy, (height - 1) / 2.0], [0.0, 0.0, 1.0]])
+
+
+def pixel_rays(K: np.ndarray, height: int, width: int) -> np.ndarray:
+    """(H, W, 3) camera-frame rays ``K^-1 [u, v, 1]`` of every pixel centre (z = 1; skew handled)."""
+    v, u = np.mgrid[0:height, 0:width].astype(np.float64)
+    K = np.asarray(K, dtype=np.float64)
+    y = (v - K[1, 2]) / K[1, 1]
+    x = (u - K[0, 2] - K[0, 1] * y) / K[0, 0]
+    return np.stack([x, y, np.ones_like(x)], axis=-1)
+
+
+def backproject(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Camera-frame points (H, W, 3) of a depth image (z = depth; pixel (u, v) on the ray ``K^-1 [u, v, 1]``)."""
+    return pixel_rays(K, *depth.shape) * np.asarray(depth, dtype=np.float64)[..., None]

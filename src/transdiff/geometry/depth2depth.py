@@ -6,7 +6,8 @@ y down, z forward), pixel (u, v) at integer coordinates, so its ray is ``((u - c
 
 The unknown is the depth ``d`` at every pixel; with ``P(p) = d_p * ray(p)`` every residual is linear in ``d``:
 
-* data:       ``w_D * (d_p - d0_p)``                            at pixels with observed depth ``d0_p > 0``;
+* data:       ``w_D * c_p * (d_p - d0_p)``                      at pixels with observed depth ``d0_p > 0``
+  (``c_p`` = ``data_weight``, 1 by default: weak data such as a sensor's noisy hits on glass take ``c_p < 1``);
 * smoothness: ``w_S * (d_p - d_q)``                             for every ordered 4-neighbour pair (p, q);
 * tangent:    ``w_N * fx * B_p * <n_p, P(q) - P(p)>``           for every ordered pair whose ``n_p`` faces the camera
   (``n_z < 0``) and whose ``B_p > 0``; ``B = (1 - P(occlusion boundary))^3`` cuts the surface at predicted edges.
@@ -124,6 +125,7 @@ def _factorise(matrix: sp.csc_matrix):
 
 def _assemble_system(
     observed_depth: np.ndarray,
+    data_weight: np.ndarray,
     normals: np.ndarray,
     boundary_weight: np.ndarray,
     K: np.ndarray,
@@ -148,11 +150,12 @@ def _assemble_system(
     step_x, step_y = nx / fx, ny / fy  # <n_p, ray(p + (0, 1)) - ray(p)>, <n_p, ray(p + (1, 0)) - ray(p)>
     self_coef = scale * n_dot_ray  # minus the coefficient of d_p in every pair that starts at p
 
-    observed = observed_depth > 0
-    wd2 = inertia_weight**2
+    data = np.where(
+        observed_depth > 0, inertia_weight**2 * np.asarray(data_weight, dtype=np.float64) ** 2, 0.0
+    )
     ws2 = 2.0 * smoothness_weight**2  # both ordered pairs of an edge
-    diag = np.where(observed, wd2, 0.0)
-    rhs = np.where(observed, wd2 * observed_depth, 0.0)
+    diag = data.copy()
+    rhs = data * observed_depth
 
     def edges(first: slice, second: slice, step: np.ndarray, axis: int) -> np.ndarray:
         i = (slice(None), first) if axis == 1 else (first, slice(None))
@@ -264,6 +267,7 @@ def _validate(
     boundary_weight: np.ndarray,
     K: np.ndarray,
     delete_mask: np.ndarray | None,
+    data_weight: np.ndarray | None,
     inertia_weight: float,
     smoothness_weight: float,
     tangent_weight: float,
@@ -319,6 +323,12 @@ def _validate(
         raise ValueError(f"delete_mask must have shape (H, W) = ({h}, {w}), got {delete_mask.shape}")
     if delete_mask is not None and delete_mask.dtype != bool:
         raise ValueError(f"delete_mask must be a boolean array, got dtype {delete_mask.dtype} (use mask > 0)")
+    if data_weight is not None and data_weight.shape != (h, w):
+        raise ValueError(f"data_weight must have shape (H, W) = ({h}, {w}), got {data_weight.shape}")
+    if data_weight is not None and (
+        not np.isfinite(data_weight).all() or data_weight.min() < 0 or data_weight.max() > 1
+    ):
+        raise ValueError("data_weight must be finite and in [0, 1] (1 = an observed pixel's full data term)")
     for name, value, strict in (
         ("inertia_weight", inertia_weight, True),
         ("smoothness_weight", smoothness_weight, False),
@@ -340,6 +350,7 @@ def complete_depth_with_info(
     boundary_weight: np.ndarray,
     K: np.ndarray,
     delete_mask: np.ndarray | None = None,
+    data_weight: np.ndarray | None = None,
     *,
     inertia_weight: float = 1000.0,
     smoothness_weight: float = 0.001,
@@ -358,13 +369,16 @@ def complete_depth_with_info(
     normals = np.asarray(normals)
     boundary_weight = np.asarray(boundary_weight)
     delete_mask = None if delete_mask is None else np.asarray(delete_mask)
+    data_weight = None if data_weight is None else np.asarray(data_weight, dtype=np.float64)
     _validate(
-        raw_depth, normals, boundary_weight, K, delete_mask, inertia_weight, smoothness_weight,
+        raw_depth, normals, boundary_weight, K, delete_mask, data_weight, inertia_weight, smoothness_weight,
         tangent_weight, solver, ring_width, tol,
     )  # fmt: skip
     depth = raw_depth.astype(np.float64)
     if delete_mask is not None:
         depth[delete_mask] = 0.0
+    if data_weight is not None:
+        depth[data_weight == 0] = 0.0
     observed = depth > 0
     if not observed.any():
         raise ValueError(
@@ -375,12 +389,14 @@ def complete_depth_with_info(
         raise ValueError(
             f"raw_depth looks like millimetres (median of valid depth {median:.4g} > 20); pass metres (depth / 1000)"
         )
+    data_weight = np.ones_like(depth) if data_weight is None else data_weight
     system = _assemble_system(
-        depth, normals, boundary_weight, np.asarray(K, dtype=np.float64),
+        depth, data_weight, normals, boundary_weight, np.asarray(K, dtype=np.float64),
         inertia_weight, smoothness_weight, tangent_weight,
     )  # fmt: skip
 
-    missing = ~observed
+    # pixels without a full data term are solved directly: relaxation converges fast only where it dominates
+    missing = ~observed | (data_weight < 1.0)
     block = (
         ndimage.binary_dilation(missing, structure=_CROSS, iterations=ring_width)
         if missing.any()
@@ -426,6 +442,7 @@ def complete_depth(
     boundary_weight: np.ndarray,
     K: np.ndarray,
     delete_mask: np.ndarray | None = None,
+    data_weight: np.ndarray | None = None,
     *,
     inertia_weight: float = 1000.0,
     smoothness_weight: float = 0.001,
@@ -443,6 +460,8 @@ def complete_depth(
             ``(1 - P(occlusion boundary))^3`` so the surface may tear where the network sees an occlusion edge.
         K: 3x3 pinhole intrinsics of the image.
         delete_mask: optional (H, W) bool; raw depth there is dropped before solving (e.g. transparent objects).
+        data_weight: optional (H, W) in [0, 1], the data term's weight per pixel relative to ``inertia_weight``
+            (1 where None): weak data where the raw depth is only a hint, 0 drops it like ``delete_mask``.
         inertia_weight, smoothness_weight, tangent_weight: ``w_D, w_S, w_N`` (each multiplies a residual).
         solver: "ring" (holes + a ring factorised, the rest relaxed; exact to ``tol``), "full" (one factorisation of
             all pixels) or "auto" (ring where the data term makes it converge fast, else full).
@@ -452,7 +471,7 @@ def complete_depth(
     Observed pixels move too (by ~0.1 mm on ClearGrasp's sample), since the data term is soft, as in the original.
     """
     depth, _ = complete_depth_with_info(
-        raw_depth, normals, boundary_weight, K, delete_mask,
+        raw_depth, normals, boundary_weight, K, delete_mask, data_weight,
         inertia_weight=inertia_weight, smoothness_weight=smoothness_weight, tangent_weight=tangent_weight,
         solver=solver, ring_width=ring_width, tol=tol,
     )  # fmt: skip

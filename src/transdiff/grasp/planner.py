@@ -47,6 +47,7 @@ import numpy as np
 import trimesh
 from scipy.spatial import ConvexHull, cKDTree
 
+from transdiff.geometry.camera import backproject
 from transdiff.grasp.grasp_format import (
     FINGER_JOINT_Z,
     FINGERTIP_OFFSET,
@@ -131,16 +132,6 @@ class PlanResult:
 
 
 # --- geometry of depth images --------------------------------------------------------------------------------
-
-
-def backproject(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """Camera-frame points (H, W, 3) of a depth image (pixel (u, v) has the ray K^-1 [u, v, 1])."""
-    h, w = depth.shape
-    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
-    z = depth.astype(np.float64)
-    x = (u - K[0, 2] - K[0, 1] * (v - K[1, 2]) / K[1, 1]) / K[0, 0] * z
-    y = (v - K[1, 2]) / K[1, 1] * z
-    return np.stack([x, y, z], axis=-1)
 
 
 def _one_sided(points: np.ndarray, depth: np.ndarray, axis: int, step: int, max_jump: float):
@@ -599,5 +590,5 @@ class GraspNetPlanner:
     def __call__(self, depth, K, world_from_camera, uncertainty=None, segmentation=None) -> PlanResult:
         raise NotImplementedError(
             "GraspNetPlanner: load graspnet-baseline's GraspNet with this checkpoint, sample num_points of the "
-            "camera-frame cloud (planner.backproject), run it and return its grasp_group_array, sorted by score"
+            "camera-frame cloud (transdiff.geometry.camera.backproject), run it and return its grasp_group_array, sorted by score"
         )

@@ -22,8 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from transdiff.geometry.camera import backproject
 from transdiff.grasp.grasp_format import GRASP_COLUMNS
-from transdiff.grasp.planner import backproject
 from transdiff.inference.api import FrameResult
 from transdiff.inference.frames import RGBDFrame
 from transdiff.inference.grasping import grasp_records

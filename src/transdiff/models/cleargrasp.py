@@ -10,6 +10,11 @@ B = 0 has no data term inside and nothing ties it to the scene, so its depth col
 outlines of ClearGrasp's synthetic sample at 320x240: transparent RMSE 0.37 m with no floor, 0.30 m at 0.001,
 0.03 m at 0.01, 0.08 m without any cut).
 
+Even with the floor, a glass that touches the scene through no contact edge floats: the tangent term does not
+fix its scale along the rays. With ``surface_hits`` (:mod:`transdiff.geometry.support`, on by default) the raw
+depths on the predicted glass that stand in front of the dominant plane of the kept raw depth stay as weak data;
+a second solve drops those far from the first.
+
 ``model=cleargrasp`` takes the priors from a :class:`~transdiff.models.priors.GeometryPriors` checkpoint;
 ``model=cleargrasp_oracle`` from the ground truth of the batch, which bounds what better priors could give.
 """
@@ -26,6 +31,7 @@ import torch.nn.functional as F
 
 from transdiff.experiment import model_from_checkpoint
 from transdiff.geometry.depth2depth import Depth2DepthConfig, Solver, complete_depth
+from transdiff.geometry.support import SurfaceHitsConfig, support_plane, surface_hits
 from transdiff.metrics.priors import OCCLUSION, known_normals
 from transdiff.models.base import DepthCompletionModel
 from transdiff.models.priors import HEADS, GeometryPriors
@@ -74,6 +80,8 @@ class ClearGraspBaseline(DepthCompletionModel):
         smoothness_weight: float = 0.001,
         tangent_weight: float = 1.0,
         solver: Solver = "auto",
+        surface_hits: SurfaceHitsConfig | None = None,
+        boundary_dilation_px: int = 0,
     ):
         super().__init__()
         if oracle and priors_checkpoint:
@@ -94,6 +102,8 @@ class ClearGraspBaseline(DepthCompletionModel):
             tangent_weight=tangent_weight,
             solver=solver,
         )
+        self.surface_hits = surface_hits
+        self.boundary_dilation_px = boundary_dilation_px
         self.priors: GeometryPriors | None = None
 
     def _priors_model(self) -> GeometryPriors:
@@ -127,6 +137,9 @@ class ClearGraspBaseline(DepthCompletionModel):
     def _optimize(self, batch: dict, priors: dict[str, torch.Tensor]) -> torch.Tensor:
         delete = dilated_mask(priors["mask_prob"], self.mask_dilation_px)
         occlusion = priors["boundary_prob"][:, OCCLUSION : OCCLUSION + 1]
+        if self.boundary_dilation_px:
+            radius = self.boundary_dilation_px
+            occlusion = F.max_pool2d(occlusion, 2 * radius + 1, stride=1, padding=radius)
         weight = ((1.0 - occlusion) ** 3).clamp(min=self.min_boundary_weight)
         # a normal facing away from the camera is never seen, and depth2depth ignores it: zero it, so the
         # solver's frame check still guards against a wrong convention
@@ -136,8 +149,10 @@ class ClearGraspBaseline(DepthCompletionModel):
             for t in (batch["raw_depth"], normals, weight, batch["K"])
         )
         delete = delete.cpu().numpy()
+        mask = (priors["mask_prob"] > 0.5).cpu().numpy()
         depth = [
-            self._complete(raw[i, 0], normals[i], weight[i, 0], K[i], delete[i, 0]) for i in range(len(raw))
+            self._complete(raw[i, 0], normals[i], weight[i, 0], K[i], delete[i, 0], mask[i, 0])
+            for i in range(len(raw))
         ]
         return torch.from_numpy(np.stack(depth))[:, None].to(batch["raw_depth"].device)
 
@@ -145,7 +160,13 @@ class ClearGraspBaseline(DepthCompletionModel):
         return self.refine(batch)["depth"]
 
     def _complete(
-        self, raw: np.ndarray, normals: np.ndarray, weight: np.ndarray, K: np.ndarray, delete: np.ndarray
+        self,
+        raw: np.ndarray,
+        normals: np.ndarray,
+        weight: np.ndarray,
+        K: np.ndarray,
+        delete: np.ndarray,
+        mask: np.ndarray,
     ) -> np.ndarray:
         if not (raw[~delete] > 0).any():
             # nothing left to anchor the surface to: the frame keeps its raw depth (and is scored as such)
@@ -153,4 +174,26 @@ class ClearGraspBaseline(DepthCompletionModel):
                 "cleargrasp: the predicted mask covers all raw depth of a frame; keeping its raw depth"
             )
             return raw
-        return complete_depth(raw, normals, weight, K, delete, **asdict(self.depth2depth))
+        settings = asdict(self.depth2depth)
+        hits = self._surface_hits(raw, K, delete, mask)
+        if hits is None:
+            return complete_depth(raw, normals, weight, K, delete, **settings)
+        config = self.surface_hits
+        depth = complete_depth(
+            raw, normals, weight, K, delete & ~hits, np.where(hits, config.weight, 1.0), **settings
+        )
+        hits &= np.abs(depth - raw) <= config.outlier_m
+        return complete_depth(
+            raw, normals, weight, K, delete & ~hits, np.where(hits, config.weight, 1.0), **settings
+        )
+
+    def _surface_hits(self, raw: np.ndarray, K: np.ndarray, delete: np.ndarray, mask: np.ndarray):
+        """The raw depths on the predicted glass kept as weak data, or None (off, no support plane, no hit)."""
+        if self.surface_hits is None:
+            return None
+        kept = np.where(delete, 0.0, raw)
+        plane = support_plane(kept, K, self.surface_hits)
+        if plane is None:
+            return None
+        hits = surface_hits(raw, mask, K, plane, self.surface_hits)
+        return hits if hits.any() else None

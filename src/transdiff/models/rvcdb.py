@@ -1,4 +1,4 @@
-"""The Refined Visual Conditioned Denoising Block (paper section III-C) and the light depth decoder.
+"""The Refined Visual Conditioned Denoising Block (paper section III-C) and the depth decoders.
 
 :class:`VisualCondition` runs once per frame: multi-scale features of the RGB image and (``refined``
 conditioning) of the initially refined depth, aggregated at H/4 x W/4 and brought to the latent resolution by
@@ -208,5 +208,63 @@ class LightDepthDecoder(nn.Module):
         self.layers = nn.Sequential(*layers)
         self.max_depth = max_depth
 
-    def forward(self, latent: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, latent: torch.Tensor, rgb: torch.Tensor, refined_depth: torch.Tensor | None
+    ) -> torch.Tensor:
+        """Depth from the latent alone (the frame is not used: the paper's decoder)."""
         return torch.sigmoid(self.layers(latent)) * self.max_depth
+
+
+class GuidedDepthDecoder(nn.Module):
+    """Final latent -> depth at full resolution, as a bounded correction of the refined depth, guided by the frame.
+
+    The light decoder's stride-2 transposed convolutions overlap unevenly and print a period-4 grid over the
+    whole frame (checkerboard artefacts), and a depth decoded from H/4 latents alone is no sharper than they are.
+    Here the latent's features are upsampled bilinearly and convolved (resize-convolution), joined with
+    full-resolution features of the RGB and the refined depth, and the head adds at most ``max_residual`` metres
+    to the refined depth (to ``max_depth / 2`` for only-RGB conditioning). Its last layer starts at zero, so an
+    untrained decoder returns the refined depth: what is right in it (the sensor's depth off the glass) stays.
+    """
+
+    def __init__(
+        self,
+        latent_channels: int = 4,
+        channels: int = 16,
+        downsample: int = 4,
+        max_depth: float = 3.0,
+        max_residual: float = 0.5,
+    ):
+        super().__init__()
+        if downsample < 1 or downsample & (downsample - 1):
+            raise ValueError(f"latent downsampling must be a power of 2, got {downsample}")
+        layers: list[nn.Module] = [nn.Conv2d(latent_channels, channels, 1), nn.SiLU()]
+        for _ in range(int(math.log2(downsample))):
+            layers += [
+                nn.Upsample(scale_factor=2, mode="bilinear", align_corners=False),
+                nn.Conv2d(channels, channels, 3, padding=1),
+                nn.SiLU(),
+            ]
+        self.latent_path = nn.Sequential(*layers)
+        self.guide = nn.Sequential(
+            nn.Conv2d(5, channels, 3, padding=1),
+            nn.SiLU(),
+            nn.Conv2d(channels, channels, 3, padding=1),
+            nn.SiLU(),
+        )
+        last = nn.Conv2d(channels, 1, 3, padding=1)
+        nn.init.zeros_(last.weight)
+        nn.init.zeros_(last.bias)
+        self.head = nn.Sequential(nn.Conv2d(2 * channels, channels, 3, padding=1), nn.SiLU(), Float32(last))
+        self.max_depth = max_depth
+        self.max_residual = max_residual
+
+    def forward(
+        self, latent: torch.Tensor, rgb: torch.Tensor, refined_depth: torch.Tensor | None
+    ) -> torch.Tensor:
+        base = (
+            refined_depth if refined_depth is not None else rgb.new_full(rgb[:, :1].shape, self.max_depth / 2)
+        )
+        features = resize_to(self.latent_path(latent), rgb.shape[-2:])
+        guide = self.guide(network_input(rgb, base, self.max_depth))
+        residual = self.head(torch.cat([features, guide.to(features.dtype)], dim=1))
+        return (base.float() + self.max_residual * torch.tanh(residual)).clamp(min=0.0)

@@ -40,7 +40,7 @@ from transdiff.models.diffusion import (
     training_target,
 )
 from transdiff.models.losses import ScaleInvariantLoss
-from transdiff.models.rvcdb import RVCDB, LightDepthDecoder, VisualCondition
+from transdiff.models.rvcdb import RVCDB, GuidedDepthDecoder, LightDepthDecoder, VisualCondition
 from transdiff.profiling import stage, timed
 
 log = logging.getLogger(__name__)
@@ -64,7 +64,7 @@ class TransDiff(DepthCompletionModel):
         denoiser: Callable[..., RVCDB],
         optimizer: Callable[..., torch.optim.Optimizer],
         scheduler: Callable[..., torch.optim.lr_scheduler.LRScheduler] | None = None,
-        decoder: Callable[..., LightDepthDecoder] | None = None,
+        decoder: Callable[..., GuidedDepthDecoder | LightDepthDecoder] | None = None,
         refiner: ClearGraspBaseline | None = None,
         conditioning: Conditioning = "refined",
         autoencoder_checkpoint: str | None = None,
@@ -225,9 +225,14 @@ class TransDiff(DepthCompletionModel):
             self._latents.update({keys[i]: z for i, z in zip(missing, encoded, strict=True)})
         return torch.stack([self._latents[key] for key in keys]).to(gt.device)
 
-    def decode(self, latent: torch.Tensor) -> torch.Tensor:
-        """Depth (B, 1, H, W) metres from latents: the light decoder if there is one, else the codec's."""
-        return self.decoder(latent) if self.decoder is not None else self.codec.decode(latent).float()
+    def decode(
+        self, latent: torch.Tensor, rgb: torch.Tensor, refined_depth: torch.Tensor | None
+    ) -> torch.Tensor:
+        """Depth (B, 1, H, W) metres from latents: the decoder (guided by the frame) if there is one, else the
+        codec's."""
+        if self.decoder is None:
+            return self.codec.decode(latent).float()
+        return self.decoder(latent, rgb, refined_depth)
 
     def condition(self, batch: dict, refined_depth: torch.Tensor | None) -> torch.Tensor:
         return self.visual_condition(batch["rgb"], refined_depth, self.latent_size(batch["rgb"].shape[-2:]))
@@ -236,7 +241,8 @@ class TransDiff(DepthCompletionModel):
 
     def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:
         clean = self.gt_latents(batch)
-        condition = self.condition(batch, self.refine(batch).get("depth"))
+        refined = self.refine(batch).get("depth")
+        condition = self.condition(batch, refined)
         noise = torch.randn_like(clean)
         timesteps = torch.randint(
             0, self.train_scheduler.config.num_train_timesteps, (clean.shape[0],), device=clean.device
@@ -255,9 +261,9 @@ class TransDiff(DepthCompletionModel):
             )
         latent = F.mse_loss(estimate, clean)
         gt = batch["gt_depth"]
-        pixel = self.pixel_loss(self.decode(estimate), gt)
+        pixel = self.pixel_loss(self.decode(estimate, batch["rgb"], refined), gt)
         if self.decoder is not None:
-            pixel = pixel + self.pixel_loss(self.decode(clean), gt)
+            pixel = pixel + self.pixel_loss(self.decode(clean, batch["rgb"], refined), gt)
         loss = self.weights["ddim"] * ddim + self.weights["pixel"] * pixel + self.weights["latent"] * latent
         self.log_dict(
             {"train/loss": loss, "train/ddim": ddim, "train/pixel": pixel, "train/latent": latent},
@@ -294,7 +300,9 @@ class TransDiff(DepthCompletionModel):
         with stage("diffusion"):
             latent = ddim_sample(denoise, self.sampling_scheduler, noise, steps)
         with stage("decode"):
-            depths = self.decode(latent).unflatten(0, (b, n))
+            rgb = batch["rgb"].repeat_interleave(n, dim=0)
+            guide = refined_depth.repeat_interleave(n, dim=0) if refined_depth is not None else None
+            depths = self.decode(latent, rgb, guide).unflatten(0, (b, n))
             median = depths.median(dim=1).values
             out = {"depth": median}
             if n > 1:
