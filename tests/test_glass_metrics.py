@@ -68,3 +68,19 @@ def test_glass_ids_from_instances_or_mask_components():
     assert labels[3, 3] == labels[1, 1] != labels[5, 6]
     instance = np.full((6, 8), 9, np.int32)
     assert np.array_equal(label_glasses(mask, instance), np.where(mask, 9, 0))
+
+
+def test_worst_glasses_picture_keeps_the_largest_errors(tmp_path):
+    from types import SimpleNamespace
+
+    from transdiff.callbacks.worst_glasses import WorstGlasses
+
+    pred, gt, ids = _two_glass_frame()
+    batch = {"gt_depth": gt, "glass_ids": ids, "rgb": torch.rand(1, 3, 10, 20), "sample_id": ["frame"]}
+    callback = WorstGlasses(count=1, margin_px=1)
+    callback.on_test_epoch_start(None, None)
+    callback.on_test_batch_end(None, None, {"depth": pred}, batch, 0)
+    assert [crop["title"] for _, _, crop in callback._kept] == ["frame #7: 6.0 cm"]
+    assert callback._kept[0][2]["glass"].shape == (10, 7)  # columns 10-14 and a 1-pixel margin
+    callback.on_test_epoch_end(SimpleNamespace(default_root_dir=str(tmp_path)), None)
+    assert (tmp_path / "worst_glasses.png").stat().st_size > 0

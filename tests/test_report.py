@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 
 from transdiff.cli.tables import main as tables_main
-from transdiff.report import find_runs, method_name, metrics_table, paper_tables
+from transdiff.report import find_runs, glass_table, method_name, metrics_table, paper_tables
 
 TRANSDIFF = "transdiff.models.transdiff.TransDiff"
 SYNTHETIC = "/data/synthetic-cpu"
@@ -234,3 +234,21 @@ def test_directories_without_metrics_are_clear_errors(runs, tmp_path, capsys):
     with pytest.raises(ValueError, match="has test metrics"):
         paper_tables([untested])
     assert not (untested / "tables.md").exists()
+
+
+def test_glass_table_rows_in_centimetres_and_percent(runs):
+    sweep, _ = runs
+    metrics = json.loads((sweep / "2" / "metrics.json").read_text())
+    row = {"median_error": 0.0123, "under_1cm": 40.0, "under_2cm": 62.5, "under_5cm": 97.5, "over_5cm": 2.5}
+    metrics["test_glass"] = {
+        "overall": row | {"num_glasses": 40},
+        "per_subset": {"test-known": row | {"median_error": 0.004, "num_glasses": 20}},
+    }
+    without = json.loads((sweep / "0" / "metrics.json").read_text())  # no per-glass metrics: no row
+    lines = glass_table({"oracle": metrics, "sensor": without}).splitlines()
+    assert lines[2:] == ["| oracle | 1.23 | 40 | 62 | 98 | 2 | 40 |"]
+    assert (
+        glass_table({"oracle": metrics}, subset="test-known").splitlines()[2]
+        == "| oracle | 0.40 | 40 | 62 | 98 | 2 | 20 |"
+    )
+    assert len(glass_table({"oracle": metrics}, subset="test-novel").splitlines()) == 2

@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 from transdiff.io import write_atomic
-from transdiff.report import metrics_table, read_metrics
+from transdiff.report import glass_table, metrics_table, read_metrics
 
 
 def _run(module: str, *overrides: str) -> None:
@@ -29,7 +29,10 @@ def _run(module: str, *overrides: str) -> None:
 def _tables(runs: dict[str, dict]) -> str:
     sections = []
     for subset, title in (("test-known", "shapes seen in training"), ("test-novel", "shapes never seen")):
-        sections.append(f"### {subset} ({title}), transparent pixels\n\n{metrics_table(runs, subset=subset)}")
+        sections.append(
+            f"### {subset} ({title}), transparent pixels\n\n{metrics_table(runs, subset=subset)}\n"
+            f"Per glass object:\n\n{glass_table(runs, subset=subset)}"
+        )
     sections.append(
         f"### all test frames, every pixel with ground truth\n\n{metrics_table(runs, region='all')}"
     )

@@ -81,6 +81,32 @@ def metrics_table(
     return "\n".join(lines) + "\n"
 
 
+def glass_table(
+    runs: Mapping[str, dict | None] | Rows,
+    stage: str = "test",
+    subset: str | None = None,
+    label: str = "method",
+) -> str:
+    """One row per method: the median over glasses of each glass's median |error| (cm) and the share of glasses
+    within 1, 2, 5 cm and worse than 5 cm (:mod:`transdiff.metrics.glass`); runs without per-glass metrics are
+    left out, a run of ``None`` is a section row."""
+    lines = [
+        f"| {label} | median glass error (cm) | ≤ 1 cm (%) | ≤ 2 cm (%) | ≤ 5 cm (%) | > 5 cm (%) | glasses |",
+        "|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for name, metrics in runs.items() if isinstance(runs, Mapping) else runs:
+        if metrics is None:
+            lines.append(f"| *{name}* |" + " |" * 6)
+            continue
+        results = metrics.get(f"{stage}_glass")
+        if not results or (subset is not None and subset not in results["per_subset"]):
+            continue
+        row = results["overall"] if subset is None else results["per_subset"][subset]
+        shares = " | ".join(f"{row[k]:.0f}" for k in ("under_1cm", "under_2cm", "under_5cm", "over_5cm"))
+        lines.append(f"| {name} | {100 * row['median_error']:.2f} | {shares} | {row['num_glasses']} |")
+    return "\n".join(lines) + "\n"
+
+
 @dataclass(frozen=True)
 class Run:
     """One run directory's ``metrics.json``."""
@@ -197,6 +223,11 @@ def _table(title: str, sections: Sections, columns: Sequence[str], label: str) -
             f"### {subset or 'all test images'}, transparent pixels\n",
             metrics_table(rows(subset), subset=subset, columns=columns, label=label),
         ]
+        if any(run.metrics.get("test_glass") for _, entries in sections for _, run in entries):
+            parts += [
+                f"{subset or 'All test images'}, per glass object:\n",
+                glass_table(rows(subset), subset=subset, label=label),
+            ]
     return "\n".join(parts)
 
 

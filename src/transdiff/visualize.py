@@ -137,3 +137,26 @@ def comparison_grid(rows: list[dict]) -> plt.Figure:
         axes[r][0].set_ylabel(row["title"][-24:], fontsize=7)
     figure.tight_layout()
     return figure
+
+
+def glass_crops_figure(crops: list[dict]) -> plt.Figure:
+    """A row per glass: RGB, predicted depth, ground truth (one colour scale), signed error on the glass (±5 cm);
+    each crop a dict of ``rgb``, ``pred``, ``gt``, ``glass`` (bool) and ``title``."""
+    figure, axes = plt.subplots(len(crops), 4, figsize=(8, 2.1 * len(crops)), squeeze=False)
+    for row, crop in zip(axes, crops, strict=True):
+        low, high = depth_range(crop["gt"], crop["pred"])
+        error = np.where(crop["glass"] & (crop["gt"] > 0), crop["pred"] - crop["gt"], np.nan)
+        row[0].imshow(crop["rgb"].clip(0, 1))
+        row[1].imshow(_colour_depth(crop["pred"], low, high))
+        row[2].imshow(_colour_depth(crop["gt"], low, high))
+        shown = row[3].imshow(error, cmap="RdBu_r", vmin=-0.05, vmax=0.05)
+        row[0].set_ylabel(crop["title"], fontsize=7)
+        for ax, name in zip(
+            row, ("RGB", "prediction", "ground truth", "error (m), + = too far"), strict=True
+        ):
+            ax.set_xticks([])
+            ax.set_yticks([])
+            ax.set_title(name, fontsize=7)
+        figure.colorbar(shown, ax=row[3], fraction=0.046)
+    figure.tight_layout()
+    return figure
