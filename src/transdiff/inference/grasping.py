@@ -12,8 +12,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from transdiff.geometry.camera import backproject
+from transdiff.geometry.support import fit_plane
 from transdiff.grasp.grasp_format import GRASP_COLUMNS, rotations, translations
-from transdiff.grasp.planner import PlannerConfig, PlanResult, backproject, plan_grasps
+from transdiff.grasp.planner import PlannerConfig, PlanResult, plan_grasps
 from transdiff.io import DataFormatError
 
 #: a plane holding less than this share of the valid pixels is not taken for the table
@@ -45,25 +47,13 @@ def fit_table_plane(
     points = backproject(depth, K)[depth > 0]
     if len(points) < 3:
         raise DataFormatError("no table plane: the depth holds fewer than 3 valid pixels")
-    rng = np.random.default_rng(seed)
-    subset = points[rng.choice(len(points), min(samples, len(points)), replace=False)]
-    triples = subset[rng.integers(0, len(subset), (iterations, 3))]
-    normals = np.cross(triples[:, 1] - triples[:, 0], triples[:, 2] - triples[:, 0])
-    lengths = np.linalg.norm(normals, axis=1)
-    keep = lengths > 1e-12
-    normals = normals[keep] / lengths[keep, None]
-    offsets = -np.sum(normals * triples[keep, 0], axis=1)
-    counts = (np.abs(subset @ normals.T + offsets) < threshold).sum(axis=0)
-    best = int(np.argmax(counts))
-    inliers = points[np.abs(points @ normals[best] + offsets[best]) < threshold]
-    share = len(inliers) / len(points)
+    plane = fit_plane(points, threshold, iterations, samples, seed)
+    share = plane.share if plane is not None else 0.0
     if share < MIN_TABLE_SHARE:
         raise DataFormatError(
             f"no table plane: the largest plane holds {share:.0%} of the valid pixels; pass --table-plane a b c d"
         )
-    centre = inliers.mean(axis=0)
-    normal = np.linalg.svd(inliers - centre, full_matrices=False)[2][-1]
-    return _unit_plane(np.append(normal, -normal @ centre))
+    return plane.as_array()
 
 
 def table_world_from_camera(

@@ -81,7 +81,6 @@ class ClearGraspBaseline(DepthCompletionModel):
         tangent_weight: float = 1.0,
         solver: Solver = "auto",
         surface_hits: SurfaceHitsConfig | None = None,
-        boundary_dilation_px: int = 0,
     ):
         super().__init__()
         if oracle and priors_checkpoint:
@@ -103,7 +102,6 @@ class ClearGraspBaseline(DepthCompletionModel):
             solver=solver,
         )
         self.surface_hits = surface_hits
-        self.boundary_dilation_px = boundary_dilation_px
         self.priors: GeometryPriors | None = None
 
     def _priors_model(self) -> GeometryPriors:
@@ -137,9 +135,6 @@ class ClearGraspBaseline(DepthCompletionModel):
     def _optimize(self, batch: dict, priors: dict[str, torch.Tensor]) -> torch.Tensor:
         delete = dilated_mask(priors["mask_prob"], self.mask_dilation_px)
         occlusion = priors["boundary_prob"][:, OCCLUSION : OCCLUSION + 1]
-        if self.boundary_dilation_px:
-            radius = self.boundary_dilation_px
-            occlusion = F.max_pool2d(occlusion, 2 * radius + 1, stride=1, padding=radius)
         weight = ((1.0 - occlusion) ** 3).clamp(min=self.min_boundary_weight)
         # a normal facing away from the camera is never seen, and depth2depth ignores it: zero it, so the
         # solver's frame check still guards against a wrong convention
