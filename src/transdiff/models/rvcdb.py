@@ -188,6 +188,13 @@ class RVCDB(nn.Module):
         return self.out(h)
 
 
+def doublings(downsample: int) -> int:
+    """How many factor-2 upsamplings bring a latent back to full resolution."""
+    if downsample < 1 or downsample & (downsample - 1):
+        raise ValueError(f"latent downsampling must be a power of 2, got {downsample}")
+    return int(math.log2(downsample))
+
+
 class LightDepthDecoder(nn.Module):
     """Final latent -> depth: a 1x1 conv, one 3x3 transposed conv (stride 2) per factor 2 of the latent's
     downsampling (the paper's single one is for its H/2 latent), and a sigmoid scaled to ``max_depth``."""
@@ -196,10 +203,8 @@ class LightDepthDecoder(nn.Module):
         self, latent_channels: int = 4, channels: int = 64, downsample: int = 4, max_depth: float = 3.0
     ):
         super().__init__()
-        if downsample < 1 or downsample & (downsample - 1):
-            raise ValueError(f"latent downsampling must be a power of 2, got {downsample}")
         layers: list[nn.Module] = [nn.Conv2d(latent_channels, channels, 1), nn.SiLU()]
-        for _ in range(int(math.log2(downsample))):
+        for _ in range(doublings(downsample)):
             layers += [
                 nn.ConvTranspose2d(channels, channels, 3, stride=2, padding=1, output_padding=1),
                 nn.SiLU(),
@@ -235,10 +240,8 @@ class GuidedDepthDecoder(nn.Module):
         max_residual: float = 0.5,
     ):
         super().__init__()
-        if downsample < 1 or downsample & (downsample - 1):
-            raise ValueError(f"latent downsampling must be a power of 2, got {downsample}")
         layers: list[nn.Module] = [nn.Conv2d(latent_channels, channels, 1), nn.SiLU()]
-        for _ in range(int(math.log2(downsample))):
+        for _ in range(doublings(downsample)):
             layers += [
                 nn.Upsample(scale_factor=2, mode="bilinear", align_corners=False),
                 nn.Conv2d(channels, channels, 3, padding=1),
