@@ -44,6 +44,7 @@ def tiny_transdiff(**settings) -> TransDiff:
         decoder=partial(GuidedDepthDecoder, channels=8),
         optimizer=partial(torch.optim.AdamW, lr=3e-3),
         inference_steps=4,
+        glass_weight=1.0,
     )
     return TransDiff(**(defaults | settings))
 

@@ -31,6 +31,9 @@ sampling_seed: 0
 ddim_weight: 1.0
 pixel_weight: 1.0
 latent_weight: 1.0
+# mean |error| (m) on the transparent pixels of the decoded depths: what a grasp needs, which L_pixel (scale-
+# invariant, over the whole frame) weighs little
+glass_weight: 2.0
 pixel_loss:
   _target_: transdiff.models.losses.ScaleInvariantLoss
   # Eigen's scale-invariant loss on log depth: sqrt(mean(d^2) + sign * lambda_ * mean(d)^2). The paper prints

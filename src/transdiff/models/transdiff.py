@@ -10,6 +10,10 @@ configured target. The loss is ``ddim_weight * L_ddim + pixel_weight * L_pixel +
   from the final estimate, plus (light decoder) that of the depth decoded from the ground-truth latent, which
   teaches the decoder the latent space itself.
 
+``glass_weight * L_glass`` adds the mean absolute error (metres) on the transparent pixels of those same decoded
+depths: the scale-invariant ``L_pixel`` spreads over the whole frame and forgives part of a global offset, while a
+grasp needs the glass's absolute depth.
+
 The final estimate is the one-step x_0 of the random-t prediction (``training_mode=standard``), or the result of
 the K-step DDIM chain from pure noise run inside the training step with gradients through every step
 (``training_mode=target_steps``, DiffusionDepth's "training with the target inference steps").
@@ -76,6 +80,7 @@ class TransDiff(DepthCompletionModel):
         ddim_weight: float = 1.0,
         pixel_weight: float = 1.0,
         latent_weight: float = 1.0,
+        glass_weight: float = 0.0,
         pixel_loss: ScaleInvariantLoss | None = None,
         sampling_seed: int = 0,
     ):
@@ -121,7 +126,12 @@ class TransDiff(DepthCompletionModel):
         self.target_steps = target_steps
         self.inference_steps = inference_steps
         self.num_samples = num_samples
-        self.weights = {"ddim": ddim_weight, "pixel": pixel_weight, "latent": latent_weight}
+        self.weights = {
+            "ddim": ddim_weight,
+            "pixel": pixel_weight,
+            "latent": latent_weight,
+            "glass": glass_weight,
+        }
         self.pixel_loss = pixel_loss or ScaleInvariantLoss()
         self.sampling_seed = sampling_seed
         self._latents: dict[tuple[str, bool], torch.Tensor] = {}
@@ -261,12 +271,18 @@ class TransDiff(DepthCompletionModel):
             )
         latent = F.mse_loss(estimate, clean)
         gt = batch["gt_depth"]
-        pixel = self.pixel_loss(self.decode(estimate, batch["rgb"], refined), gt)
+        decoded = [self.decode(estimate, batch["rgb"], refined)]
         if self.decoder is not None:
-            pixel = pixel + self.pixel_loss(self.decode(clean, batch["rgb"], refined), gt)
-        loss = self.weights["ddim"] * ddim + self.weights["pixel"] * pixel + self.weights["latent"] * latent
+            decoded.append(self.decode(clean, batch["rgb"], refined))
+        pixel = sum(self.pixel_loss(depth, gt) for depth in decoded)
+        on_glass = (batch["mask"] & (gt > 0)).float()
+        glass = sum(
+            ((depth - gt).abs() * on_glass).sum() / on_glass.sum().clamp(min=1.0) for depth in decoded
+        )
+        losses = {"ddim": ddim, "pixel": pixel, "latent": latent, "glass": glass}
+        loss = sum(self.weights[name] * value for name, value in losses.items())
         self.log_dict(
-            {"train/loss": loss, "train/ddim": ddim, "train/pixel": pixel, "train/latent": latent},
+            {"train/loss": loss} | {f"train/{name}": value for name, value in losses.items()},
             prog_bar=True,
             batch_size=clean.shape[0],
         )
