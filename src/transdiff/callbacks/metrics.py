@@ -46,7 +46,7 @@ def _nest_value(entry: dict, rest: list[str], field: str, value: float) -> None:
     """File one logged value, by the name parts between its prefix and its field, into ``entry``
     (``{"overall": {...}, "per_subset": {...}}``); parts that are not ``[]`` or ``["subset", name...]`` belong to
     another group of names and are left out."""
-    number = int(float(value)) if field == "num_images" else float(value)
+    number = int(float(value)) if field.startswith("num_") else float(value)
     if not rest:
         entry["overall"][field] = number
     elif rest[0] == "subset" and len(rest) > 1:
