@@ -23,6 +23,7 @@ split_fractions: {train: 0.7, val: 0.1, test-known: 0.1, test-novel: 0.1}
 # boundary labels: a depth jump (m) that makes an occlusion boundary, and the line half-width (px)
 boundary_jump: 0.01
 boundary_thickness_px: 1
+boundary_self_jump: 0.02     # m: a glass pixel next to the same glass this much farther is an occlusion boundary (a rim over its inside)
 # a picture of the first samples of every split, <out_dir>/contact_sheet.png
 contact_sheet: true
 

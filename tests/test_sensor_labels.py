@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from transdiff.synth.labels import CONTACT, OCCLUSION, boundary_labels
+from transdiff.synth.labels import BACKGROUND, CONTACT, OCCLUSION, boundary_labels
 from transdiff.synth.sensor import (
     EDGE_DROPOUT,
     HOLE,
@@ -86,3 +86,21 @@ def test_boundary_labels_lie_on_depth_edges_and_contacts():
     assert (labels[instance == 3] == 0).all() and (labels[30:50, 30:50] == 0).all()
     thick = boundary_labels(depth, instance, [1, 2], jump=0.01, thickness_px=2)
     assert (thick > 0).sum() > 2 * (labels > 0).sum()
+
+
+def test_a_rim_over_the_glass_own_inside_is_an_occlusion_boundary():
+    """On a table at 0.6 m: glass 1's front rim (row 4, 0.50 m, with its front wall below it) hides its inside
+    (rows 1-3, 0.55 m); glass 2 is a wall falling 1.5 cm per pixel without a break (steep, not an edge)."""
+    depth = np.full((8, 16), 0.6, np.float32)
+    instance = np.zeros((8, 16), np.int32)
+    instance[1:7, 1:7] = 1
+    depth[1:4, 1:7] = 0.55  # the inside
+    depth[4:7, 1:7] = 0.50  # the rim and the front wall
+    instance[1:7, 9:15] = 2
+    depth[1:7, 9:15] = 0.45 + 0.015 * np.arange(6)  # the steep wall, farther to the right
+    labels = boundary_labels(depth, instance, [1, 2], jump=0.01, thickness_px=0, self_jump=0.02)
+    assert (labels[4, 2:6] == OCCLUSION).all()  # the rim: the inside behind it is 5 cm farther
+    assert (labels[3, 2:6] == BACKGROUND).all()  # the inside is not an edge of its own
+    assert (labels[2:5, 10:14] == BACKGROUND).all()  # 1.5 cm steps stay one surface
+    without = boundary_labels(depth, instance, [1, 2], jump=0.01, thickness_px=0, self_jump=np.inf)
+    assert (without[4, 2:6] == BACKGROUND).all()

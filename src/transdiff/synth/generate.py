@@ -46,7 +46,7 @@ from transdiff.synth.sensor import SensorConfig, simulate_depth
 
 log = logging.getLogger(__name__)
 
-GENERATOR_VERSION = "1.0"
+GENERATOR_VERSION = "1.1"  # 1.1: occlusion boundaries inside a glass (labels.boundary_labels' self_jump)
 SPLITS = ("train", "val", "test-known", "test-novel")
 SAMPLE_FILES = (
     "rgb.png",
@@ -98,6 +98,7 @@ class GeneratorConfig:
     sensor: SensorConfig = field(default_factory=SensorConfig)
     boundary_jump: float = 0.01
     boundary_thickness_px: int = 1
+    boundary_self_jump: float = 0.02
     profile: str = "custom"
     #: where convex decompositions are cached (None: <out_dir>/.cache); sets may share one
     cache_dir: str | None = None
@@ -287,7 +288,12 @@ def generate_sample(config: GeneratorConfig, sample_id: str, split: str, seed: i
         "normals": rendered.normals,
         "mask": np.isin(rendered.instance, glass_ids),
         "boundaries": boundary_labels(
-            rendered.depth, rendered.instance, glass_ids, config.boundary_jump, config.boundary_thickness_px
+            rendered.depth,
+            rendered.instance,
+            glass_ids,
+            config.boundary_jump,
+            config.boundary_thickness_px,
+            config.boundary_self_jump,
         ),
         "instance": np.clip(rendered.instance, 0, None),
         "outcome": outcome,

@@ -14,11 +14,16 @@ def boundary_labels(
     transparent_ids: list[int],
     jump: float = 0.01,
     thickness_px: int = 1,
+    self_jump: float = 0.02,
 ) -> np.ndarray:
     """ClearGrasp's outline classes (H, W) uint8 for the glass objects.
 
     1 (occlusion boundary): a glass pixel next to a pixel of something else that lies more than ``jump`` metres
-    farther away: the silhouette against what is behind it. 2 (contact edge): a glass pixel next to something else
+    farther away: the silhouette against what is behind it; and a glass pixel next to a pixel of the same glass more
+    than ``self_jump`` metres farther: where a rim hides the glass's own inside, a depth discontinuity that normals
+    alone would integrate across (ground-truth priors without it put the inside of bowls seen from above 4-12 cm
+    too close). ``self_jump`` is larger than ``jump`` because a steep wall seen at a grazing angle changes depth by
+    about a centimetre per pixel without a break. 2 (contact edge): a glass pixel next to something else
     at the same depth (within ``jump``): where the glass touches the table or another object. Lines are widened by
     ``thickness_px`` pixels on each side, as ClearGrasp's outlines are drawn a few pixels wide.
     """
@@ -34,6 +39,7 @@ def boundary_labels(
         other = glass & (neighbour_instance != instance)
         farther = (neighbour_depth <= 0) | (neighbour_depth > depth + jump)
         occlusion |= other & farther
+        occlusion |= glass & (neighbour_instance == instance) & (neighbour_depth > depth + self_jump)
         contact |= other & (np.abs(neighbour_depth - depth) <= jump) & (neighbour_depth > 0)
     labels = np.zeros((height, width), np.uint8)
     if thickness_px > 0:
