@@ -154,7 +154,10 @@ def _llvm_problem() -> str | None:
     if "DRJIT_LIBLLVM_PATH" not in os.environ and DEBIAN_LLVM.exists():
         os.environ["DRJIT_LIBLLVM_PATH"] = str(DEBIAN_LLVM)
     if not dr.has_backend(dr.JitBackend.LLVM):
-        return "Dr.Jit found no LLVM library"
+        asked = os.environ.get("DRJIT_LIBLLVM_PATH")
+        return "Dr.Jit found no LLVM library" + (
+            f" (it could not load DRJIT_LIBLLVM_PATH={asked})" if asked else ""
+        )
     library = _loaded_llvm_library()
     described = f"{library or 'libLLVM'}, LLVM {'.'.join(map(str, dr.detail.llvm_version()))}"
     key = "|".join(
