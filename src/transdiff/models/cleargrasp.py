@@ -80,7 +80,7 @@ class ClearGraspBaseline(DepthCompletionModel):
         smoothness_weight: float = 0.001,
         tangent_weight: float = 1.0,
         solver: Solver = "auto",
-        surface_hits: SurfaceHitsConfig | None = None,
+        surface_hits: SurfaceHitsConfig | None = SurfaceHitsConfig(),
     ):
         super().__init__()
         if oracle and priors_checkpoint:
