@@ -38,6 +38,8 @@ from transdiff.models.priors import HEADS, GeometryPriors
 from transdiff.profiling import stage
 
 log = logging.getLogger(__name__)
+#: the sensor's hits on the glass are kept by default (``surface_hits=None`` is ClearGrasp's rule)
+DEFAULT_SURFACE_HITS = SurfaceHitsConfig()
 
 
 def oracle_priors(batch: Mapping) -> dict[str, torch.Tensor]:
@@ -80,7 +82,7 @@ class ClearGraspBaseline(DepthCompletionModel):
         smoothness_weight: float = 0.001,
         tangent_weight: float = 1.0,
         solver: Solver = "auto",
-        surface_hits: SurfaceHitsConfig | None = SurfaceHitsConfig(),
+        surface_hits: SurfaceHitsConfig | None = DEFAULT_SURFACE_HITS,
     ):
         super().__init__()
         if oracle and priors_checkpoint:
