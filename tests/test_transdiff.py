@@ -301,7 +301,7 @@ def test_ground_truth_latents_are_cached_per_sample_and_orientation():
 
 def test_overfitting_one_scene_drives_the_depth_error_near_zero():
     torch.manual_seed(0)
-    model = tiny_transdiff(inference_steps=4)
+    model = tiny_transdiff(inference_steps=4, glass_weight=0.0)  # the paper's loss alone
     batch = scene_batch(1)
     before = float((model.predict_depth(batch) - batch["gt_depth"]).square().mean().sqrt())
     optimizer = model.configure_optimizers()
