@@ -103,7 +103,7 @@ def glass_table(
             continue
         row = results["overall"] if subset is None else results["per_subset"][subset]
         shares = " | ".join(f"{row[k]:.0f}" for k in ("under_1cm", "under_2cm", "under_5cm", "over_5cm"))
-        lines.append(f"| {name} | {100 * row['median_error']:.2f} | {shares} | {row['num_glasses']} |")
+        lines.append(f"| {name} | {100 * row['median_error']:.2f} | {shares} | {int(row['num_glasses'])} |")
     return "\n".join(lines) + "\n"
 
 
