@@ -13,7 +13,8 @@ export WANDB_MODE ?= offline
 export WANDB_SILENT ?= true
 
 .DEFAULT_GOAL := help
-.PHONY: help install llvm test train eval sweep resume tables data demo grasp bench bench-globalopt lint clean-outputs
+.PHONY: help install llvm test train eval sweep resume tables data demo cpu cpu-grasp weights grasp bench bench-globalopt \
+	lint clean-outputs
 
 help: ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-14s %s\n", $$1, $$2}'
@@ -75,6 +76,15 @@ data: install ## generate the cpu synthetic set (data/synthetic-cpu); resumable:
 
 demo: install ## the main job end to end on generated data; writes outputs/demo/REPORT.md
 	$(BIN)/python -m transdiff.demo $(ARGS)
+
+cpu: install ## the whole cpu profile (conf/stages/cpu.yaml): data, every model, evaluation, bench -> outputs/cpu/REPORT.md
+	$(BIN)/python -m transdiff.stages cpu $(ARGS)
+
+cpu-grasp: install ## make cpu, then the 120-scene grasp table of its models (about an hour more on 2 cores)
+	$(BIN)/python -m transdiff.stages cpu --with grasp $(ARGS)
+
+weights: install ## publish make cpu's transdiff, priors and regression into weights/cpu (half precision, model card)
+	$(BIN)/transdiff-export outputs/cpu --out weights/cpu $(ARGS)
 
 grasp: install ## grasp evaluation in PyBullet: make grasp ARGS='method=ground_truth num_scenes=20' (-m method=a,b,...: a table)
 	$(BIN)/transdiff-grasp $(ARGS)

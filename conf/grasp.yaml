@@ -23,7 +23,8 @@ scenes: null
 planner: antipodal
 planner_checkpoint: null
 
-# per-method inputs; cleargrasp and transdiff's refiner take checkpoints.priors
+# per-method inputs; cleargrasp and transdiff's refiner take checkpoints.priors; a null checkpoint is the shipped
+# weights (weights/cpu)
 sources:
   regression:
     checkpoint: null   # any depth-model checkpoint of transdiff-train (model_from_checkpoint + predict_depth)

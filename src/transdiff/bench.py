@@ -38,7 +38,7 @@ from tqdm import tqdm
 from transdiff.data.cleargrasp import ClearGrasp
 from transdiff.data.dataset import FrameDataset
 from transdiff.data.synthetic import SyntheticGlass
-from transdiff.experiment import model_from_checkpoint
+from transdiff.experiment import CheckpointError, model_from_checkpoint
 from transdiff.grasp.report import grasp_runs, grasp_table
 from transdiff.metrics.depth import per_image_metrics, summarize
 from transdiff.models.regression import DepthRegression
@@ -52,18 +52,20 @@ from transdiff.report import (
     steps_tables,
 )
 from transdiff.visualize import comparison_grid, plt, save_figure
+from transdiff.weights import DEFAULT_WEIGHTS, load_part, read_index
 
 #: The evaluation runs of the ``cpu`` profile: every method of the methods table and the ablations.
+#: (the stage folders of ``make cpu``, conf/stages/cpu.yaml)
 RUNS = (
-    "outputs/eval/cpu-raw",
-    "outputs/eval/cpu-cleargrasp",
-    "outputs/eval/cpu-cleargrasp_oracle",
+    "outputs/cpu/eval-raw",
+    "outputs/cpu/eval-cleargrasp",
+    "outputs/cpu/eval-cleargrasp_oracle",
     "outputs/cpu/regression",
     "outputs/cpu/transdiff-only_rgb",
     "outputs/cpu/transdiff",
     "outputs/cpu/transdiff-k2",
 )
-STEPS_SWEEP = "outputs/cpu/sweeps/inference_steps_direct"
+STEPS_SWEEP = "outputs/cpu/steps"
 #: Issue #7's targets for the whole pipeline at 320x240 (H, W): seconds per frame by DDIM steps, peak memory.
 TARGET_SIZE = (240, 320)
 TARGET_SECONDS = {5: 1.0, 20: 2.0}
@@ -78,17 +80,6 @@ def fixtures_dir() -> Path:
     """The public-format sample files: ``$TRANSDIFF_FIXTURES``, or ``shared/fixtures`` beside the repository."""
     default = Path(__file__).resolve().parents[3] / "shared" / "fixtures"
     return Path(os.environ.get("TRANSDIFF_FIXTURES", default))
-
-
-def best_checkpoint(run_dir: Path) -> Path:
-    """The newest ``best-*.ckpt`` of a training run."""
-    found = sorted((run_dir / "checkpoints").glob("best-*.ckpt"))
-    if not found:
-        raise FileNotFoundError(
-            f"no {run_dir}/checkpoints/best-*.ckpt: train the cpu profile first (README, 'TransDiff'), or pass "
-            "the checkpoint's path"
-        )
-    return found[-1]
 
 
 def _reset_peak_memory(device: torch.device) -> None:
@@ -334,10 +325,20 @@ def _parse_ints(text: str) -> list[int]:
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--transdiff-checkpoint", type=Path, help="default: outputs/cpu/transdiff's best")
-    parser.add_argument("--priors-checkpoint", type=Path, help="default: outputs/cpu/priors' best")
     parser.add_argument(
-        "--regression-checkpoint", type=Path, help="default: outputs/cpu/regression's best (left out if none)"
+        "--weights",
+        type=Path,
+        default=DEFAULT_WEIGHTS,
+        help="weights folder of the models (default: shipped)",
+    )
+    parser.add_argument(
+        "--transdiff-checkpoint", type=Path, help="a TransDiff checkpoint instead of --weights'"
+    )
+    parser.add_argument("--priors-checkpoint", type=Path, help="its priors, if not where the checkpoint says")
+    parser.add_argument(
+        "--regression-checkpoint",
+        type=Path,
+        help="a regression checkpoint instead of --weights' (if it has one)",
     )
     parser.add_argument("--data", type=Path, default=Path("data/synthetic-cpu"), help="the test frames' set")
     parser.add_argument(
@@ -461,21 +462,27 @@ def grasp_section(folder: Path) -> str:
 
 
 def _load_models(args: argparse.Namespace) -> tuple[TransDiffPipeline, DepthRegression | None, dict]:
-    """The pipeline and the regression baseline (when it has a checkpoint), and their checkpoints' paths."""
+    """The pipeline and the regression baseline (from their checkpoints, else the weights folder; no regression
+    when neither has one), and where each came from."""
+    if args.transdiff_checkpoint:
+        pipeline = TransDiffPipeline.from_checkpoint(
+            args.transdiff_checkpoint, args.priors_checkpoint, args.device, precision=args.precision
+        )
+    else:
+        pipeline = TransDiffPipeline.from_pretrained(args.weights, args.device, precision=args.precision)
     paths = {
-        "TransDiff": args.transdiff_checkpoint or best_checkpoint(Path("outputs/cpu/transdiff")),
-        "priors": args.priors_checkpoint or best_checkpoint(Path("outputs/cpu/priors")),
+        "TransDiff": args.transdiff_checkpoint or f"{args.weights} (transdiff)",
+        "priors": args.priors_checkpoint or ("as the checkpoint says" if args.transdiff_checkpoint else
+                                             f"{args.weights} (priors)"),
         "regression": args.regression_checkpoint,
-    }
-    if paths["regression"] is None:
-        with suppress(FileNotFoundError):
-            paths["regression"] = best_checkpoint(Path("outputs/cpu/regression"))
-    pipeline = TransDiffPipeline.from_checkpoint(
-        paths["TransDiff"], paths["priors"], args.device, precision=args.precision
-    )
+    }  # fmt: skip
     regression = None
-    if paths["regression"]:
-        regression = model_from_checkpoint(paths["regression"], expected_stage=DepthRegression.stage)
+    if args.regression_checkpoint:
+        regression = model_from_checkpoint(args.regression_checkpoint, expected_stage=DepthRegression.stage)
+    elif "regression" in read_index(args.weights)["parts"]:
+        regression = load_part(args.weights, "regression", DepthRegression.stage)
+        paths["regression"] = f"{args.weights} (regression)"
+    if regression is not None:
         regression = regression.eval().to(pipeline.device)
     return pipeline, regression, paths
 
@@ -493,7 +500,7 @@ def main(argv: list[str] | None = None) -> Path:
     torch.set_num_threads(args.threads)
     try:
         pipeline, regression, paths = _load_models(args)
-    except FileNotFoundError as error:
+    except (FileNotFoundError, CheckpointError) as error:
         raise SystemExit(f"error: {error}") from error
     sample = evaluation_set(args.data, None)[0]
     frame = (sample["rgb"].permute(1, 2, 0).numpy(), sample["raw_depth"][0].numpy(), sample["K"].numpy())

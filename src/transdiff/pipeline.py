@@ -3,6 +3,7 @@
 ``transdiff-eval`` (through :meth:`TransDiff.predict`), the grasp evaluator and the inference CLI all run the
 same code: :class:`TransDiffPipeline` adds loading, device placement and raw camera frames on top of it.
 
+    pipeline = TransDiffPipeline.from_pretrained()            # the shipped weights (weights/cpu)
     pipeline = TransDiffPipeline.from_checkpoint("outputs/transdiff/.../best.ckpt")
     out = pipeline.run_frame(rgb, depth_metres, K)   # numpy in, numpy out
     out["depth"], out["uncertainty"], out["refined_depth"], out["normals"], ...
@@ -18,7 +19,9 @@ import torch
 from transdiff.data.sample import build_sample, resize_sample
 from transdiff.experiment import model_from_checkpoint
 from transdiff.models.cleargrasp import dilated_mask
+from transdiff.models.priors import GeometryPriors
 from transdiff.models.transdiff import TransDiff
+from transdiff.weights import DEFAULT_WEIGHTS, load_part
 
 #: the working resolution (H, W) of a checkpoint that does not record the one it was trained at
 DEFAULT_IMAGE_SIZE = (240, 320)
@@ -88,6 +91,25 @@ class TransDiffPipeline:
         it (for a checkpoint moved to another machine)."""
         overrides = {"refiner": {"priors_checkpoint": str(priors_checkpoint)}} if priors_checkpoint else None
         model = model_from_checkpoint(checkpoint, expected_stage=TransDiff.stage, overrides=overrides)
+        return cls(model, device, steps, num_samples, keep_raw_outside_mask, precision)
+
+    @classmethod
+    def from_pretrained(
+        cls,
+        folder: str | Path = DEFAULT_WEIGHTS,
+        device: str | torch.device = "cpu",
+        steps: int | None = None,
+        num_samples: int | None = None,
+        keep_raw_outside_mask: bool = False,
+        precision: str = "32",
+    ) -> TransDiffPipeline:
+        """Load a weights folder (:mod:`transdiff.weights`; default the shipped ``weights/cpu``): its
+        ``transdiff`` part, with the priors of its ``priors`` part."""
+        model = load_part(folder, "transdiff", TransDiff.stage)
+        if model.refiner is not None and not model.refiner.oracle:
+            model.refiner.priors = (
+                load_part(folder, "priors", GeometryPriors.stage).eval().requires_grad_(False)
+            )
         return cls(model, device, steps, num_samples, keep_raw_outside_mask, precision)
 
     @property

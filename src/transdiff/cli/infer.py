@@ -1,8 +1,8 @@
-"""``transdiff-infer``: complete the depth of your own RGB-D frames with a trained TransDiff checkpoint.
+"""``transdiff-infer``: complete the depth of your own RGB-D frames with the shipped weights or a checkpoint.
 
-    transdiff-infer --checkpoint <transdiff run>/checkpoints/best.ckpt --rgb color.png --depth depth.png \\
-        --depth-scale 0.001 --intrinsics camera.json --out completed/ --grasps
-    transdiff-infer --checkpoint <ckpt> --folder cleargrasp-dataset-test-val/real-test --out completed/
+    transdiff-infer --rgb color.png --depth depth.png --depth-scale 0.001 --intrinsics camera.json \\
+        --out completed/ --grasps                                      # the shipped weights (weights/cpu)
+    transdiff-infer --checkpoint <transdiff run>/checkpoints/best.ckpt --folder <ClearGrasp folder> --out completed/
 
 One frame writes its files into ``--out``; a folder (ClearGrasp's or TransCG's layout, detected) writes one
 sub-folder per frame. The files are listed in :mod:`transdiff.inference.outputs`. Every input (each frame of a
@@ -31,6 +31,7 @@ from transdiff.inference.intrinsics import intrinsics_from_values, read_intrinsi
 from transdiff.inference.outputs import OUTPUT_FORMATS, UNCERTAINTY_MAX, write_frame_outputs
 from transdiff.io import DataFormatError
 from transdiff.pipeline import DEFAULT_IMAGE_SIZE, TransDiffPipeline
+from transdiff.weights import DEFAULT_WEIGHTS
 
 PROG = "transdiff-infer"
 FLAGS = ("fx", "fy", "cx", "cy")
@@ -43,8 +44,14 @@ def build_parser() -> argparse.ArgumentParser:
         allow_abbrev=False,
     )
     model = parser.add_argument_group("model")
-    model.add_argument(
-        "--checkpoint", required=True, help="TransDiff checkpoint (transdiff-train experiment=transdiff)"
+    weights = model.add_mutually_exclusive_group()
+    weights.add_argument(
+        "--weights", type=Path, default=DEFAULT_WEIGHTS,
+        help="a weights folder (python -m transdiff.weights export); default: the shipped %(default)s",
+    )  # fmt: skip
+    weights.add_argument(
+        "--checkpoint",
+        help="TransDiff checkpoint (transdiff-train experiment=transdiff), instead of --weights",
     )
     model.add_argument(
         "--priors-checkpoint", help="geometry-priors checkpoint, if not where the TransDiff checkpoint says"
@@ -154,24 +161,24 @@ def check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -
 
 
 def load_pipeline(args: argparse.Namespace) -> TransDiffPipeline:
-    """The pipeline, or a :class:`DataFormatError` that says which checkpoint goes where."""
+    """The pipeline of ``--checkpoint``, else of ``--weights``, or a :class:`DataFormatError` that says which
+    file goes where."""
     hint = (
         "\n  --checkpoint takes the checkpoint of a TransDiff run (transdiff-train experiment=transdiff), "
-        "--priors-checkpoint that of its geometry priors (experiment=priors)"
+        "--priors-checkpoint that of its geometry priors (experiment=priors); without them the weights "
+        f"folder --weights (default {DEFAULT_WEIGHTS}) is used"
     )
     for flag, path in (("--checkpoint", args.checkpoint), ("--priors-checkpoint", args.priors_checkpoint)):
         if path is not None and not Path(path).is_file():
             raise DataFormatError(f"{flag} {path}: file does not exist{hint}")
+    if args.checkpoint is None and args.priors_checkpoint is not None:
+        raise DataFormatError(f"--priors-checkpoint goes with --checkpoint{hint}")
+    options = (args.device, args.steps, args.num_samples, args.keep_raw_outside_mask, args.precision)
     try:
-        pipeline = TransDiffPipeline.from_checkpoint(
-            args.checkpoint,
-            args.priors_checkpoint,
-            args.device,
-            args.steps,
-            args.num_samples,
-            args.keep_raw_outside_mask,
-            args.precision,
-        )
+        if args.checkpoint is None:
+            pipeline = TransDiffPipeline.from_pretrained(args.weights, *options)
+        else:
+            pipeline = TransDiffPipeline.from_checkpoint(args.checkpoint, args.priors_checkpoint, *options)
     # ValueError: a config that does not build or an option it cannot serve; RuntimeError: weights of another shape
     except (CheckpointError, ValueError, RuntimeError) as error:
         raise DataFormatError(f"cannot load the model: {error}{hint}") from error
@@ -224,7 +231,8 @@ def run(args: argparse.Namespace, formats: list[str]) -> list[Path]:
     pipeline = load_pipeline(args)
     planner = PlannerConfig(uncertainty_weight=args.uncertainty_weight)
     settings = {
-        "checkpoint": str(args.checkpoint),
+        "checkpoint": str(args.checkpoint) if args.checkpoint else None,
+        "weights": None if args.checkpoint else str(args.weights),
         "image_size": list(args.image_size),
         "steps": pipeline.settings["steps"] or pipeline.model.inference_steps,
         "num_samples": pipeline.settings["num_samples"] or pipeline.model.num_samples,

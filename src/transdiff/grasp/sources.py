@@ -2,6 +2,8 @@
 
 - ``raw``: the sensor's depth as it is (holes and see-through depth on the glass);
 - ``ground_truth``: the exact depth (the oracle: what the planner and the gripper can do with perfect depth);
+Without a checkpoint, the learned methods load the shipped weights (:data:`transdiff.weights.DEFAULT_WEIGHTS`).
+
 - ``regression``: any depth-model checkpoint (:func:`transdiff.experiment.model_from_checkpoint`, then
   ``predict_depth``), e.g. the regression baseline's;
 - ``cleargrasp``: ClearGrasp's pipeline (priors from a GeometryPriors checkpoint, then global optimization);
@@ -24,6 +26,7 @@ import torch
 import torch.nn.functional as F
 
 from transdiff.grasp.observe import Observation
+from transdiff.weights import DEFAULT_WEIGHTS, load_part
 
 METHODS = ("raw", "ground_truth", "regression", "cleargrasp", "transdiff")
 
@@ -131,9 +134,7 @@ class PipelineSource(DepthSource):
         )
 
 
-def _require_file(path: str | None, what: str, key: str) -> Path:
-    if not path:
-        raise FileNotFoundError(f"method={what} needs a checkpoint: set {key}=<run>/checkpoints/<file>.ckpt")
+def _require_file(path: str, what: str, key: str) -> Path:
     file = Path(path)
     if not file.is_file():
         raise FileNotFoundError(f"method={what}: {key}={path} does not exist")
@@ -158,29 +159,38 @@ def build_source(
         from transdiff.experiment import model_from_checkpoint
         from transdiff.models.base import DepthCompletionModel
 
-        model = model_from_checkpoint(_require_file(checkpoint, method, "sources.regression.checkpoint"))
+        if checkpoint:
+            model = model_from_checkpoint(_require_file(checkpoint, method, "sources.regression.checkpoint"))
+        else:
+            model = load_part(DEFAULT_WEIGHTS, "regression")
         if not isinstance(model, DepthCompletionModel):
             raise TypeError(f"{checkpoint}: holds a {type(model).__name__}, not a depth-completion model")
         return ModelSource(model.to(device), name="regression", device=device)
     if method == "cleargrasp":
         from transdiff.models.cleargrasp import ClearGraspBaseline
 
-        file = _require_file(priors_checkpoint, method, "checkpoints.priors")
-        model = ClearGraspBaseline(priors_checkpoint=str(file))
-        model.setup("predict")  # loads the priors network now, so a bad checkpoint fails here
+        if priors_checkpoint:
+            file = _require_file(priors_checkpoint, method, "checkpoints.priors")
+            model = ClearGraspBaseline(priors_checkpoint=str(file))
+            model.setup("predict")  # loads the priors network now, so a bad checkpoint fails here
+        else:
+            model = ClearGraspBaseline()
+            model.priors = load_part(DEFAULT_WEIGHTS, "priors").eval().requires_grad_(False)
         return ModelSource(model.to(device), name="cleargrasp", device=device)
     if method == "transdiff":
         from transdiff.pipeline import TransDiffPipeline
 
-        file = _require_file(checkpoint, method, "sources.transdiff.checkpoint")
-        pipeline = TransDiffPipeline.from_checkpoint(
-            file,
-            priors_checkpoint=priors_checkpoint or None,
-            device=device,
-            steps=steps,
-            num_samples=num_samples,
-            keep_raw_outside_mask=keep_raw_outside_mask,
-        )
+        options = {
+            "device": device,
+            "steps": steps,
+            "num_samples": num_samples,
+            "keep_raw_outside_mask": keep_raw_outside_mask,
+        }
+        if checkpoint:
+            file = _require_file(checkpoint, method, "sources.transdiff.checkpoint")
+            pipeline = TransDiffPipeline.from_checkpoint(file, priors_checkpoint or None, **options)
+        else:
+            pipeline = TransDiffPipeline.from_pretrained(DEFAULT_WEIGHTS, **options)
         return PipelineSource(pipeline, name="transdiff")
     raise ValueError(f"unknown grasp depth method {method!r}; choose one of: {', '.join(METHODS)}")
 

@@ -1,0 +1,145 @@
+"""``transdiff-export``: publish the models of a ``make cpu`` run (or of checkpoints) as a weights folder.
+
+    transdiff-export outputs/cpu --out weights/cpu        # make weights: the plan's transdiff, priors, regression
+    transdiff-export --transdiff <ckpt> --priors <ckpt> --out weights/mine
+
+Writes ``weights.json``, ``<part>.safetensors`` (half precision unless ``--dtype``), ``MODEL_CARD.md`` (data,
+commands, metrics of each run, the half-precision check) and ``reference.npz``: the full-precision checkpoint's
+depth on one test frame, which the tests compare the shipped weights against.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from transdiff.data.synthetic import SyntheticGlass
+from transdiff.pipeline import TransDiffPipeline
+from transdiff.report import read_metrics
+from transdiff.stages import DONE_FILE, best_checkpoint
+from transdiff.weights import DEFAULT_WEIGHTS, DTYPES, export_weights
+
+PARTS = ("transdiff", "priors", "regression")
+#: DDIM steps and chains of the reference depth (one chain: the comparison needs no sampling spread)
+REFERENCE_STEPS = 5
+
+
+def _reference_frame(data_root: Path) -> dict[str, np.ndarray]:
+    """The first test frame of a synthetic set, as a camera gives it (uint8 RGB, raw depth in metres, K)."""
+    sample = SyntheticGlass(data_root, "test", None)[0]
+    rgb = (sample["rgb"].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
+    return {"rgb": rgb, "raw_depth": sample["raw_depth"][0].numpy(), "K": sample["K"].numpy()}
+
+
+def _depth(pipeline: TransDiffPipeline, frame: dict) -> np.ndarray:
+    return pipeline.run_frame(frame["rgb"], frame["raw_depth"], frame["K"])["depth"]
+
+
+def _metrics_lines(runs: dict[str, Path]) -> list[str]:
+    lines = ["| run | subset | transparent RMSE (m) | δ1.05 (%) | median glass error (cm) | glasses > 5 cm (%) |",
+             "|---|---|---:|---:|---:|---:|"]  # fmt: skip
+    for name, run in runs.items():
+        metrics = read_metrics(run)
+        for subset, values in (metrics.get("test", {}).get("per_subset") or {}).items():
+            glass = (metrics.get("test_glass", {}).get("per_subset") or {}).get(subset, {})
+            t = values.get("transparent", {})
+            lines.append(
+                f"| {name} | {subset} | {t.get('rmse', float('nan')):.4f} | {t.get('delta_1.05', float('nan')):.1f} "
+                f"| {100 * glass.get('median', float('nan')):.2f} | {glass.get('over_5cm', float('nan')):.1f} |"
+            )
+    return lines
+
+
+def plan_card(plan_dir: Path, data_root: Path, half_error_mm: float) -> tuple[str, dict]:
+    """The model card's text and ``weights.json``'s extra keys from a ``make cpu`` folder."""
+    manifest = json.loads((data_root / "manifest.json").read_text())
+    splits = {name: len(ids) for name, ids in manifest.get("splits", {}).items()}
+    stages = {p.parent.name: json.loads(p.read_text()) for p in sorted(plan_dir.glob(f"*/{DONE_FILE}"))}
+    runs = {
+        name: plan_dir / name for name in ("transdiff", "regression", "eval-cleargrasp") if name in stages
+    }
+    commands = [
+        f"- `{name}` ({record['wall_s'] / 60:.1f} min): `{record['command']}`"
+        for name, record in stages.items()
+    ]
+    card = f"""# TransDiff weights: the `cpu` profile
+
+Trained on our synthetic glass only (`make data`: generator {manifest.get("generator_version")}, profile
+`{manifest.get("profile")}`, {manifest.get("num_scenes")} scenes at {manifest.get("width")}x{manifest.get("height")},
+splits {splits}), on 2 CPU cores. Depth in metres; the networks work at {manifest.get("height")}x{manifest.get("width")}
+(`transdiff-infer` resizes any frame to it and back). Real glass looks different from these renders: expect
+the figures below to be optimistic on a real camera's frames.
+
+Half precision changes the depth by {half_error_mm:.3f} mm (median over the reference frame) against the
+full-precision checkpoint (`reference.npz`, {REFERENCE_STEPS} DDIM steps, one chain).
+
+## Test metrics of the runs (transparent pixels)
+
+{chr(10).join(_metrics_lines(runs))}
+
+`eval-cleargrasp` is the priors part with the global optimization (ClearGrasp's method).
+
+## Commands (`make cpu`, {plan_dir})
+
+{chr(10).join(commands)}
+"""
+    extra = {
+        "data": {
+            "root": str(data_root),
+            "generator_version": manifest.get("generator_version"),
+            "splits": splits,
+        },
+        "half_precision_median_error_mm": half_error_mm,
+        "metrics": {name: read_metrics(run).get("test") for name, run in runs.items()},
+        "commands": {name: record["command"] for name, record in stages.items()},
+    }
+    return card, extra
+
+
+def main(argv: list[str] | None = None) -> Path:
+    parser = argparse.ArgumentParser(prog="transdiff-export", description=__doc__.splitlines()[0])
+    parser.add_argument("plan_dir", nargs="?", type=Path, help="a `make cpu` folder (outputs/cpu)")
+    for part in PARTS:
+        parser.add_argument(f"--{part}", type=Path, help=f"the {part} checkpoint (default: the plan's best)")
+    parser.add_argument(
+        "--data", type=Path, default=Path("data/synthetic-cpu"), help="the set it was trained on"
+    )
+    parser.add_argument("--out", type=Path, default=DEFAULT_WEIGHTS, help="default: %(default)s")
+    parser.add_argument("--dtype", default="float16", choices=sorted(DTYPES))
+    args = parser.parse_args(argv)
+    checkpoints = {p: getattr(args, p) for p in PARTS if getattr(args, p)}
+    if args.plan_dir is not None:
+        for part in PARTS:
+            if part not in checkpoints and (args.plan_dir / part / DONE_FILE).is_file():
+                checkpoints[part] = best_checkpoint(args.plan_dir / part)
+    if not {"transdiff", "priors"} <= set(checkpoints):
+        parser.error(
+            "need the transdiff and priors checkpoints: pass a `make cpu` folder or --transdiff --priors"
+        )
+    frame = _reference_frame(args.data)
+    # the priors the checkpoint names (its refiner's), as in the run that is published
+    full = TransDiffPipeline.from_checkpoint(checkpoints["transdiff"], steps=REFERENCE_STEPS, num_samples=1)
+    reference = _depth(full, frame)
+    staging = args.out.with_name(f".{args.out.name}.check")
+    export_weights(checkpoints, staging, args.dtype)
+    half = _depth(TransDiffPipeline.from_pretrained(staging, steps=REFERENCE_STEPS, num_samples=1), frame)
+    error_mm = float(np.median(np.abs(half - reference)) * 1000)
+    if args.plan_dir is not None:
+        card, extra = plan_card(args.plan_dir, args.data, error_mm)
+    else:
+        card = f"# Weights `{args.out.name}`\n\nHalf precision changes the depth by {error_mm:.3f} mm (median).\n"
+        extra = {"half_precision_median_error_mm": error_mm}
+    extra["sources"] = {p: str(c) for p, c in checkpoints.items()}
+    reference_arrays = frame | {"depth": reference, "steps": np.array(REFERENCE_STEPS)}
+    out = export_weights(checkpoints, args.out, args.dtype, card, extra, reference_arrays)
+    shutil.rmtree(staging, ignore_errors=True)
+    print(f"wrote {out}: {', '.join(checkpoints)}; half precision: {error_mm:.3f} mm median change")
+    return out
+
+
+if __name__ == "__main__":
+    main()

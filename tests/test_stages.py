@@ -1,0 +1,80 @@
+"""``make cpu``'s runner (transdiff.stages): the plan's graph, skipping what is done, resuming a killed stage."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from transdiff.report import read_metrics
+from transdiff.stages import DONE_FILE, PlanError, command_line, load_plan, order, run_plan
+
+
+def _write(path, text):
+    path.write_text(text)
+    return str(path)
+
+
+def test_the_cpu_plan_orders_every_stage_after_what_it_reads():
+    plan = load_plan("cpu")
+    ranks = {name: i for i, name in enumerate(order(plan))}
+    assert ranks["data"] == 0
+    assert plan.stages["transdiff"].needs == {"priors", "autoencoder", "refine"}
+    for name, stage in plan.stages.items():
+        assert all(ranks[need] < ranks[name] for need in stage.needs), name
+    assert "grasp" not in plan.stages  # the hour-long grasp table runs only when asked for
+    assert load_plan("cpu", include=["grasp"]).stages["grasp"].needs == {"priors", "regression", "transdiff"}
+    # the ablations are the main training with their change last (Hydra's last value wins)
+    assert (
+        plan.stages["transdiff-k2"].args[: len(plan.stages["transdiff"].args)]
+        == plan.stages["transdiff"].args
+    )
+
+
+def test_a_plan_that_cannot_run_is_refused_with_its_reason(tmp_path):
+    circle = _write(
+        tmp_path / "circle.yaml",
+        "out_dir: x\nstages:\n  a: {command: eval, args: ['ckpt_path={b.best}']}\n"
+        "  b: {command: eval, args: ['ckpt_path={a.best}']}\n",
+    )
+    with pytest.raises(PlanError, match="need each other"):
+        load_plan(circle)
+    unknown = _write(
+        tmp_path / "unknown.yaml", "out_dir: x\nstages:\n  a: {command: eval, args: ['{c.dir}']}\n"
+    )
+    with pytest.raises(PlanError, match="unknown stages"):
+        load_plan(unknown)
+    with pytest.raises(PlanError, match="command must be one of"):
+        load_plan(_write(tmp_path / "bad.yaml", "out_dir: x\nstages:\n  a: {command: fit}\n"))
+    with pytest.raises(PlanError, match="no such plan"):
+        load_plan("no-such-plan")
+    with pytest.raises(PlanError, match="lacks"):
+        load_plan("cpu", include=["gras"])
+
+
+def test_the_toy_plan_resumes_a_killed_stage_and_then_skips_every_stage(toy_root, tmp_path, capsys):
+    overrides = [f"out_dir={tmp_path / 'plan'}", f"data_root={toy_root}"]
+    killed = load_plan("toy", [*overrides, "train_args=[logger=csv,debug=crash]"])
+    with pytest.raises(SystemExit, match=r"\['regression'\] failed"):
+        run_plan(killed, poll_s=0.2)
+    regression = killed.folder("regression")
+    assert (regression / "checkpoints" / "last.ckpt").is_file() and not (regression / DONE_FILE).exists()
+    assert not killed.is_done("eval-regression")  # it needs the regression's checkpoint
+
+    plan = load_plan("toy", overrides)
+    assert "resume=true" in command_line(plan, plan.stages["regression"])
+    report = run_plan(plan, poll_s=0.2)
+    assert read_metrics(regression)["global_step"] == 4 * 3  # 4 epochs of 12 frames in batches of 4
+    assert (regression / "csv" / "version_1").is_dir()  # the resumed attempt, beside the killed one
+    evaluated = read_metrics(plan.folder("eval-regression"))
+    assert evaluated["checkpoint"] == str(read_metrics(regression)["best_checkpoint"])
+    assert evaluated["test"]["transparent"]["overall"]["rmse"] > 0
+    text = report.read_text()
+    assert "| regression | train |" in text and "| eval-regression | eval |" in text
+
+    records = {name: json.loads((plan.folder(name) / DONE_FILE).read_text()) for name in plan.stages}
+    capsys.readouterr()
+    run_plan(load_plan("toy", overrides), poll_s=0.2)
+    printed = capsys.readouterr().out
+    assert "start " not in printed and printed.count("done, skipped") == 3
+    assert {name: json.loads((plan.folder(name) / DONE_FILE).read_text()) for name in plan.stages} == records

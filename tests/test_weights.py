@@ -1,0 +1,91 @@
+"""Weights folders (transdiff.weights): export and load give the checkpoint's depth; a changed, missing or foreign
+file is refused by name; the shipped weights reproduce their full-precision run."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from test_infer import plane_scene
+from transdiff.pipeline import TransDiffPipeline
+from transdiff.weights import (
+    DEFAULT_WEIGHTS,
+    INDEX_FILE,
+    REFERENCE_FILE,
+    WeightsError,
+    export_weights,
+    load_part,
+    read_index,
+)
+
+SIZE = (64, 80)
+
+
+@pytest.fixture(scope="module")
+def exported(stage_runs, tmp_path_factory) -> dict:
+    checkpoints = stage_runs["checkpoints"]
+    parts = {"transdiff": checkpoints["transdiff"], "priors": checkpoints["priors"]}
+    base = tmp_path_factory.mktemp("weights")
+    return {
+        dtype: export_weights(parts, base / dtype, dtype, card="# toy", extra={"data": "toy"})
+        for dtype in ("float32", "float16")
+    } | {"checkpoints": checkpoints}
+
+
+def _depth(pipeline: TransDiffPipeline) -> np.ndarray:
+    rgb, depth, K = plane_scene(SIZE)
+    return pipeline.run_frame(rgb, depth, K, SIZE)["depth"]
+
+
+def test_from_pretrained_gives_the_checkpoints_depth(exported):
+    checkpoints = exported["checkpoints"]
+    reference = _depth(
+        TransDiffPipeline.from_checkpoint(checkpoints["transdiff"], checkpoints["priors"], steps=2)
+    )
+    full = _depth(TransDiffPipeline.from_pretrained(exported["float32"], steps=2))
+    np.testing.assert_allclose(full, reference, atol=1e-6)
+    half = _depth(TransDiffPipeline.from_pretrained(exported["float16"], steps=2))
+    assert np.median(np.abs(half - reference)) < 1e-3  # metres
+    index = read_index(exported["float16"])
+    assert index["data"] == "toy" and index["image_size"] == list(SIZE)
+    assert index["parts"]["transdiff"]["model_config"]["refiner"]["priors_checkpoint"] is None
+    assert "| transdiff | `transdiff.safetensors` |" in (exported["float16"] / "MODEL_CARD.md").read_text()
+
+
+def test_a_changed_missing_or_foreign_weights_file_is_refused_by_name(exported, tmp_path):
+    import shutil
+
+    folder = shutil.copytree(exported["float16"], tmp_path / "w")
+    file = folder / "priors.safetensors"
+    file.write_bytes(file.read_bytes()[:-8] + b"\0" * 8)
+    with pytest.raises(
+        WeightsError, match=r"priors.safetensors: its sha256 is not the one weights.json records"
+    ):
+        TransDiffPipeline.from_pretrained(folder)
+    file.unlink()
+    with pytest.raises(WeightsError, match=r"priors.safetensors: missing; restore it"):
+        TransDiffPipeline.from_pretrained(folder)
+    index = json.loads((folder / INDEX_FILE).read_text())
+    (folder / INDEX_FILE).write_text(json.dumps(index | {"format": 99}))
+    with pytest.raises(WeightsError, match="weights format 99, but this version reads format 1"):
+        TransDiffPipeline.from_pretrained(folder)
+    with pytest.raises(WeightsError, match="has no part 'regression'"):
+        load_part(exported["float16"], "regression")
+    with pytest.raises(WeightsError, match="is a 'priors' model, expected 'transdiff'"):
+        load_part(exported["float16"], "priors", "transdiff")
+    with pytest.raises(WeightsError, match="no weights index"):
+        TransDiffPipeline.from_pretrained(tmp_path)
+
+
+@pytest.mark.skipif(
+    not (DEFAULT_WEIGHTS / INDEX_FILE).is_file(), reason=f"no shipped weights in {DEFAULT_WEIGHTS}"
+)
+def test_the_shipped_half_precision_weights_give_their_full_precision_depth():
+    """``reference.npz`` holds the full-precision run's depth on frames of the plane scene, written at export."""
+    reference = np.load(DEFAULT_WEIGHTS / REFERENCE_FILE)
+    pipeline = TransDiffPipeline.from_pretrained(num_samples=1, steps=int(reference["steps"]))
+    rgb, depth, K = (reference[k] for k in ("rgb", "raw_depth", "K"))
+    completed = pipeline.run_frame(rgb, depth, K)["depth"]
+    assert np.median(np.abs(completed - reference["depth"])) < 1e-3  # metres
