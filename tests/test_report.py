@@ -252,3 +252,12 @@ def test_glass_table_rows_in_centimetres_and_percent(runs):
         == "| oracle | 0.40 | 40 | 62 | 98 | 2 | 20 |"
     )
     assert len(glass_table({"oracle": metrics}, subset="test-novel").splitlines()) == 2
+
+
+def test_shared_names_are_told_apart_when_absolute_and_relative_folders_mix(runs, monkeypatch):
+    """``make tables DIRS="$PWD/outputs/x outputs/y"``: the folders a user types, resolved before compared."""
+    sweep, _ = runs
+    monkeypatch.chdir(sweep.parent)
+    tables = _tables(paper_tables([sweep.resolve() / "3", Path(sweep.name) / "11"]))
+    rows = tables["Methods (paper tables I, II): synthetic-cpu"]["all test images, transparent pixels"]
+    assert rows[2:] == [_row("regression (3)", 0.2), _row("regression (11)", 0.25)]

@@ -7,8 +7,10 @@ import json
 
 import numpy as np
 import pytest
+from PIL import Image
 
-from test_infer import plane_scene
+from conftest import run_cli
+from test_infer import infer, plane_scene
 from transdiff.pipeline import TransDiffPipeline
 from transdiff.weights import (
     DEFAULT_WEIGHTS,
@@ -89,3 +91,38 @@ def test_the_shipped_half_precision_weights_give_their_full_precision_depth():
     rgb, depth, K = (reference[k] for k in ("rgb", "raw_depth", "K"))
     completed = pipeline.run_frame(rgb, depth, K)["depth"]
     assert np.median(np.abs(completed - reference["depth"])) < 1e-3  # metres
+
+
+def frame_files(folder, size=(48, 64)) -> list:
+    """``--rgb --depth --fx --fy --cx --cy`` of the plane scene, written into ``folder``."""
+    rgb, depth, K = plane_scene(size)
+    np.save(folder / "depth.npy", depth)
+    Image.fromarray(rgb).save(folder / "rgb.png")
+    intrinsics = ["--fx", K[0, 0], "--fy", K[1, 1], "--cx", K[0, 2], "--cy", K[1, 2]]
+    return ["--rgb", folder / "rgb.png", "--depth", folder / "depth.npy", *map(str, intrinsics)]
+
+
+def test_infer_runs_from_a_weights_folder_and_refuses_a_priors_checkpoint_without_its_model(
+    exported, tmp_path, capsys
+):
+    source = frame_files(tmp_path)
+    out = tmp_path / "out"
+    status, text = infer(capsys, "--weights", exported["float16"], *source, "--out", out, "--steps", "2")
+    assert status == 0, text
+    summary = json.loads((out / "frame.json").read_text())
+    assert summary["weights"] == str(exported["float16"]) and summary["checkpoint"] is None
+    assert np.isfinite(np.load(out / "depth.npy")).all()
+    status, text = infer(capsys, "--priors-checkpoint", source[1], *source, "--out", tmp_path / "o2")
+    assert status == 2 and "--priors-checkpoint goes with --checkpoint" in text
+
+
+@pytest.mark.skipif(
+    not (DEFAULT_WEIGHTS / INDEX_FILE).is_file(), reason=f"no shipped weights in {DEFAULT_WEIGHTS}"
+)
+def test_infer_with_no_model_flag_uses_the_shipped_weights(tmp_path):
+    """As a new user runs it: no checkpoint, a frame of another size than the weights' 320x240."""
+    out = tmp_path / "out"
+    run_cli("infer", *frame_files(tmp_path, (96, 128)), "--out", out)
+    assert json.loads((out / "frame.json").read_text())["weights"] == str(DEFAULT_WEIGHTS)
+    completed = np.load(out / "depth.npy")
+    assert completed.shape == (96, 128) and np.isfinite(completed).all()

@@ -189,13 +189,14 @@ Sections = list[tuple[str | None, list[tuple[str, Run]]]]
 
 
 def _unique(rows: list[tuple[str, Run]]) -> list[tuple[str, dict]]:
-    """Rows with their metrics; a name that several rows share gets each row's run directory."""
+    """Rows with their metrics; a name that several rows share gets each row's run directory (resolved: the
+    folders a user typed may mix absolute and relative paths)."""
     folders: dict[str, list[Path]] = {}
     for name, run in rows:
-        folders.setdefault(name, []).append(run.directory)
+        folders.setdefault(name, []).append(run.directory.resolve())
     return [
         (
-            f"{name} ({os.path.relpath(run.directory, os.path.commonpath(folders[name]))})"
+            f"{name} ({os.path.relpath(run.directory.resolve(), os.path.commonpath(folders[name]))})"
             if len(folders[name]) > 1
             else name,
             run.metrics,
