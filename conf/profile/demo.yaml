@@ -1,7 +1,7 @@
 # @package _global_
-# the small set of `make demo` (about 2 minutes on 2 cores)
+# the small set of `make demo` (about 3 minutes on 2 cores)
 profile: demo
-num_scenes: 120
+num_scenes: 80
 width: 160
 height: 120
 spp: 16

@@ -10,6 +10,7 @@ a contact sheet of the data and pictures of predictions, and runs the grasp benc
 from __future__ import annotations
 
 import argparse
+import json
 import shutil
 import subprocess
 import sys
@@ -100,9 +101,9 @@ def main(argv: list[str] | None = None) -> Path:
     parser.add_argument(
         "--out", type=Path, default=Path("outputs/demo"), help="demo folder (default outputs/demo)"
     )
-    parser.add_argument("--scenes", type=int, default=120, help="synthetic scenes to generate")
+    parser.add_argument("--scenes", type=int, help="synthetic scenes to generate (default: the demo profile's)")
     parser.add_argument("--epochs", type=int, default=15, help="training epochs of the regression baseline")
-    parser.add_argument("--diffusion-epochs", type=int, default=40, help="training epochs of TransDiff")
+    parser.add_argument("--diffusion-epochs", type=int, default=15, help="training epochs of TransDiff")
     parser.add_argument("--grasp-scenes", type=int, default=3, help="grasp benchmark scenes (0: skip it)")
     args = parser.parse_args(argv)
     out = args.out.resolve()
@@ -111,11 +112,12 @@ def main(argv: list[str] | None = None) -> Path:
     _run(
         "generate",
         "profile=demo",
-        f"num_scenes={args.scenes}",
+        *([f"num_scenes={args.scenes}"] if args.scenes else []),
         f"out_dir={data_dir}",
         f"hydra.run.dir={out / 'generate'}",
     )
     generated = time.perf_counter()
+    scenes = json.loads((data_dir / "manifest.json").read_text())["num_scenes"]
     data = [f"data.root={data_dir}"]
     for run in (
         "regression",
@@ -161,7 +163,7 @@ def main(argv: list[str] | None = None) -> Path:
     finished = time.perf_counter()
     report = f"""# TransDiff platform demo
 
-{args.scenes} synthetic scenes generated under `{data_dir}` in {generated - started:.0f} s (glassware dropped on a
+{scenes} synthetic scenes generated under `{data_dir}` in {generated - started:.0f} s (glassware dropped on a
 table by PyBullet, rendered with Mitsuba 3, depth from a simulated sensor), then training and evaluation at 160x120
 in {finished - generated:.0f} s. Metres for RMSE/REL/MAE, percent for δ.
 
