@@ -113,7 +113,7 @@ def test_eval_of_a_trained_checkpoint_matches_its_training_test(smoke_run, tmp_p
 
 
 def test_eval_overrides_of_the_checkpoints_model_config_reach_metrics_json(smoke_run, tmp_path):
-    from transdiff.experiment import CheckpointError, model_from_checkpoint
+    from transdiff.models.checkpoint import CheckpointError, model_from_checkpoint
 
     trained = read_metrics(smoke_run)
     assert trained["model_config"]["_target_"] == "transdiff.models.regression.DepthRegression"
@@ -301,8 +301,8 @@ def test_a_killed_run_resumes_to_its_planned_step(toy_root, tmp_path):
 
 def test_ddp_on_two_cpu_processes_trains_and_measures_like_one_process(tmp_path):
     from transdiff.data.cleargrasp import ClearGrasp
-    from transdiff.experiment import model_from_checkpoint
     from transdiff.metrics.depth import DepthMetrics
+    from transdiff.models.checkpoint import model_from_checkpoint
 
     # 3 test frames on 2 processes: the distributed sampler pads one process with a repeated frame
     root = write_toy_cleargrasp(
@@ -359,7 +359,7 @@ def test_bad_input_reaches_the_user_as_a_clear_error(tmp_path):
 
 
 def test_corrupt_wrong_and_missing_checkpoints(smoke_run, tmp_path):
-    from transdiff.experiment import CheckpointError, load_checkpoint, model_from_checkpoint
+    from transdiff.models.checkpoint import CheckpointError, load_checkpoint, model_from_checkpoint
 
     good = Path(read_metrics(smoke_run)["best_checkpoint"])
     truncated = tmp_path / "truncated.ckpt"

@@ -49,7 +49,7 @@ def test_every_config_composes(app, group, option):
 
 @pytest.mark.parametrize("option", _options("model"))
 def test_models_instantiate(option):
-    from transdiff.experiment import build_model
+    from transdiff.models.checkpoint import build_model
 
     cfg = _compose("train", [f"model={option}"])
     model = build_model(cfg.model)

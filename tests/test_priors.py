@@ -16,10 +16,10 @@ from omegaconf import OmegaConf
 from torch.utils.data import DataLoader
 
 from conftest import run_cli, toy_data_args
-from transdiff.callbacks.predictions import safe_name
 from transdiff.cli import CONFIG_DIR
 from transdiff.data.sample import build_sample
 from transdiff.data.toy import ToySceneConfig, render_toy_scene
+from transdiff.io import safe_name
 from transdiff.metrics.priors import (
     PER_IMAGE_NAMES,
     PriorsMetrics,
@@ -260,8 +260,8 @@ def test_the_whole_baseline_runs_on_the_real_cleargrasp_fixture(priors_run, fixt
 
 
 def test_missing_and_wrong_priors_checkpoints_are_clear_errors(tmp_path):
-    from transdiff.experiment import CheckpointError
     from transdiff.models.base import CHECKPOINT_FORMAT
+    from transdiff.models.checkpoint import CheckpointError
 
     batch = labelled_toy_batches(2, 2)[0]
     with pytest.raises(ValueError, match="needs checkpoints.priors="):

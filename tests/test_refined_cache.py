@@ -7,15 +7,14 @@ import pytest
 import torch
 
 from conftest import run_cli
-from transdiff.callbacks.predictions import safe_name
 from transdiff.data.cleargrasp import ClearGrasp
 from transdiff.data.refined_cache import (
     RefinedDepthCache,
     StaleCacheError,
     build_cache,
     cache_key,
-    file_sha256,
 )
+from transdiff.io import file_sha256, safe_name
 from transdiff.models.cleargrasp import ClearGraspBaseline
 
 

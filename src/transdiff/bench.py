@@ -38,9 +38,9 @@ from tqdm import tqdm
 from transdiff.data.cleargrasp import ClearGrasp
 from transdiff.data.dataset import FrameDataset
 from transdiff.data.synthetic import SyntheticGlass
-from transdiff.experiment import CheckpointError, model_from_checkpoint
 from transdiff.grasp.report import grasp_runs, grasp_table
 from transdiff.metrics.depth import per_image_metrics, summarize
+from transdiff.models.checkpoint import CheckpointError, model_from_checkpoint
 from transdiff.models.regression import DepthRegression
 from transdiff.pipeline import TransDiffPipeline
 from transdiff.profiling import StageTimer, stage

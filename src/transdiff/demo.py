@@ -101,7 +101,9 @@ def main(argv: list[str] | None = None) -> Path:
     parser.add_argument(
         "--out", type=Path, default=Path("outputs/demo"), help="demo folder (default outputs/demo)"
     )
-    parser.add_argument("--scenes", type=int, help="synthetic scenes to generate (default: the demo profile's)")
+    parser.add_argument(
+        "--scenes", type=int, help="synthetic scenes to generate (default: the demo profile's)"
+    )
     parser.add_argument("--epochs", type=int, default=15, help="training epochs of the regression baseline")
     parser.add_argument("--diffusion-epochs", type=int, default=15, help="training epochs of TransDiff")
     parser.add_argument("--grasp-scenes", type=int, default=3, help="grasp benchmark scenes (0: skip it)")

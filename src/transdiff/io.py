@@ -6,7 +6,9 @@ download is reported at the file that is broken instead of as a shape error deep
 
 from __future__ import annotations
 
+import hashlib
 import os
+import re
 import tempfile
 from collections.abc import Callable
 from contextlib import contextmanager
@@ -19,6 +21,20 @@ import yaml
 
 #: A depth map whose median valid value exceeds this is taken to be in millimetres, not metres.
 MILLIMETRE_MEDIAN_THRESHOLD = 20.0
+
+
+def file_sha256(path: str | Path) -> str:
+    """The file's sha256 (hex), read in blocks: what a cache key or a weights index records of a file."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def safe_name(sample_id: str) -> str:
+    """A file name for a sample id (ids hold slashes: ``real-test/d435/000000153``)."""
+    return re.sub(r"[^A-Za-z0-9._-]+", "__", sample_id)
 
 
 class DataFormatError(ValueError):

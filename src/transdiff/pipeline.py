@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from transdiff.data.sample import build_sample, resize_sample
-from transdiff.experiment import model_from_checkpoint
+from transdiff.models.checkpoint import model_from_checkpoint
 from transdiff.models.cleargrasp import dilated_mask
 from transdiff.models.priors import GeometryPriors
 from transdiff.models.transdiff import TransDiff

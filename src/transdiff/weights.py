@@ -11,7 +11,6 @@ part by name.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import shutil
 import tempfile
@@ -23,8 +22,9 @@ import torch
 from omegaconf import OmegaConf
 from safetensors.torch import load_file, save_file
 
-from transdiff.experiment import CheckpointError, build_model, model_from_checkpoint
+from transdiff.io import file_sha256
 from transdiff.models.base import PlatformModel
+from transdiff.models.checkpoint import CheckpointError, build_model, model_from_checkpoint
 
 #: bump when the folder's layout changes; a folder of another format is refused
 WEIGHTS_FORMAT = 1
@@ -38,14 +38,6 @@ DTYPES = {"float16": torch.float16, "bfloat16": torch.bfloat16, "float32": torch
 
 class WeightsError(CheckpointError):
     """A weights folder that cannot be used: missing or changed files, another format, a missing part."""
-
-
-def sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def _portable_config(config: Mapping) -> dict:
@@ -87,7 +79,7 @@ def export_weights(
             save_file(state, str(work / file), metadata={"format": str(WEIGHTS_FORMAT), "stage": model.stage})
             parts[part] = {
                 "file": file,
-                "sha256": sha256(work / file),
+                "sha256": file_sha256(work / file),
                 "stage": model.stage,
                 "dtype": dtype,
                 "parameters": sum(p.numel() for p in model.parameters()),
@@ -159,7 +151,7 @@ def load_part(folder: str | Path, part: str, expected_stage: str | None = None) 
         raise WeightsError(
             f"{path}: missing; restore it (git checkout -- {path}) or export the weights again"
         )
-    if sha256(path) != entry["sha256"]:
+    if file_sha256(path) != entry["sha256"]:
         raise WeightsError(
             f"{path}: its sha256 is not the one {INDEX_FILE} records: the file was changed or is corrupt "
             f"(a Git LFS pointer?); restore it (git checkout -- {path}) or export the weights again"

@@ -3,18 +3,12 @@
 from __future__ import annotations
 
 import csv
-import re
 from pathlib import Path
 
 import lightning as L
 import numpy as np
 
-from transdiff.io import write_atomic
-
-
-def safe_name(sample_id: str) -> str:
-    """A file name for a sample id (ids hold slashes: ``real-test/d435/000000153``)."""
-    return re.sub(r"[^A-Za-z0-9._-]+", "__", sample_id)
+from transdiff.io import safe_name, write_atomic
 
 
 class SavePredictions(L.Callback):

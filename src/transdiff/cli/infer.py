@@ -22,14 +22,13 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from transdiff.callbacks.predictions import safe_name
-from transdiff.experiment import CheckpointError
 from transdiff.grasp.planner import PlannerConfig
 from transdiff.inference.api import infer_frame
 from transdiff.inference.frames import folder_frames, read_folder_frame, read_frame
 from transdiff.inference.intrinsics import intrinsics_from_values, read_intrinsics
 from transdiff.inference.outputs import OUTPUT_FORMATS, UNCERTAINTY_MAX, write_frame_outputs
-from transdiff.io import DataFormatError
+from transdiff.io import DataFormatError, safe_name
+from transdiff.models.checkpoint import CheckpointError
 from transdiff.pipeline import DEFAULT_IMAGE_SIZE, TransDiffPipeline
 from transdiff.weights import DEFAULT_WEIGHTS
 

@@ -13,7 +13,7 @@ def main(cfg: DictConfig) -> dict:
     from hydra.utils import instantiate
 
     from transdiff.data.refined_cache import build_cache
-    from transdiff.experiment import build_model
+    from transdiff.models.checkpoint import build_model
 
     model = build_model(cfg.model)
     datamodule = instantiate(cfg.data)

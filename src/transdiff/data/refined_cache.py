@@ -8,7 +8,6 @@ other priors or settings is refused, never silently reused.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import shutil
 from dataclasses import asdict
@@ -19,9 +18,8 @@ import torch
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
-from transdiff.callbacks.predictions import safe_name
 from transdiff.data.dataset import FrameDataset
-from transdiff.io import write_atomic
+from transdiff.io import file_sha256, safe_name, write_atomic
 from transdiff.models.cleargrasp import ClearGraspBaseline
 
 CACHE_FORMAT = 1
@@ -30,14 +28,6 @@ KEY_FILE = "key.json"
 
 class StaleCacheError(RuntimeError):
     """A refined-depth cache made by other priors or settings than the ones asked for."""
-
-
-def file_sha256(path: str | Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def cache_key(model: ClearGraspBaseline, image_size: tuple[int, int] | None) -> dict:

@@ -156,8 +156,8 @@ def build_source(
     if method == "ground_truth":
         return GroundTruthSource()
     if method == "regression":
-        from transdiff.experiment import model_from_checkpoint
         from transdiff.models.base import DepthCompletionModel
+        from transdiff.models.checkpoint import model_from_checkpoint
 
         if checkpoint:
             model = model_from_checkpoint(_require_file(checkpoint, method, "sources.regression.checkpoint"))

@@ -29,11 +29,11 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from transdiff.experiment import model_from_checkpoint
 from transdiff.geometry.depth2depth import Depth2DepthConfig, Solver, complete_depth
 from transdiff.geometry.support import SurfaceHitsConfig, support_plane, surface_hits
 from transdiff.metrics.priors import OCCLUSION, known_normals
 from transdiff.models.base import DepthCompletionModel
+from transdiff.models.checkpoint import model_from_checkpoint
 from transdiff.models.priors import HEADS, GeometryPriors
 from transdiff.profiling import stage
 

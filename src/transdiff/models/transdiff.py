@@ -35,6 +35,7 @@ import torch.nn.functional as F
 from transdiff.data.refined_cache import cache_key, check_key
 from transdiff.models.autoencoder import DepthAutoencoderModel, DepthCodec, SmallDepthAutoencoder
 from transdiff.models.base import DepthCompletionModel
+from transdiff.models.checkpoint import model_from_checkpoint
 from transdiff.models.cleargrasp import ClearGraspBaseline
 from transdiff.models.diffusion import (
     DiffusionConfig,
@@ -160,8 +161,6 @@ class TransDiff(DepthCompletionModel):
                 "transdiff needs a trained depth autoencoder: checkpoints.autoencoder=<run>/checkpoints/"
                 "<file>.ckpt of `transdiff-train experiment=autoencoder` (or model/codec=diffusers_vae)"
             )
-        from transdiff.experiment import model_from_checkpoint
-
         autoencoder = model_from_checkpoint(
             self.autoencoder_checkpoint, expected_stage=DepthAutoencoderModel.stage
         )
