@@ -11,11 +11,10 @@ from transdiff.data.cleargrasp import ClearGrasp
 from transdiff.data.refined_cache import (
     RefinedDepthCache,
     StaleCacheError,
-    build_cache,
-    cache_key,
 )
 from transdiff.io import file_sha256, safe_name
 from transdiff.models.cleargrasp import ClearGraspBaseline
+from transdiff.refine import build_cache
 
 
 def _oracle(**settings) -> ClearGraspBaseline:
@@ -27,7 +26,7 @@ def test_cache_holds_the_refined_depth_and_priors_and_resumes(toy_root, tmp_path
     model = _oracle()
     counts = build_cache(model, [dataset], tmp_path / "cache", batch_size=3)
     assert counts == {"computed": 4, "skipped": 0}
-    cache = RefinedDepthCache(tmp_path / "cache", cache_key(model, (64, 80)))
+    cache = RefinedDepthCache(tmp_path / "cache", model.cache_key((64, 80)))
     batch = torch.utils.data.default_collate([dataset[i] for i in range(len(dataset))])
     expected = model.refine(batch)
     for i, sample_id in enumerate(batch["sample_id"]):
@@ -48,13 +47,13 @@ def test_a_cache_made_with_other_settings_or_priors_is_refused(toy_root, tmp_pat
     build_cache(_oracle(), [dataset], tmp_path / "cache")
     other = _oracle(min_boundary_weight=0.05)
     with pytest.raises(StaleCacheError, match="other min_boundary_weight"):
-        RefinedDepthCache(tmp_path / "cache", cache_key(other, (64, 80)))
+        RefinedDepthCache(tmp_path / "cache", other.cache_key((64, 80)))
     with pytest.raises(StaleCacheError, match="overwrite=true"):
         build_cache(other, [dataset], tmp_path / "cache")
     assert build_cache(other, [dataset], tmp_path / "cache", overwrite=True)["computed"] == len(dataset)
-    RefinedDepthCache(tmp_path / "cache", cache_key(other, (64, 80)))
+    RefinedDepthCache(tmp_path / "cache", other.cache_key((64, 80)))
     with pytest.raises(StaleCacheError, match="other image_size"):
-        RefinedDepthCache(tmp_path / "cache", cache_key(other, (32, 40)))
+        RefinedDepthCache(tmp_path / "cache", other.cache_key((32, 40)))
     # learned priors are keyed by the checkpoint's content: a retrained file under the same name is another key
     checkpoint = tmp_path / "priors.ckpt"
     checkpoint.write_bytes(b"weights one")

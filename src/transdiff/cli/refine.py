@@ -12,8 +12,8 @@ def main(cfg: DictConfig) -> dict:
 
     from hydra.utils import instantiate
 
-    from transdiff.data.refined_cache import build_cache
     from transdiff.models.checkpoint import build_model
+    from transdiff.refine import build_cache
 
     model = build_model(cfg.model)
     datamodule = instantiate(cfg.data)

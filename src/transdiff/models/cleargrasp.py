@@ -29,8 +29,10 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from transdiff.data.refined_cache import CACHE_FORMAT
 from transdiff.geometry.depth2depth import Depth2DepthConfig, Solver, complete_depth
 from transdiff.geometry.support import SurfaceHitsConfig, support_plane, surface_hits
+from transdiff.io import file_sha256
 from transdiff.metrics.priors import OCCLUSION, known_normals
 from transdiff.models.base import DepthCompletionModel
 from transdiff.models.checkpoint import model_from_checkpoint
@@ -121,6 +123,20 @@ class ClearGraspBaseline(DepthCompletionModel):
         """Load the priors network before the loop starts, so a bad checkpoint fails at once."""
         if not self.oracle:
             self._priors_model()
+
+    def cache_key(self, image_size: tuple[int, int] | None) -> dict:
+        """What decides the refined depth it gives, for a refined-depth cache's ``key.json``: the priors (by
+        content, not path) and the solver settings."""
+        priors = "oracle" if self.oracle else {"sha256": file_sha256(self.priors_checkpoint)}
+        return {
+            "format": CACHE_FORMAT,
+            "priors": priors,
+            "mask_dilation_px": self.mask_dilation_px,
+            "min_boundary_weight": self.min_boundary_weight,
+            "depth2depth": asdict(self.depth2depth),
+            "surface_hits": asdict(self.surface_hits) if self.surface_hits is not None else None,
+            "image_size": list(image_size) if image_size is not None else None,
+        }
 
     def predict_priors(self, batch: Mapping) -> dict[str, torch.Tensor]:
         """Mask, boundary and normal priors of a batch, in :meth:`GeometryPriors.predict_priors`' format."""

@@ -32,7 +32,7 @@ from typing import Literal
 import torch
 import torch.nn.functional as F
 
-from transdiff.data.refined_cache import cache_key, check_key
+from transdiff.data.refined_cache import check_key
 from transdiff.models.autoencoder import DepthAutoencoderModel, DepthCodec, SmallDepthAutoencoder
 from transdiff.models.base import DepthCompletionModel
 from transdiff.models.checkpoint import model_from_checkpoint
@@ -151,7 +151,7 @@ class TransDiff(DepthCompletionModel):
                     "transdiff: refined conditioning reads a refined-depth cache but has no model.refiner to "
                     "check it against; set model.refiner to the settings that built the cache"
                 )
-            check_key(Path(directory), cache_key(self.refiner, datamodule.image_size))
+            check_key(Path(directory), self.refiner.cache_key(datamodule.image_size))
 
     def _load_autoencoder(self) -> None:
         if not isinstance(self.codec, SmallDepthAutoencoder):
