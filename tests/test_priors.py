@@ -16,6 +16,7 @@ from omegaconf import OmegaConf
 from torch.utils.data import DataLoader
 
 from conftest import run_cli, toy_data_args
+from transdiff.callbacks.panels import DepthPanelLogger
 from transdiff.cli import CONFIG_DIR
 from transdiff.data.sample import build_sample
 from transdiff.data.toy import ToySceneConfig, render_toy_scene
@@ -303,3 +304,25 @@ def test_cleargrasp_oracle_fills_the_glass_and_beats_the_sensor_on_the_real_fixt
     assert oracle_rmse < 0.1 * raw_rmse, (oracle_rmse, raw_rmse)  # 0.014 vs 0.484 m
     prediction = np.load(tmp_path / "predictions" / f"{safe_name(real['sample_id'])}.npy")
     assert (prediction[real["mask"][0].numpy()] > 0).all()  # every glass pixel has depth now
+
+
+@pytest.mark.parametrize(
+    ("callback", "message"),
+    [
+        (
+            lambda: DepthPanelLogger(),
+            "DepthPanelLogger draws predicted depth, but GeometryPriors predicts none",
+        ),
+        (
+            lambda: ModelCheckpoint(monitor="val/rmse"),
+            "ModelCheckpoint monitors 'val/rmse', but GeometryPriors",
+        ),
+    ],
+    ids=["depth panels", "depth monitor"],
+)
+def test_callbacks_that_expect_depth_stop_the_priors_before_the_first_step(callback, message):
+    batches = labelled_toy_batches(4, 4)
+    trainer = L.Trainer(max_steps=1, callbacks=[callback()], enable_checkpointing=True, **QUIET)
+    with pytest.raises(ValueError, match=message):
+        trainer.fit(small_priors(), train_dataloaders=DataLoader(batches, batch_size=None))
+    assert trainer.global_step == 0

@@ -8,6 +8,7 @@ import lightning as L
 from lightning.pytorch.loggers import TensorBoardLogger, WandbLogger
 from lightning.pytorch.utilities import rank_zero_only
 
+from transdiff.models.base import DepthCompletionModel
 from transdiff.visualize import depth_panel, save_figure
 
 
@@ -23,6 +24,14 @@ class DepthPanelLogger(L.Callback):
         super().__init__()
         self.every_n_epochs = every_n_epochs
         self.max_rows = max_rows
+
+    def setup(self, trainer: L.Trainer, pl_module: L.LightningModule, stage: str) -> None:
+        """Fail before the first epoch, not after it, beside a module that predicts no depth (the priors)."""
+        if not isinstance(pl_module, DepthCompletionModel):
+            raise ValueError(
+                f"DepthPanelLogger draws predicted depth, but {type(pl_module).__name__} predicts none: train the "
+                "geometry priors with experiment=priors, evaluate them with callbacks=priors"
+            )
 
     @rank_zero_only
     def _panel(self, stage: str, trainer: L.Trainer, outputs: dict, batch: dict) -> None:

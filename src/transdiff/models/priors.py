@@ -15,7 +15,6 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from transdiff.callbacks.panels import DepthPanelLogger
 from transdiff.data.sample import UNLABELLED
 from transdiff.metrics.priors import LOG_GROUP, PriorsMetrics, known_normals
 from transdiff.models.base import PlatformModel, network_input
@@ -128,19 +127,14 @@ class GeometryPriors(PlatformModel):
         return self.probabilities(self(batch["rgb"], batch["raw_depth"]))
 
     def setup(self, stage: str) -> None:
-        """Fail before the first epoch, not after it, when callbacks expect what this module does not log."""
+        """Fail before the first epoch, not after it, when a callback monitors what this module does not log."""
         for callback in self.trainer.callbacks:
             monitor = getattr(callback, "monitor", None)
-            if isinstance(callback, DepthPanelLogger):
-                problem = "draws predicted depth"
-            elif stage == "fit" and monitor and not monitor.startswith(("train/", f"val/{LOG_GROUP}/")):
-                problem = f"monitors {monitor!r}"
-            else:
-                continue
-            raise ValueError(
-                f"{type(callback).__name__} {problem}, but GeometryPriors predicts no depth and logs train/* "
-                f"and val/{LOG_GROUP}/*: train it with experiment=priors, evaluate it with callbacks=priors"
-            )
+            if stage == "fit" and monitor and not monitor.startswith(("train/", f"val/{LOG_GROUP}/")):
+                raise ValueError(
+                    f"{type(callback).__name__} monitors {monitor!r}, but GeometryPriors predicts no depth and logs "
+                    f"train/* and val/{LOG_GROUP}/*: train it with experiment=priors, evaluate it with callbacks=priors"
+                )
 
     def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:
         losses = self.loss(self(batch["rgb"], batch["raw_depth"]), batch)
