@@ -75,8 +75,8 @@ benchmark:
     min_contact_length: 0.01
     min_object_between: 0.7
     max_evaluations: 600
-    # score penalty per metre of the method's uncertainty at the contacts (0: uncertainty-blind)
-    uncertainty_weight: 20.0
+    # (uncertainty_weight: the score penalty per metre of the method's uncertainty at the contacts, 20 by
+    # default in transdiff.grasp.planner.PlannerConfig, 0 uncertainty-blind)
     max_contact_uncertainty: null
     seed: ${seed}
   gripper:

@@ -68,7 +68,9 @@ class TransDiffPipeline:
         if model.refiner is not None:
             model.refiner.to(self.device)
             model.refiner.setup("predict")  # load the priors network now: a bad checkpoint fails here
-        self.settings = {"steps": steps, "num_samples": num_samples}
+        #: DDIM steps and chains per frame: the model's ``inference_steps`` and ``num_samples`` unless given
+        self.steps = steps or model.inference_steps
+        self.num_samples = num_samples or model.num_samples
         if keep_raw_outside_mask and model.refiner is None:
             raise ValueError(
                 "keep_raw_outside_mask needs the predicted glass mask, and this model has no refiner (priors) "
@@ -122,7 +124,7 @@ class TransDiffPipeline:
         """A batch of :class:`~transdiff.data.sample.DepthSample` -> depth, uncertainty, refined depth, priors."""
         batch = {k: v.to(self.device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
         with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.precision == "bf16"):
-            out = self.model.predict(batch, generator=generator, **self.settings)
+            out = self.model.predict(batch, self.steps, self.num_samples, generator=generator)
         out = {k: v.float() for k, v in out.items()}
         if self.keep_raw_outside_mask:
             if "mask_prob" not in out:

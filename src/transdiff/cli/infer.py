@@ -105,8 +105,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="table a x + b y + c z + d = 0 in the camera frame (m); default: the dominant plane of the depth",
     )  # fmt: skip
     output.add_argument(
-        "--uncertainty-weight", type=float, default=20.0,
-        help="grasp score penalty per metre of uncertainty at the contacts (default %(default)s, as conf/grasp.yaml)",
+        "--uncertainty-weight", type=float, default=PlannerConfig.uncertainty_weight,
+        help="grasp score penalty per metre of uncertainty at the contacts (default %(default)s, the planner's)",
     )  # fmt: skip
     return parser
 
@@ -233,8 +233,8 @@ def run(args: argparse.Namespace, formats: list[str]) -> list[Path]:
         "checkpoint": str(args.checkpoint) if args.checkpoint else None,
         "weights": None if args.checkpoint else str(args.weights),
         "image_size": list(args.image_size),
-        "steps": pipeline.settings["steps"] or pipeline.model.inference_steps,
-        "num_samples": pipeline.settings["num_samples"] or pipeline.model.num_samples,
+        "steps": pipeline.steps,
+        "num_samples": pipeline.num_samples,
         "keep_raw_outside_mask": pipeline.keep_raw_outside_mask,
         "precision": pipeline.precision,
     }

@@ -113,8 +113,9 @@ class PlannerConfig:
     #: width, table, collisions) with the fewest failed others, their score lowered by 1 per failed check: the
     #: planner then commits to its best guess, as GraspNet does in the paper; false: no grasp (the round ends)
     fallback: bool = True
-    #: score penalty per metre of mean uncertainty at the contacts (0: ignore the uncertainty)
-    uncertainty_weight: float = 0.0
+    #: score penalty per metre of mean uncertainty at the contacts (0: ignore the uncertainty); a method without
+    #: uncertainty is unaffected
+    uncertainty_weight: float = 20.0
     #: reject grasps whose contacts' mean uncertainty exceeds this (m); None: no limit
     max_contact_uncertainty: float | None = None
     #: score weights: friction-cone margin, contact length along the fingers (full at 3 cm), approach from above,

@@ -325,15 +325,20 @@ class TransDiff(DepthCompletionModel):
         return out
 
     def predict(
-        self, batch: dict, generator: torch.Generator | None = None, **settings
+        self,
+        batch: dict,
+        steps: int | None = None,
+        num_samples: int | None = None,
+        generator: torch.Generator | None = None,
     ) -> dict[str, torch.Tensor]:
-        """The whole method on a batch: refined depth (priors + global optimization, or the cache), then the
-        diffusion. Returns ``depth``, ``uncertainty`` (several samples), ``refined_depth`` and, when computed
-        here, the priors ``mask_prob``, ``boundary_prob``, ``normals``."""
+        """The whole method on a batch: refined depth (priors + global optimization, or the cache), then
+        ``steps`` DDIM steps in ``num_samples`` chains (default :attr:`inference_steps`, :attr:`num_samples`).
+        Returns ``depth``, ``uncertainty`` (several samples), ``refined_depth`` and, when computed here, the
+        priors ``mask_prob``, ``boundary_prob``, ``normals``."""
         with stage("total"):
             intermediate = self.refine(batch)
             refined = intermediate.get("depth")
-            out = self.sample(batch, refined, generator=generator, **settings)
+            out = self.sample(batch, refined, steps, num_samples, generator)
         if refined is not None:
             out["refined_depth"] = refined
         return out | {k: v for k, v in intermediate.items() if k != "depth"}
