@@ -3,10 +3,12 @@ writes a complete report from the toy checkpoints."""
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
 
+import pytest
 import torch
 from torch.utils.data import default_collate
 
@@ -77,17 +79,14 @@ def test_the_bench_script_writes_a_complete_report(stage_runs, toy_root, tmp_pat
     assert result.returncode == 0, result.stderr[-3000:]
     assert "| 64x48 | 2 | 1 |" in result.stdout
     report = (out / "REPORT.md").read_text()
-    for heading in (
-        "## Targets (issue #7)",
-        "## Time per stage",
-        "## Methods (paper tables I, II)",
-        "## The real ClearGrasp sample (fixture) at 64x48",
-        "## Qualitative",
-        "## Ablations",
-        "## Grasping",
-    ):
-        assert heading in report, heading
-    assert "| 64x48 | 2 | 1 |" in report
+    # the report's row of the one timed configuration holds the medians that timings.json records
+    (timed,) = json.loads((out / "timings.json").read_text())
+    assert timed["size"] == [48, 64] and timed["steps"] == 2 and timed["chains"] == 1
+    row = next(line for line in report.splitlines() if line.startswith("| 64x48 | 2 | 1 |"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert float(cells[-2]) == pytest.approx(timed["seconds"]["frame"], abs=5e-4)
+    assert float(cells[-3]) == pytest.approx(timed["seconds"]["total"], abs=5e-4)
+    assert 0 < timed["seconds"]["total"] <= timed["seconds"]["frame"]
     assert "| peak RSS at 320x240 (every configuration) | not measured |" in report
     assert "Left out: the ClearGrasp fixtures are not at" in report
     assert "No RMSE against steps" in report and "No grasp runs" in report

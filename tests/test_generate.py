@@ -161,7 +161,9 @@ def test_sensor_fractions_fall_in_the_configured_ranges(generated):
         raw = read_exr_depth(folder / "raw_depth.exr")
         for instance_id, drawn in meta["sensor_fractions"].items():
             pixels = instance == int(instance_id)
-            assert 0.2 <= drawn["hole"] <= 0.6 and 0.2 <= min(drawn["see_through"], 0.5) <= 0.5
+            # see-through is drawn in [0.2, 0.5] and capped so that holes and see-through fit on the glass
+            assert 0.2 <= drawn["hole"] <= 0.6
+            assert min(0.2, 1.0 - drawn["hole"]) <= drawn["see_through"] <= min(0.5, 1.0 - drawn["hole"])
             assert np.mean(outcome[pixels] == HOLE) == pytest.approx(
                 drawn["hole"], abs=1.0 / pixels.sum() + 1e-6
             )

@@ -156,15 +156,21 @@ def test_rollout_writes_an_attempt_log_that_gives_its_metrics(grasp_cache, tmp_p
     assert raw.info["end"] == "no_grasp" and raw.info["attempts"] == 0 and raw.info["removed"] == 0
 
 
-def test_depth_sources_fail_clearly(tmp_path):
+def test_depth_sources_fail_clearly(tmp_path, monkeypatch):
+    from transdiff.grasp import sources
+    from transdiff.weights import WeightsError
+
     with pytest.raises(ValueError, match="unknown grasp depth method 'magic'.*ground_truth"):
         build_source("magic")
-    with pytest.raises(FileNotFoundError, match="sources.transdiff.checkpoint"):
-        build_source("transdiff")
     with pytest.raises(FileNotFoundError, match="does not exist"):
         build_source("regression", checkpoint=str(tmp_path / "missing.ckpt"))
     with pytest.raises(FileNotFoundError, match="checkpoints.priors"):
-        build_source("cleargrasp")
+        build_source("cleargrasp", priors_checkpoint=str(tmp_path / "missing.ckpt"))
+    # without a checkpoint, the learned methods load the shipped weights: here a folder that has none
+    monkeypatch.setattr(sources, "DEFAULT_WEIGHTS", tmp_path / "weights")
+    for method in ("transdiff", "regression", "cleargrasp"):
+        with pytest.raises(WeightsError, match=f"{tmp_path / 'weights'}/weights.json: no weights index"):
+            build_source(method)
     with pytest.raises(ValueError, match=r"benchmark\.planner: unknown key\(s\) \['frction'\]"):
         benchmark_config({"planner": {"frction": 0.5}})
 
@@ -304,10 +310,14 @@ def test_a_transdiff_checkpoint_runs_through_the_grasp_benchmark(grasp_cache, st
     metrics = json.loads((run / "metrics.json").read_text())
     assert metrics["method"] == "transdiff" and metrics["grasp"]["rounds"] == 1
     (round_,) = csv.DictReader((run / "rounds.csv").open())
-    assert round_["method"] == "transdiff" and round_["end"] in (
-        "cleared",
-        "no_grasp",
-        "failures",
-        "max_attempts",
-    )
+    attempts = list(csv.DictReader((run / "attempts.csv").open()))
+    # the round's summary is its attempts' sum, and its end follows from them
+    assert round_["method"] == "transdiff" and int(round_["attempts"]) == len(attempts)
+    removed = sum(int(a["removed"]) for a in attempts)
+    assert int(round_["removed"]) == removed <= int(round_["objects"])
+    assert (round_["end"] == "cleared") == (removed == int(round_["objects"]))
+    if round_["end"] == "failures":
+        assert [int(a["success"]) for a in attempts[-2:]] == [0, 0]
+    successes = sum(int(a["success"]) for a in attempts)
+    assert metrics["grasp"]["successes"] == successes and metrics["grasp"]["attempts"] == len(attempts)
     assert (run / "strips" / "scene0000.png").is_file()

@@ -328,9 +328,23 @@ def test_sampling_is_reproducible_and_gives_uncertainty_with_several_chains():
     assert first["uncertainty"].shape == (2, 1, 32, 32) and float(first["uncertainty"].min()) >= 0
     assert torch.equal(first["refined_depth"], batch["refined_depth"])
     assert "uncertainty" not in model.predict(batch, num_samples=1)
-    # the median of 3 chains is one of the chains at every pixel; the MAD is 0 where 2 of 3 agree
-    one = model.sample(batch, batch["refined_depth"], num_samples=1)["depth"]
-    assert one.shape == first["depth"].shape
+    # the depth is the per-pixel median of the 3 decoded chains, the uncertainty their median absolute deviation:
+    # of the distances {0, |a - m|, |c - m|} to the median m, the smaller nonzero one
+    torch.manual_seed(0)
+    for (
+        parameter
+    ) in model.decoder.parameters():  # its zero-initialised last layer: every chain the refined depth
+        if not parameter.any():
+            parameter.data.normal_(0.0, 0.05)
+    decoded = []
+    decode = model.decode
+    model.decode = lambda *args: decoded.append(decode(*args)) or decoded[-1]
+    out = model.sample(batch, batch["refined_depth"], num_samples=3)
+    chains = decoded[0].unflatten(0, (2, 3))
+    low, middle, high = chains.sort(dim=1).values.unbind(1)
+    assert torch.equal(out["depth"], middle)
+    assert torch.equal(out["uncertainty"], torch.minimum(middle - low, high - middle))
+    assert float((high - low).max()) > 0  # the chains differ: the check above is not 0 == 0
 
 
 def test_refined_conditioning_without_refined_depth_or_refiner_says_what_to_do():

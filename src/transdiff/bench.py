@@ -472,14 +472,15 @@ def _load_models(args: argparse.Namespace) -> tuple[TransDiffPipeline, DepthRegr
         pipeline = TransDiffPipeline.from_pretrained(args.weights, args.device, precision=args.precision)
     paths = {
         "TransDiff": args.transdiff_checkpoint or f"{args.weights} (transdiff)",
-        "priors": args.priors_checkpoint or ("as the checkpoint says" if args.transdiff_checkpoint else
-                                             f"{args.weights} (priors)"),
+        "priors": args.priors_checkpoint
+        or ("as the checkpoint says" if args.transdiff_checkpoint else f"{args.weights} (priors)"),
         "regression": args.regression_checkpoint,
-    }  # fmt: skip
+    }
     regression = None
     if args.regression_checkpoint:
         regression = model_from_checkpoint(args.regression_checkpoint, expected_stage=DepthRegression.stage)
-    elif "regression" in read_index(args.weights)["parts"]:
+    elif not args.transdiff_checkpoint and "regression" in read_index(args.weights)["parts"]:
+        # the weights' own regression baseline goes with the weights' TransDiff, not with another checkpoint
         regression = load_part(args.weights, "regression", DepthRegression.stage)
         paths["regression"] = f"{args.weights} (regression)"
     if regression is not None:
