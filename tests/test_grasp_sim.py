@@ -1,5 +1,5 @@
 """The grasp benchmark in simulation: deterministic scenes, the Panda hand lifting a glass planned on the
-ground-truth point cloud, the rollout's logs, the depth sources' errors, the Lightning evaluator and callback, and
+ground-truth point cloud, the rollout's logs, the depth sources' errors, the training callback, and
 the ``transdiff-grasp`` entry point."""
 
 from __future__ import annotations
@@ -17,9 +17,9 @@ from hydra.core.global_hydra import GlobalHydra
 from torch.utils.data import DataLoader, TensorDataset
 
 from conftest import run_cli
+from transdiff.callbacks.grasp_rollout import GraspRolloutCallback
 from transdiff.cli import CONFIG_DIR
 from transdiff.grasp.benchmark import benchmark_config
-from transdiff.grasp.evaluator import GraspEvaluator, GraspRolloutCallback
 from transdiff.grasp.grasp_format import MAX_WIDTH, transform_grasps
 from transdiff.grasp.gripper import GraspWorld, execute_grasp, hand_urdf
 from transdiff.grasp.metrics import summarize
@@ -227,14 +227,6 @@ def test_the_rollout_callback_runs_a_scene_during_training(grasp_cache):
     assert trainer.callback_metrics["grasp/sr"] == 1.0
     assert trainer.callback_metrics["grasp/dr"] == 1.0
     assert callback.last["attempts"] == 1
-
-
-def test_the_evaluator_runs_scenes_in_lightnings_test_loop(grasp_cache):
-    evaluator = GraspEvaluator(GraspRollout(_benchmark(grasp_cache, strip_scenes=0)), "ground_truth", [2])
-    trainer = L.Trainer(logger=False, enable_progress_bar=False, enable_model_summary=False)
-    (results,) = trainer.test(evaluator, verbose=False)
-    assert results["grasp/sr"] == 1.0 and results["grasp/attempts"] == 1
-    assert evaluator.rounds[0]["end"] == "cleared"
 
 
 def _one_tumbler_cli(cache: Path) -> list[str]:

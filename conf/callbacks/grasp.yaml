@@ -1,11 +1,11 @@
 # The default callbacks and a grasp rollout: every N validation epochs, on rank 0, a few grasp-benchmark scenes
-# with the model being trained (transdiff.grasp.evaluator.GraspRolloutCallback); logs grasp/sr, grasp/dr, ...
+# with the model being trained (transdiff.callbacks.grasp_rollout.GraspRolloutCallback); logs grasp/sr, grasp/dr, ...
 #   make train ARGS='experiment=transdiff callbacks=grasp callbacks.grasp_rollout.every_n_epochs=2'
 defaults:
   - default
   - _self_
 grasp_rollout:
-  _target_: transdiff.grasp.evaluator.GraspRolloutCallback
+  _target_: transdiff.callbacks.grasp_rollout.GraspRolloutCallback
   every_n_epochs: 5
   num_scenes: 3
   # attempts.csv, rounds.csv, strips per rollout: <run>/grasp_rollouts/epochNNN

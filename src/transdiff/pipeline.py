@@ -1,6 +1,6 @@
 """The trained method as one object: priors, global optimization, diffusion, from checkpoints.
 
-``transdiff-eval`` (through :meth:`TransDiff.predict`), the grasp evaluator and the inference CLI all run the
+``transdiff-eval`` (through :meth:`TransDiff.predict`), the grasp benchmark and the inference CLI all run the
 same code: :class:`TransDiffPipeline` adds loading, device placement and raw camera frames on top of it.
 
     pipeline = TransDiffPipeline.from_pretrained()            # the shipped weights (weights/cpu)

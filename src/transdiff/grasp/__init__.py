@@ -9,7 +9,7 @@ One module per concept:
 - :mod:`~transdiff.grasp.grasp_format`: GraspNet's 17-column grasp rows and the Panda hand pose;
 - :mod:`~transdiff.grasp.gripper`: the PyBullet world and a free-floating Panda hand that executes a grasp;
 - :mod:`~transdiff.grasp.metrics`: success and declutter rates from attempt logs (pure functions);
-- :mod:`~transdiff.grasp.rollout`: clutter-removal rounds, the attempt CSV and picture strips, ``run(pipeline)``;
-- :mod:`~transdiff.grasp.evaluator`: the Lightning module whose test loop runs the scenes, and the callback that
-  runs a few scenes every N epochs of a training.
+- :mod:`~transdiff.grasp.rollout`: clutter-removal rounds, the attempt CSV and picture strips, ``run(pipeline)``:
+  the one loop, which ``transdiff-grasp`` (:mod:`~transdiff.grasp.benchmark`) and the training callback
+  :class:`transdiff.callbacks.grasp_rollout.GraspRolloutCallback` call.
 """

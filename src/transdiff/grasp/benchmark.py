@@ -1,6 +1,6 @@
-"""``transdiff-grasp`` behind its Hydra entry: compose the benchmark from the config, run it in Lightning's test
-loop (:class:`~transdiff.grasp.evaluator.GraspEvaluator`), leave ``attempts.csv``, ``rounds.csv``, strips and
-``metrics.json`` in the run directory."""
+"""``transdiff-grasp`` behind its Hydra entry: compose the benchmark from the config, run its scenes
+(:meth:`~transdiff.grasp.rollout.GraspRollout.run`, the one loop), leave ``attempts.csv``, ``rounds.csv``, strips
+and ``metrics.json`` in the run directory."""
 
 from __future__ import annotations
 
@@ -72,8 +72,6 @@ def build_planner(name: str, config: PlannerConfig, checkpoint: str | None = Non
 
 def run_from_config(cfg) -> dict[str, float]:
     """The whole benchmark for ``cfg.method``; returns its metrics (also in ``<run>/metrics.json``)."""
-    from transdiff.grasp.evaluator import GraspEvaluator
-
     if cfg.method not in METHODS:
         raise ValueError(f"unknown grasp depth method {cfg.method!r}; choose one of: {', '.join(METHODS)}")
     L.seed_everything(cfg.seed, workers=True)
@@ -92,17 +90,7 @@ def run_from_config(cfg) -> dict[str, float]:
     planner = build_planner(cfg.planner, benchmark.planner, cfg.get("planner_checkpoint"))
     rollout = GraspRollout(benchmark, run_dir, planner=planner)
     indices = list(cfg.scenes) if cfg.get("scenes") is not None else None
-    evaluator = GraspEvaluator(rollout, source, indices)
-    trainer = L.Trainer(
-        accelerator="cpu",
-        devices=1,
-        logger=False,
-        enable_checkpointing=False,
-        enable_model_summary=False,
-        default_root_dir=str(run_dir),
-    )
-    trainer.test(evaluator)
-    summary = evaluator.summary
+    summary = rollout.run(source, indices)
     log.info(
         "%s: SR %.1f%%, DR %.1f%% over %d scenes (%d attempts) -> %s",
         cfg.method,
