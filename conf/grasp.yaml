@@ -19,9 +19,6 @@ device: cpu
 num_scenes: 120
 # run only these scene indices (e.g. [0,1,2]); null = all num_scenes
 scenes: null
-# antipodal (CPU, default) | graspnet (graspnet-baseline code and weights of your own: planner_checkpoint)
-planner: antipodal
-planner_checkpoint: null
 
 # per-method inputs; cleargrasp and transdiff's refiner take checkpoints.priors; a null checkpoint is the shipped
 # weights (weights/cpu)

@@ -111,6 +111,27 @@ def test_generator_profiles_compose_into_the_generator_config(profile):
     assert len(plan(config)) == config.num_scenes
 
 
+@pytest.mark.parametrize(
+    ("app", "override", "message"),
+    [
+        (
+            "generate",
+            "+scene.max_glases=3",
+            r"generate.scene: unknown key\(s\) \['max_glases'\]; valid keys: .*max_glasses",
+        ),
+        ("generate", "+spp_=8", r"generate: unknown key\(s\) \['spp_'\]"),
+        ("grasp", "+benchmark.gripper.frction=1", r"benchmark.gripper: unknown key\(s\) \['frction'\]"),
+    ],
+)
+def test_a_settings_typo_stops_the_generator_and_the_grasp_benchmark(app, override, message):
+    from transdiff.grasp.benchmark import benchmark_config
+    from transdiff.synth.generate import config_from_hydra
+
+    cfg = _compose(app, [override])
+    with pytest.raises(ValueError, match=message):
+        config_from_hydra(cfg) if app == "generate" else benchmark_config(cfg.benchmark)
+
+
 @pytest.mark.parametrize("model", ["cleargrasp", "cleargrasp_oracle"])
 def test_refine_config_composes(model):
     cfg = _compose("refine", [f"model={model}"])

@@ -33,8 +33,9 @@ Grasps come out in GraspNet's 17-column format (:mod:`transdiff.grasp.grasp_form
 first; the object id column is the majority instance at the contacts when a segmentation is passed (the
 simulator's labels, for the logs: the planner never uses them), else -1.
 
-A learned planner plugs in through the same call, ``planner(depth, K, world_from_camera, uncertainty,
-segmentation) -> PlanResult``: :class:`GraspNetPlanner` is its place.
+A learned planner (GraspNet with graspnet-baseline's CUDA code and weights) plugs in through the same call,
+``planner(depth, K, world_from_camera, uncertainty, segmentation) -> PlanResult``, as
+``GraspRollout(config, planner=...)``; none ships here, as its operators need CUDA and its weights a download.
 """
 
 from __future__ import annotations
@@ -560,36 +561,3 @@ class AntipodalPlanner:
 
     def __call__(self, depth, K, world_from_camera, uncertainty=None, segmentation=None) -> PlanResult:
         return plan_grasps(depth, K, world_from_camera, self.config, uncertainty, segmentation)
-
-
-class GraspNetPlanner:
-    """The place for a learned planner: GraspNet (graspnet-baseline) on the same point cloud, where a user has
-    its code and weights. Its point-cloud operators are CUDA-only and its weights cannot be downloaded here, so
-    this class checks what it needs and says what is missing; ``__call__`` is the hook that turns the network's
-    output (a graspnetAPI ``GraspGroup``, whose ``grasp_group_array`` is already in the 17-column format) into a
-    :class:`PlanResult`."""
-
-    name = "graspnet"
-
-    def __init__(self, checkpoint: str | None = None, num_points: int = 20000, device: str = "cuda"):
-        from pathlib import Path
-
-        if not checkpoint or not Path(checkpoint).is_file():
-            raise FileNotFoundError(
-                f"planner=graspnet needs graspnet-baseline weights: planner_checkpoint={checkpoint!r} is not a "
-                "file (the default planner is planner=antipodal)"
-            )
-        try:
-            import graspnet  # noqa: F401  (graspnet-baseline's models package, installed by the user)
-        except ImportError as error:
-            raise ImportError(
-                "planner=graspnet needs graspnet-baseline's code on the path (its `graspnet` models and CUDA "
-                "pointnet2 operators); install it, or use planner=antipodal"
-            ) from error
-        self.checkpoint, self.num_points, self.device = checkpoint, num_points, device
-
-    def __call__(self, depth, K, world_from_camera, uncertainty=None, segmentation=None) -> PlanResult:
-        raise NotImplementedError(
-            "GraspNetPlanner: load graspnet-baseline's GraspNet with this checkpoint, sample num_points of the "
-            "camera-frame cloud (transdiff.geometry.camera.backproject), run it and return its grasp_group_array, sorted by score"
-        )

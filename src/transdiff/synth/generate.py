@@ -27,6 +27,7 @@ import numpy as np
 import trimesh
 from tqdm import tqdm
 
+from transdiff.configs import to_dataclass
 from transdiff.io import write_atomic, write_exr, write_image
 from transdiff.synth import glassware
 from transdiff.synth.appearance import environment_map, table_texture
@@ -479,15 +480,13 @@ def _announce_and_generate(
     return generate_sample(config, sample_id, split, seed, threads)
 
 
-def config_from_hydra(cfg) -> GeneratorConfig:
-    """The dataclass config from a composed Hydra config (lists become the tuples the dataclasses hold)."""
-    from omegaconf import OmegaConf
+#: keys of conf/generate.yaml that are the command's, not the generator's
+COMMAND_KEYS = ("task_name", "paths", "contact_sheet")
 
-    plain = OmegaConf.to_container(cfg, resolve=True)
-    fields = set(GeneratorConfig.__dataclass_fields__)
-    sensor = {k: tuple(v) if isinstance(v, list) else v for k, v in plain["sensor"].items()}
-    values = {k: v for k, v in plain.items() if k in fields and k not in ("scene", "sensor")}
-    return GeneratorConfig(**values, scene=SceneConfig(**plain["scene"]), sensor=SensorConfig(**sensor))
+
+def config_from_hydra(cfg) -> GeneratorConfig:
+    """The dataclass config from a composed Hydra config; a key the generator does not know is an error."""
+    return to_dataclass(GeneratorConfig, cfg, "generate", ignore=COMMAND_KEYS)
 
 
 def write_contact_sheet(root: Path, per_split: int = 2) -> Path:
