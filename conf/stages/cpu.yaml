@@ -5,8 +5,9 @@ out_dir: outputs/cpu
 data_root: data/synthetic-cpu
 # cores of this machine the stages share; a stage with `cores: N` gets N torch threads
 cores: 2
-# added to every training stage (e.g. [trainer=gpu] or [trainer.max_time=null])
-train_args: [logger=csv, data.num_workers=1]
+# added to every training stage (e.g. [trainer=gpu] or [trainer.max_time=null]); min_epochs=0 lets max_time stop
+# a training inside its first epoch (Lightning trains min_epochs whatever the time)
+train_args: [logger=csv, data.num_workers=1, trainer.min_epochs=0]
 stages:
   data:
     command: generate
@@ -20,14 +21,10 @@ stages:
            model.use_raw_depth=true,
            trainer.max_epochs=40, "trainer.max_time=00:00:18:00"]
     after: [data]
-  regression:
-    command: train
-    args: [model=regression, data=synthetic, "data.root=${data_root}", trainer.max_epochs=40,
-           "trainer.max_time=00:00:12:00"]
-    after: [data]
   autoencoder:
     command: train
-    args: [experiment=autoencoder, data=synthetic, "data.root=${data_root}", trainer.max_epochs=3]
+    args: [experiment=autoencoder, data=synthetic, "data.root=${data_root}", trainer.max_epochs=3,
+           "trainer.max_time=00:00:05:00"]
     after: [data]
   refine:
     command: refine
@@ -37,15 +34,20 @@ stages:
     args: &transdiff [experiment=transdiff, data=synthetic, "data.root=${data_root}",
            "checkpoints.priors={priors.best}", "checkpoints.autoencoder={autoencoder.best}",
            "data.refined_cache={refine.dir}/cache", model.inference_steps=5, trainer.max_epochs=40,
-           "trainer.max_time=00:00:22:00"]
+           "trainer.max_time=00:00:20:00"]
   # the ablations: the same, with the change named last (the last value of a Hydra override wins)
   transdiff-k2:
     command: train
     args: [*transdiff, model.training_mode=target_steps, model.target_steps=2, model.inference_steps=2,
-           "trainer.max_time=00:00:15:00"]
+           "trainer.max_time=00:00:10:00"]
   transdiff-only_rgb:
     command: train
-    args: [*transdiff, model.conditioning=only_rgb, "trainer.max_time=00:00:15:00"]
+    args: [*transdiff, model.conditioning=only_rgb, "trainer.max_time=00:00:10:00"]
+  regression:
+    command: train
+    args: [model=regression, data=synthetic, "data.root=${data_root}", trainer.max_epochs=40,
+           "trainer.max_time=00:00:08:00"]
+    after: [data]
   eval-raw:
     command: eval
     args: [model=raw, data=synthetic, "data.root=${data_root}"]
