@@ -70,7 +70,7 @@ stages:
     command: bench
     cores: 2
     args: ["--transdiff-checkpoint={transdiff.best}", "--priors-checkpoint={priors.best}",
-           "--regression-checkpoint={regression.best}", "--data=${data_root}", --repeats=3, --threads=2,
+           "--regression-checkpoint={regression.best}", "--data=${data_root}", --repeats=3, --threads=2, --sizes=320x240,
            "--runs", "{eval-raw.dir}", "{eval-cleargrasp.dir}", "{eval-cleargrasp_oracle.dir}", "{regression.dir}",
            "{transdiff.dir}", "{transdiff-k2.dir}", "{transdiff-only_rgb.dir}", "--sweep={steps.dir}",
            "--grasp=${out_dir}/grasp"]
