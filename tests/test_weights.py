@@ -126,3 +126,25 @@ def test_infer_with_no_model_flag_uses_the_shipped_weights(tmp_path):
     assert json.loads((out / "frame.json").read_text())["weights"] == str(DEFAULT_WEIGHTS)
     completed = np.load(out / "depth.npy")
     assert completed.shape == (96, 128) and np.isfinite(completed).all()
+
+
+@pytest.mark.skipif(
+    not (DEFAULT_WEIGHTS / INDEX_FILE).is_file(), reason=f"no shipped weights in {DEFAULT_WEIGHTS}"
+)
+def test_infer_on_the_real_cleargrasp_frame_with_the_shipped_weights(fixtures_dir, tmp_path):
+    """The README's first command on ClearGrasp's real D435 frame (1280x720): every output, no model flag."""
+    folder = fixtures_dir / "cleargrasp" / "real-val" / "d435"
+    sample = "000000153"
+    out = tmp_path / "out"
+    run_cli(
+        "infer",
+        "--rgb", folder / f"{sample}-transparent-rgb-img.jpg",
+        "--depth", folder / f"{sample}-transparent-depth-img.exr",
+        "--intrinsics", folder / "camera_intrinsics.yaml",
+        "--out", out, "--grasps",
+    )  # fmt: skip
+    names = {p.name for p in out.iterdir()}
+    assert {"depth.png", "depth.exr", "depth.npy", "uncertainty.npy", "cloud.ply", "panel.png"} <= names
+    assert {"grasps.json", "frame.json"} <= names
+    depth = np.load(out / "depth.npy")
+    assert depth.shape == (720, 1280) and np.isfinite(depth).all()

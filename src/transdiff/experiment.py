@@ -151,6 +151,10 @@ def train(cfg: DictConfig) -> float | None:
         best_checkpoint = None
         if model.is_trainable:
             trainer.fit(model, datamodule=datamodule, ckpt_path=resume_checkpoint(cfg, run_dir))
+            if not trainer.fast_dev_run:
+                # a fit stopped by max_time mid-epoch saved no last.ckpt since its last 50-step save: the model
+                # that is tested (and published) must be the one on disk
+                trainer.save_checkpoint(run_dir / LAST_CHECKPOINT)
             best = trainer.checkpoint_callback
             if isinstance(best, ModelCheckpoint) and best.monitor and best.best_model_path:
                 best_checkpoint = best.best_model_path

@@ -44,24 +44,33 @@ def _metrics_lines(runs: dict[str, Path]) -> list[str]:
              "|---|---|---:|---:|---:|---:|"]  # fmt: skip
     for name, run in runs.items():
         metrics = read_metrics(run)
-        for subset, values in (metrics.get("test", {}).get("per_subset") or {}).items():
-            glass = (metrics.get("test_glass", {}).get("per_subset") or {}).get(subset, {})
-            t = values.get("transparent", {})
+        subsets = metrics["test"]["transparent"]["per_subset"]
+        glasses = metrics.get("test_glass", {}).get("per_subset", {})
+        for subset, t in subsets.items():
+            g = glasses.get(subset, {})
             lines.append(
-                f"| {name} | {subset} | {t.get('rmse', float('nan')):.4f} | {t.get('delta_1.05', float('nan')):.1f} "
-                f"| {100 * glass.get('median', float('nan')):.2f} | {glass.get('over_5cm', float('nan')):.1f} |"
+                f"| {name} | {subset} | {t['rmse']:.4f} | {t['delta1.05']:.1f} "
+                f"| {100 * g.get('median_error', float('nan')):.2f} | {g.get('over_5cm', float('nan')):.1f} |"
             )
     return lines
 
 
-def plan_card(plan_dir: Path, data_root: Path, half_error_mm: float) -> tuple[str, dict]:
-    """The model card's text and ``weights.json``'s extra keys from a ``make cpu`` folder."""
+def plan_card(
+    plan_dir: Path, data_root: Path, half_error_mm: float, checkpoints: dict[str, Path]
+) -> tuple[str, dict]:
+    """The model card's text and ``weights.json``'s extra keys from a ``make cpu`` folder; the metrics are those
+    of the runs whose checkpoints are published."""
     manifest = json.loads((data_root / "manifest.json").read_text())
     splits = {name: len(ids) for name, ids in manifest.get("splits", {}).items()}
     stages = {p.parent.name: json.loads(p.read_text()) for p in sorted(plan_dir.glob(f"*/{DONE_FILE}"))}
+    # <run>/checkpoints/<file>.ckpt -> <run>; ClearGrasp's figures are the priors with the global optimization
     runs = {
-        name: plan_dir / name for name in ("transdiff", "regression", "eval-cleargrasp") if name in stages
+        part: Path(checkpoints[part]).parents[1]
+        for part in ("transdiff", "regression")
+        if part in checkpoints
     }
+    if "eval-cleargrasp" in stages:
+        runs["eval-cleargrasp"] = plan_dir / "eval-cleargrasp"
     commands = [
         f"- `{name}` ({record['wall_s'] / 60:.1f} min): `{record['command']}`"
         for name, record in stages.items()
@@ -129,7 +138,7 @@ def main(argv: list[str] | None = None) -> Path:
     half = _depth(TransDiffPipeline.from_pretrained(staging, steps=REFERENCE_STEPS, num_samples=1), frame)
     error_mm = float(np.median(np.abs(half - reference)) * 1000)
     if args.plan_dir is not None:
-        card, extra = plan_card(args.plan_dir, args.data, error_mm)
+        card, extra = plan_card(args.plan_dir, args.data, error_mm, checkpoints)
     else:
         card = f"# Weights `{args.out.name}`\n\nHalf precision changes the depth by {error_mm:.3f} mm (median).\n"
         extra = {"half_precision_median_error_mm": error_mm}
