@@ -247,8 +247,6 @@ def run_plan(plan: Plan, poll_s: float = 1.0) -> Path:
                     free -= stage.cores
         elif not running:
             break
-        if not running and pending:
-            raise PlanError(f"stages {pending} wait for stages that did not run")  # unreachable when ordered
         time.sleep(poll_s)
         for name, job in list(running.items()):
             code = job.process.poll()
