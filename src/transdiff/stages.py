@@ -80,6 +80,10 @@ class Plan:
     def is_done(self, stage: str) -> bool:
         return (self.folder(stage) / DONE_FILE).is_file()
 
+    def record(self, stage: str) -> dict:
+        """What a done stage's ``stage.json`` says: command, wall time, when it finished."""
+        return json.loads((self.folder(stage) / DONE_FILE).read_text())
+
 
 def load_plan(name_or_path: str, overrides: list[str] = (), include: list[str] = ()) -> Plan:
     """The plan ``conf/stages/<name>.yaml`` (or a path) with dotted overrides (``stages.priors.cores=2``);
@@ -266,7 +270,7 @@ def stage_times(plan: Plan) -> str:
     rows = ["| stage | command | wall time | finished |", "|---|---|---:|---|"]
     total = 0.0
     for name in order(plan):
-        record = json.loads((plan.folder(name) / DONE_FILE).read_text())
+        record = plan.record(name)
         total += record["wall_s"]
         rows.append(
             f"| {name} | {plan.stages[name].command} | {_elapsed(record['wall_s'])} | {record['finished']} |"
@@ -288,10 +292,7 @@ def write_report(plan: Plan) -> Path:
         "## Stages\n",
         stage_times(plan),
         "Commands:\n",
-        *[
-            f"- `{name}`: `{json.loads((plan.folder(name) / DONE_FILE).read_text())['command']}`"
-            for name in order(plan)
-        ],
+        *[f"- `{name}`: `{plan.record(name)['command']}`" for name in order(plan)],
         "",
     ]
     for name in order(plan):
