@@ -22,6 +22,7 @@ import numpy as np
 from transdiff.grasp.rollout import GraspBenchmarkConfig, GraspRollout
 from transdiff.grasp.sources import DepthEstimate, DepthSource, build_source
 from transdiff.io import write_atomic
+from transdiff.pipeline import PipelineSettings
 
 
 class BlendedSource(DepthSource):
@@ -48,16 +49,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--method", default="transdiff", choices=("transdiff", "regression", "cleargrasp"))
     parser.add_argument("--checkpoint", help="the method's checkpoint (transdiff, regression)")
     parser.add_argument("--priors-checkpoint", help="geometry priors (cleargrasp, transdiff's refiner)")
-    parser.add_argument("--steps", type=int, default=5, help="TransDiff's DDIM steps")
+    parser.add_argument("--num-inference-steps", type=int, default=5, help="TransDiff's DDIM steps")
     parser.add_argument("--alphas", default="0,0.25,0.5,1", help="comma-separated blend factors")
     parser.add_argument("--scenes", type=int, default=30, help="the first this many benchmark scenes")
     parser.add_argument("--cache-dir", default="data/synthetic-cpu/.cache", help="V-HACD cache (make data's)")
     parser.add_argument("--out", default="outputs/bench/grasp_tolerance")
     args = parser.parse_args(argv)
 
-    source = build_source(
-        args.method, args.checkpoint, args.priors_checkpoint, steps=args.steps, num_samples=1
-    )
+    settings = PipelineSettings(num_inference_steps=args.num_inference_steps, num_samples=1)
+    source = build_source(args.method, args.checkpoint, args.priors_checkpoint, pipeline_settings=settings)
     out = Path(args.out)
     config = GraspBenchmarkConfig(num_scenes=args.scenes, cache_dir=args.cache_dir, render_rgb=True)
     lines = [

@@ -19,7 +19,7 @@ seed: 42
 # a checkpoint written by transdiff-train; its stored config rebuilds the model (the model group is then unused)
 ckpt_path: null
 # keys merged into the checkpoint's stored model config before it is built (needs ckpt_path; a key the stored
-# config lacks is an error), e.g. ++model_overrides.inference_steps=5 evaluates a diffusion model with fewer DDIM
+# config lacks is an error), e.g. ++model_overrides.num_inference_steps=5 evaluates a diffusion model with fewer DDIM
 # steps than it was trained with. metrics.json's model_config holds the config that was evaluated.
 model_overrides: {}
 # write <run>/predictions/<sample>.npy (float32 metres) and predictions/index.csv

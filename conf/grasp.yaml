@@ -26,8 +26,9 @@ sources:
   regression:
     checkpoint: null   # any depth-model checkpoint of transdiff-train (model_from_checkpoint + predict_depth)
   transdiff:
+    # checkpoint, then the fields of transdiff.pipeline.PipelineSettings
     checkpoint: null   # a TransDiff checkpoint (TransDiffPipeline.from_checkpoint)
-    steps: null        # DDIM steps (null: the model's)
+    num_inference_steps: null  # DDIM steps (null: the model's)
     num_samples: null  # chains per frame; > 1 gives the uncertainty the planner's score uses (null: the model's)
     # the sensor's depth wherever it is valid outside the predicted glass mask (ClearGrasp's rule), TransDiff's inside
     keep_raw_outside_mask: true

@@ -11,7 +11,7 @@ defaults:
 
 model:
   training_mode: target_steps
-  inference_steps: ${model.target_steps}
+  num_inference_steps: ${model.target_steps}
 
 hydra:
   mode: MULTIRUN

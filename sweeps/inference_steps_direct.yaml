@@ -10,4 +10,4 @@ hydra:
   mode: MULTIRUN
   sweeper:
     params:
-      ++model_overrides.inference_steps: 20,15,10,5,2
+      ++model_overrides.num_inference_steps: 20,15,10,5,2

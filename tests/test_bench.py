@@ -21,7 +21,7 @@ from transdiff.profiling import StageTimer, stage, timed
 def test_the_timer_records_each_stage_and_step_and_leaves_the_prediction_unchanged(stage_runs, toy_root):
     checkpoints = stage_runs["checkpoints"]
     pipeline = TransDiffPipeline.from_checkpoint(
-        checkpoints["transdiff"], checkpoints["priors"], steps=3, num_samples=2
+        checkpoints["transdiff"], checkpoints["priors"], num_inference_steps=3, num_samples=2
     )
     batch = default_collate([ClearGrasp(toy_root, "test", (64, 80))[i] for i in range(2)])
     untimed = pipeline(batch)
@@ -65,7 +65,7 @@ def test_the_bench_script_writes_a_complete_report(stage_runs, toy_root, tmp_pat
         *("--transdiff-checkpoint", checkpoints["transdiff"], "--priors-checkpoint", checkpoints["priors"]),
         *("--data", str(toy_root), "--fixture", str(tmp_path / "no-fixtures")),
         *("--runs", str(stage_runs["transdiff"]), "--sweep", str(tmp_path / "no-sweep")),
-        *("--grasp", str(tmp_path / "no-grasp"), "--sizes", "64x48", "--steps", "2"),
+        *("--grasp", str(tmp_path / "no-grasp"), "--sizes", "64x48", "--num-inference-steps", "2"),
         *("--repeats", "1", "--threads", "1", "--out", str(out)),
     ]
     result = subprocess.run(
@@ -81,7 +81,7 @@ def test_the_bench_script_writes_a_complete_report(stage_runs, toy_root, tmp_pat
     report = (out / "REPORT.md").read_text()
     # the report's row of the one timed configuration holds the medians that timings.json records
     (timed,) = json.loads((out / "timings.json").read_text())
-    assert timed["size"] == [48, 64] and timed["steps"] == 2 and timed["chains"] == 1
+    assert timed["size"] == [48, 64] and timed["num_inference_steps"] == 2 and timed["num_samples"] == 1
     row = next(line for line in report.splitlines() if line.startswith("| 64x48 | 2 | 1 |"))
     cells = [c.strip() for c in row.strip("|").split("|")]
     assert float(cells[-2]) == pytest.approx(timed["seconds"]["frame"], abs=5e-4)

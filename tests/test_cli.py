@@ -253,7 +253,7 @@ def test_each_sweep_runs_with_fast_dev_run(toy_root, stage_runs, tmp_path):
         for path in results:
             assert np.isfinite(json.loads(path.read_text())["test"]["transparent"]["overall"]["rmse"])
     steps = sorted(
-        json.loads(p.read_text())["model_config"]["inference_steps"]
+        json.loads(p.read_text())["model_config"]["num_inference_steps"]
         for p in (tmp_path / "inference_steps_direct").glob("*/metrics.json")
     )
     assert steps == [2, 5, 10, 15, 20]

@@ -294,7 +294,7 @@ def test_a_transdiff_checkpoint_runs_through_the_grasp_benchmark(grasp_cache, st
         "benchmark.scene.height=64",
         f"checkpoints.priors={stage_runs['checkpoints']['priors']}",
         f"sources.transdiff.checkpoint={stage_runs['checkpoints']['transdiff']}",
-        "sources.transdiff.steps=2",
+        "sources.transdiff.num_inference_steps=2",
         "sources.transdiff.num_samples=2",
         f"hydra.run.dir={run}",
         timeout=300,

@@ -30,7 +30,7 @@ from transdiff.inference import (
 from transdiff.inference import outputs as outputs_module
 from transdiff.io import DataFormatError, read_exr_depth, read_png, write_exr
 
-QUICK = ["--steps", "2", "--num-samples", "2"]
+QUICK = ["--num-inference-steps", "2", "--num-samples", "2"]
 SAMPLE = "000000153"
 
 
@@ -44,7 +44,7 @@ def pipeline(checkpoints):
     from transdiff.pipeline import TransDiffPipeline
 
     return TransDiffPipeline.from_checkpoint(
-        checkpoints["transdiff"], checkpoints["priors"], steps=2, num_samples=2
+        checkpoints["transdiff"], checkpoints["priors"], num_inference_steps=2, num_samples=2
     )
 
 
@@ -121,7 +121,7 @@ def test_cli_on_the_cleargrasp_fixture_writes_every_output(fixtures_dir, checkpo
     assert Image.open(out / "uncertainty.png").size == (1280, 720)
     summary = json.loads((out / "frame.json").read_text())
     assert summary["size"] == [720, 1280] and summary["K"][0] == [921.0, 0.0, 642.0]
-    assert summary["points"] == len(cloud.vertices) and summary["steps"] == 2
+    assert summary["points"] == len(cloud.vertices) and summary["num_inference_steps"] == 2
     grasps = json.loads((out / "grasps.json").read_text())
     assert len(grasps["rows"]) == len(grasps["grasps"]) == summary["grasps"]
     assert np.asarray(grasps["table_world_from_camera"]).shape == (4, 4)
@@ -143,7 +143,7 @@ def test_folder_mode_reads_either_layout(layout, request, tmp_path, capsys):
     out = tmp_path / "out"
     status, text = infer(
         capsys, "--checkpoint", checkpoints["transdiff"], "--folder", root, "--out", out,
-        "--formats", "npy", "--steps", "1", "--num-samples", "1", "--image-size", "32", "48",
+        "--formats", "npy", "--num-inference-steps", "1", "--num-samples", "1", "--image-size", "32", "48",
     )  # fmt: skip
     assert status == 0, text
     assert {p.name for p in out.iterdir()} == expected
@@ -164,7 +164,16 @@ def test_a_capture_folder_needs_no_ground_truth_and_a_bad_frame_stops_it_before_
     root, _ = transcg_root
     for gt in root.rglob("depth*-gt*.png"):
         gt.unlink()
-    run = ["--checkpoint", checkpoints["transdiff"], "--folder", root, "--formats", "npy", "--steps", "1"]
+    run = [
+        "--checkpoint",
+        checkpoints["transdiff"],
+        "--folder",
+        root,
+        "--formats",
+        "npy",
+        "--num-inference-steps",
+        "1",
+    ]
     run += ["--num-samples", "1"]
     status, text = infer(capsys, *run, "--out", tmp_path / "ok")
     assert status == 0, text
@@ -328,7 +337,11 @@ def test_keep_raw_outside_mask_restores_the_sensor_depth_off_the_glass(pipeline,
     from transdiff.pipeline import TransDiffPipeline
 
     keeping = TransDiffPipeline.from_checkpoint(
-        checkpoints["transdiff"], checkpoints["priors"], steps=2, num_samples=2, keep_raw_outside_mask=True
+        checkpoints["transdiff"],
+        checkpoints["priors"],
+        num_inference_steps=2,
+        num_samples=2,
+        keep_raw_outside_mask=True,
     )
     rgb, depth, K = plane_scene((128, 160))  # twice the working size: the sensor's own pixels come back
     depth[40:60, 60:80] = 0.0  # a hole: no sensor depth to keep there
@@ -350,7 +363,11 @@ def test_bf16_inference_follows_float32_closely(pipeline, checkpoints):
     from transdiff.pipeline import TransDiffPipeline
 
     bf16 = TransDiffPipeline.from_checkpoint(
-        checkpoints["transdiff"], checkpoints["priors"], steps=2, num_samples=2, precision="bf16"
+        checkpoints["transdiff"],
+        checkpoints["priors"],
+        num_inference_steps=2,
+        num_samples=2,
+        precision="bf16",
     )
     rgb, depth, K = plane_scene((64, 80))
     full, half = pipeline.run_frame(rgb, depth, K, (64, 80)), bf16.run_frame(rgb, depth, K, (64, 80))

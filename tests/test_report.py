@@ -56,7 +56,7 @@ def _transdiff(
     return {
         "_target_": TRANSDIFF,
         "training_mode": mode,
-        "inference_steps": steps,
+        "num_inference_steps": steps,
         "target_steps": target,
         "conditioning": conditioning,
     }

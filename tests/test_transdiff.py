@@ -43,7 +43,7 @@ def tiny_transdiff(**settings) -> TransDiff:
         denoiser=partial(RVCDB, channels=32, num_blocks=2, attention_heads=2),
         decoder=partial(GuidedDepthDecoder, channels=8),
         optimizer=partial(torch.optim.AdamW, lr=3e-3),
-        inference_steps=4,
+        num_inference_steps=4,
         glass_weight=1.0,
     )
     return TransDiff(**(defaults | settings))
@@ -117,7 +117,7 @@ def test_target_steps_chain_backpropagates_through_every_step():
         inputs.append(x)
         return net(x)
 
-    out = ddim_sample(denoise, ddim, torch.randn(1, 4, 6, 6, requires_grad=True), steps=3)
+    out = ddim_sample(denoise, ddim, torch.randn(1, 4, 6, 6, requires_grad=True), num_inference_steps=3)
     out.square().mean().backward()
     assert len(inputs) == 3
     assert all(x.grad is not None and x.grad.abs().sum() > 0 for x in inputs)
@@ -263,7 +263,7 @@ def test_components_forward_and_backward(use_refined_depth):
 def test_training_step_of_each_mode_updates_the_denoiser_and_never_the_codec(mode):
     torch.manual_seed(0)
     model = tiny_transdiff(
-        training_mode=mode, target_steps=3 if mode == "target_steps" else None, inference_steps=3
+        training_mode=mode, target_steps=3 if mode == "target_steps" else None, num_inference_steps=3
     )
     calls = []
     model.denoiser.register_forward_hook(lambda *_: calls.append(1))
@@ -301,7 +301,7 @@ def test_ground_truth_latents_are_cached_per_sample_and_orientation():
 
 def test_overfitting_one_scene_drives_the_depth_error_near_zero():
     torch.manual_seed(0)
-    model = tiny_transdiff(inference_steps=4, glass_weight=0.0)  # the paper's loss alone
+    model = tiny_transdiff(num_inference_steps=4, glass_weight=0.0)  # the paper's loss alone
     batch = scene_batch(1)
     before = float((model.predict_depth(batch) - batch["gt_depth"]).square().mean().sqrt())
     optimizer = model.configure_optimizers()

@@ -44,21 +44,21 @@ def test_eval_reproduces_the_training_test_and_takes_fewer_steps(stage_runs, toy
         "evaluate",
         f"ckpt_path={checkpoint}",
         *toy_data_args(toy_root),
-        "++model_overrides.inference_steps=2",
+        "++model_overrides.num_inference_steps=2",
         "++model_overrides.num_samples=1",
         "save_predictions=true",
         f"hydra.run.dir={tmp_path / 'two'}",
     )
     two = json.loads((tmp_path / "two" / "metrics.json").read_text())
-    assert two["model_config"]["inference_steps"] == 2
+    assert two["model_config"]["num_inference_steps"] == 2
     assert "test_uncertainty" not in two  # one chain: no spread to report
     # what it saved is the 2-step, 1-chain depth of the checkpoint: the same first batch, predicted here
     model = model_from_checkpoint(checkpoint).eval()
     reader = ClearGrasp(toy_root, "test", (64, 80))
     batch = torch.utils.data.default_collate([reader[i] for i in range(3)])  # data.eval_batch_size=3
     with torch.no_grad():
-        expected = model.predict(batch, steps=2, num_samples=1)["depth"][:, 0].numpy()
-        twenty = model.predict(batch, steps=20, num_samples=1)["depth"][:, 0].numpy()
+        expected = model.predict(batch, num_inference_steps=2, num_samples=1)["depth"][:, 0].numpy()
+        twenty = model.predict(batch, num_inference_steps=20, num_samples=1)["depth"][:, 0].numpy()
     for i, sample_id in enumerate(batch["sample_id"]):
         saved = np.load(tmp_path / "two" / "predictions" / f"{safe_name(sample_id)}.npy")
         np.testing.assert_allclose(saved, expected[i], atol=1e-6)

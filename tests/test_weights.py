@@ -44,11 +44,13 @@ def _depth(pipeline: TransDiffPipeline) -> np.ndarray:
 def test_from_pretrained_gives_the_checkpoints_depth(exported):
     checkpoints = exported["checkpoints"]
     reference = _depth(
-        TransDiffPipeline.from_checkpoint(checkpoints["transdiff"], checkpoints["priors"], steps=2)
+        TransDiffPipeline.from_checkpoint(
+            checkpoints["transdiff"], checkpoints["priors"], num_inference_steps=2
+        )
     )
-    full = _depth(TransDiffPipeline.from_pretrained(exported["float32"], steps=2))
+    full = _depth(TransDiffPipeline.from_pretrained(exported["float32"], num_inference_steps=2))
     np.testing.assert_allclose(full, reference, atol=1e-6)
-    half = _depth(TransDiffPipeline.from_pretrained(exported["float16"], steps=2))
+    half = _depth(TransDiffPipeline.from_pretrained(exported["float16"], num_inference_steps=2))
     assert np.median(np.abs(half - reference)) < 1e-3  # metres
     index = read_index(exported["float16"])
     assert index["data"] == "toy" and index["image_size"] == list(SIZE)
@@ -87,7 +89,9 @@ def test_a_changed_missing_or_foreign_weights_file_is_refused_by_name(exported, 
 def test_the_shipped_half_precision_weights_give_their_full_precision_depth():
     """``reference.npz`` holds the full-precision run's depth on frames of the plane scene, written at export."""
     reference = np.load(DEFAULT_WEIGHTS / REFERENCE_FILE)
-    pipeline = TransDiffPipeline.from_pretrained(num_samples=1, steps=int(reference["steps"]))
+    pipeline = TransDiffPipeline.from_pretrained(
+        num_samples=1, num_inference_steps=int(reference["num_inference_steps"])
+    )
     rgb, depth, K = (reference[k] for k in ("rgb", "raw_depth", "K"))
     completed = pipeline.run_frame(rgb, depth, K)["depth"]
     assert np.median(np.abs(completed - reference["depth"])) < 1e-3  # metres
@@ -107,7 +111,9 @@ def test_infer_runs_from_a_weights_folder_and_refuses_a_priors_checkpoint_withou
 ):
     source = frame_files(tmp_path)
     out = tmp_path / "out"
-    status, text = infer(capsys, "--weights", exported["float16"], *source, "--out", out, "--steps", "2")
+    status, text = infer(
+        capsys, "--weights", exported["float16"], *source, "--out", out, "--num-inference-steps", "2"
+    )
     assert status == 0, text
     summary = json.loads((out / "frame.json").read_text())
     assert summary["weights"] == str(exported["float16"]) and summary["checkpoint"] is None

@@ -24,7 +24,7 @@ diffusion:
 training_mode: standard
 target_steps: null
 # DDIM steps (eta = 0) at validation and test
-inference_steps: 20
+num_inference_steps: 20
 # chains per test frame: their median is the depth, their median absolute deviation the uncertainty
 num_samples: 5
 sampling_seed: 0

@@ -33,12 +33,12 @@ stages:
     command: train
     args: &transdiff [experiment=transdiff, data=synthetic, "data.root=${data_root}",
            "checkpoints.priors={priors.best}", "checkpoints.autoencoder={autoencoder.best}",
-           "data.refined_cache={refine.dir}/cache", model.inference_steps=5, trainer.max_epochs=40,
+           "data.refined_cache={refine.dir}/cache", model.num_inference_steps=5, trainer.max_epochs=40,
            "trainer.max_time=00:00:20:00"]
   # the ablations: the same, with the change named last (the last value of a Hydra override wins)
   transdiff-k2:
     command: train
-    args: [*transdiff, model.training_mode=target_steps, model.target_steps=2, model.inference_steps=2,
+    args: [*transdiff, model.training_mode=target_steps, model.target_steps=2, model.num_inference_steps=2,
            "trainer.max_time=00:00:10:00"]
   transdiff-only_rgb:
     command: train
@@ -64,7 +64,7 @@ stages:
     command: eval
     multirun: true
     args: ["ckpt_path={transdiff.best}", data=synthetic, "data.root=${data_root}",
-           "data.refined_cache={refine.dir}/cache", "++model_overrides.inference_steps=20,10,5,2",
+           "data.refined_cache={refine.dir}/cache", "++model_overrides.num_inference_steps=20,10,5,2",
            ++model_overrides.num_samples=1]
   bench:
     command: bench

@@ -42,7 +42,7 @@ from transdiff.grasp.report import grasp_runs, grasp_table
 from transdiff.metrics.depth import per_image_metrics, summarize
 from transdiff.models.checkpoint import CheckpointError, model_from_checkpoint
 from transdiff.models.regression import DepthRegression
-from transdiff.pipeline import TransDiffPipeline
+from transdiff.pipeline import PipelineSettings, TransDiffPipeline
 from transdiff.profiling import StageTimer, stage
 from transdiff.report import (
     conditioning_tables,
@@ -109,22 +109,29 @@ class Measurement:
     ``step_seconds`` per DDIM step in order, peak memory in MB."""
 
     size: tuple[int, int]
-    steps: int
-    chains: int
+    num_inference_steps: int
+    num_samples: int
     seconds: dict[str, float]
     step_seconds: list[float]
     memory_mb: dict[str, float]
 
     @property
     def label(self) -> str:
-        return f"{self.steps}" if self.chains == 1 else f"{self.steps}x{self.chains}"
+        steps, chains = self.num_inference_steps, self.num_samples
+        return f"{steps}" if chains == 1 else f"{steps}x{chains}"
 
 
 def measure(
-    pipeline: TransDiffPipeline, frame: tuple, size: tuple[int, int], steps: int, chains: int, repeats: int
+    pipeline: TransDiffPipeline,
+    frame: tuple,
+    size: tuple[int, int],
+    num_inference_steps: int,
+    num_samples: int,
+    repeats: int,
 ) -> Measurement:
     """Time ``repeats`` frames (after one warm-up) through the pipeline at ``size`` (H, W)."""
-    pipeline = TransDiffPipeline(pipeline.model, pipeline.device, steps, chains, precision=pipeline.precision)
+    steps = num_inference_steps
+    pipeline = pipeline.with_settings(num_inference_steps=steps, num_samples=num_samples)
     records, memory = [], []
     for repeat in range(repeats + 1):
         _reset_peak_memory(pipeline.device)
@@ -138,8 +145,8 @@ def measure(
     names = [n for n in (*STAGES, "total", "frame") if n in records[0]]
     return Measurement(
         size=size,
-        steps=steps,
-        chains=chains,
+        num_inference_steps=steps,
+        num_samples=num_samples,
         seconds={n: statistics.median(sum(r[n]) for r in records) for n in names},
         step_seconds=[statistics.median(r["denoiser step"][i] for r in records) for i in range(steps)],
         memory_mb={k: statistics.median(m[k] for m in memory) for k in memory[0]},
@@ -157,7 +164,7 @@ def timing_table(measurements: list[Measurement]) -> str:
     header += ["peak GPU (MB)"] if gpu else []
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for m in measurements:
-        cells = [_size_label(m.size), str(m.steps), str(m.chains)]
+        cells = [_size_label(m.size), str(m.num_inference_steps), str(m.num_samples)]
         cells += [f"{m.seconds[s]:.3f}" if s in m.seconds else "-" for s in STAGES]
         cells += [f"{statistics.median(m.step_seconds):.3f}", f"{m.seconds['total']:.3f}"]
         cells += [f"{m.seconds['frame']:.3f}", f"{m.memory_mb['rss']:.0f}"]
@@ -172,7 +179,7 @@ def targets_table(measurements: list[Measurement], chains: int) -> str:
     at_size = [m for m in measurements if m.size == TARGET_SIZE]
     lines = ["| target | measured | limit | result |", "|---|---|---|---|"]
     for steps, limit in TARGET_SECONDS.items():
-        found = [m for m in at_size if m.steps == steps and m.chains == chains]
+        found = [m for m in at_size if m.num_inference_steps == steps and m.num_samples == chains]
         name = f"frame at 320x240, {steps} steps, {chains} chain{'s' * (chains > 1)}"
         if not found:
             lines.append(f"| {name} | not measured | {limit:.1f} s | - |")
@@ -230,7 +237,7 @@ def _refined(run) -> bool:
 def steps_figure(sweep: list, runs: list) -> plt.Figure | None:
     """RMSE on transparent pixels against the DDIM steps of the sweep's runs (one model evaluated with each),
     overall and per subset; the ``runs`` trained for their steps as stars."""
-    direct = [r for r in sweep if "inference_steps" in r.config and _refined(r)]
+    direct = [r for r in sweep if "num_inference_steps" in r.config and _refined(r)]
     trained = [r for r in runs if r.config.get("training_mode") == "target_steps" and _refined(r)]
     if not direct:
         return None
@@ -243,14 +250,14 @@ def steps_figure(sweep: list, runs: list) -> plt.Figure | None:
             return (results["overall"] if subset is None else results["per_subset"][subset])["rmse"]
 
         members = [r for r in direct if subset is None or subset in r.subsets]
-        points = sorted((r.config["inference_steps"], rmse(r)) for r in members)
+        points = sorted((r.config["num_inference_steps"], rmse(r)) for r in members)
         axis.plot(*zip(*points, strict=True), marker="o", color=colour, label=subset or "all test images")
         for run in trained:
             if subset is None or subset in run.subsets:
                 axis.scatter(run.config["target_steps"], rmse(run), marker="*", s=120, color=colour)
     if trained:
         axis.scatter([], [], marker="*", s=120, color="gray", label="trained for its steps")
-    axis.set_xticks(sorted({r.config["inference_steps"] for r in direct}))
+    axis.set_xticks(sorted({r.config["num_inference_steps"] for r in direct}))
     axis.set_xlabel("DDIM steps at inference")
     axis.set_ylabel("RMSE (m), transparent pixels")
     axis.set_title("TransDiff: RMSE against inference steps")
@@ -352,7 +359,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--repeats", type=int, default=5, help="timed frames per configuration (median)")
     parser.add_argument("--sizes", type=_parse_sizes, default=_parse_sizes("320x240,640x480"), help="WxH,...")
     parser.add_argument(
-        "--steps", type=_parse_ints, default=[2, 5, 10, 20], help="DDIM steps, e.g. 2,5,10,20"
+        "--num-inference-steps", type=_parse_ints, default=[2, 5, 10, 20], help="DDIM steps, e.g. 2,5,10,20"
     )
     parser.add_argument("--num-samples", type=int, default=1, help="chains per timed frame")
     parser.add_argument(
@@ -360,7 +367,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     )
     parser.add_argument("--device", default="cpu")
     parser.add_argument(
-        "--precision", default="32", choices=TransDiffPipeline.PRECISIONS, help="TransDiff's (bf16: autocast)"
+        "--precision", default="32", choices=PipelineSettings.PRECISIONS, help="TransDiff's (bf16: autocast)"
     )
     parser.add_argument("--out", type=Path, help="default outputs/bench/<YYYY-mm-dd_HH-MM-SS>")
     args = parser.parse_args(argv)
@@ -505,9 +512,11 @@ def main(argv: list[str] | None = None) -> Path:
         raise SystemExit(f"error: {error}") from error
     sample = evaluation_set(args.data, None)[0]
     frame = (sample["rgb"].permute(1, 2, 0).numpy(), sample["raw_depth"][0].numpy(), sample["K"].numpy())
-    configs = [(size, steps, args.num_samples) for size in args.sizes for steps in args.steps]
+    configs = [(size, steps, args.num_samples) for size in args.sizes for steps in args.num_inference_steps]
     if (chains := pipeline.model.num_samples) != args.num_samples:
-        configs += [(size, s, chains) for size in args.sizes for s in (5, 20) if s in args.steps]
+        configs += [
+            (size, s, chains) for size in args.sizes for s in (5, 20) if s in args.num_inference_steps
+        ]
     measurements = [
         measure(pipeline, frame, *config, args.repeats)
         for config in tqdm(configs, desc="bench", unit="config")

@@ -42,3 +42,14 @@ def to_dataclass(cls, values, where: str, ignore: Iterable[str] = ()):
             value = tuple(tuple(v) if isinstance(v, list) else v for v in value)
         converted[key] = value
     return cls(**converted)
+
+
+#: model-config keys renamed since checkpoints were first written: old name -> new name
+RENAMED_MODEL_KEYS = {"inference_steps": "num_inference_steps"}
+
+
+def upgrade_model_config(config: Mapping) -> dict:
+    """A model config as stored in a checkpoint, a weights index or a ``metrics.json``, with the keys of
+    :data:`RENAMED_MODEL_KEYS` under their current names: runs of earlier versions stay readable."""
+    config = plain(config)
+    return {RENAMED_MODEL_KEYS.get(k, k): v for k, v in config.items()}

@@ -11,7 +11,9 @@ same code: :class:`TransDiffPipeline` adds loading, device placement and raw cam
 
 from __future__ import annotations
 
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 import torch
@@ -37,46 +39,65 @@ def keep_sensor_depth(out: dict, raw_depth: torch.Tensor, dilation_px: int) -> d
     return out
 
 
-class TransDiffPipeline:
-    """Wraps a :class:`TransDiff` model (and its refiner) for inference; ``steps`` and ``num_samples`` default to
-    the model's ``inference_steps`` and ``num_samples``.
+@dataclass(frozen=True)
+class PipelineSettings:
+    """How :class:`TransDiffPipeline` runs its model; ``None`` is the model's own value (the one owner of those
+    defaults is :class:`~transdiff.models.transdiff.TransDiff` and the checkpoint it was trained into).
 
     ``keep_raw_outside_mask`` puts the sensor's depth back wherever it is valid outside the predicted transparent
-    mask (dilated as for the global optimization), as ClearGrasp does: the diffusion's depth, decoded from H/4
-    latents, is smoother than the sensor on opaque surfaces, which a grasp planner sees as clutter.
+    mask (dilated as for the global optimization), as ClearGrasp does: the diffusion's depth is smoother than the
+    sensor on opaque surfaces, which a grasp planner sees as clutter.
 
     ``precision="bf16"`` runs the networks under bfloat16 autocast, as ``trainer.precision=bf16-mixed`` trains
     and tests them (the codec's depth layers stay float32): faster on CPUs with AMX/AVX512-BF16 and on GPUs,
     slower on CPUs without."""
 
-    PRECISIONS = ("32", "bf16")
+    #: DDIM steps per chain
+    num_inference_steps: int | None = None
+    #: DDIM chains per frame: their median is the depth, their spread the uncertainty (more than one)
+    num_samples: int | None = None
+    keep_raw_outside_mask: bool = False
+    precision: str = "32"
+
+    PRECISIONS: ClassVar[tuple[str, ...]] = ("32", "bf16")
+
+    def __post_init__(self):
+        if self.precision not in self.PRECISIONS:
+            raise ValueError(f"precision must be one of {self.PRECISIONS}, got {self.precision!r}")
+        for name in ("num_inference_steps", "num_samples"):
+            value = getattr(self, name)
+            if value is not None and value < 1:
+                raise ValueError(f"{name} must be >= 1 (or None: the model's), got {value}")
+
+
+class TransDiffPipeline:
+    """Wraps a :class:`TransDiff` model (and its refiner) for inference, run as its :class:`PipelineSettings`
+    say (given as that object or as its fields' keywords)."""
 
     def __init__(
         self,
         model: TransDiff,
         device: str | torch.device = "cpu",
-        steps: int | None = None,
-        num_samples: int | None = None,
-        keep_raw_outside_mask: bool = False,
-        precision: str = "32",
+        settings: PipelineSettings | None = None,
+        **options,
     ):
-        if precision not in self.PRECISIONS:
-            raise ValueError(f"precision must be one of {self.PRECISIONS}, got {precision!r}")
-        self.precision = precision
+        settings = replace(settings or PipelineSettings(), **options)
         self.device = torch.device(device)
         self.model = model.eval().to(self.device)
         if model.refiner is not None:
             model.refiner.to(self.device)
             model.refiner.setup("predict")  # load the priors network now: a bad checkpoint fails here
-        #: DDIM steps and chains per frame: the model's ``inference_steps`` and ``num_samples`` unless given
-        self.steps = steps or model.inference_steps
-        self.num_samples = num_samples or model.num_samples
-        if keep_raw_outside_mask and model.refiner is None:
+        if settings.keep_raw_outside_mask and model.refiner is None:
             raise ValueError(
                 "keep_raw_outside_mask needs the predicted glass mask, and this model has no refiner (priors) "
                 "to predict it"
             )
-        self.keep_raw_outside_mask = keep_raw_outside_mask
+        #: the settings with the model's values in place of ``None``
+        self.settings = replace(
+            settings,
+            num_inference_steps=settings.num_inference_steps or model.num_inference_steps,
+            num_samples=settings.num_samples or model.num_samples,
+        )
 
     @classmethod
     def from_checkpoint(
@@ -84,26 +105,22 @@ class TransDiffPipeline:
         checkpoint: str | Path,
         priors_checkpoint: str | Path | None = None,
         device: str | torch.device = "cpu",
-        steps: int | None = None,
-        num_samples: int | None = None,
-        keep_raw_outside_mask: bool = False,
-        precision: str = "32",
+        settings: PipelineSettings | None = None,
+        **options,
     ) -> TransDiffPipeline:
         """Load a ``transdiff`` checkpoint; ``priors_checkpoint`` replaces the priors checkpoint path stored in
         it (for a checkpoint moved to another machine)."""
         overrides = {"refiner": {"priors_checkpoint": str(priors_checkpoint)}} if priors_checkpoint else None
         model = model_from_checkpoint(checkpoint, expected_stage=TransDiff.stage, overrides=overrides)
-        return cls(model, device, steps, num_samples, keep_raw_outside_mask, precision)
+        return cls(model, device, settings, **options)
 
     @classmethod
     def from_pretrained(
         cls,
         folder: str | Path = DEFAULT_WEIGHTS,
         device: str | torch.device = "cpu",
-        steps: int | None = None,
-        num_samples: int | None = None,
-        keep_raw_outside_mask: bool = False,
-        precision: str = "32",
+        settings: PipelineSettings | None = None,
+        **options,
     ) -> TransDiffPipeline:
         """Load a weights folder (:mod:`transdiff.weights`; default the shipped ``weights/cpu``): its
         ``transdiff`` part, with the priors of its ``priors`` part."""
@@ -112,7 +129,11 @@ class TransDiffPipeline:
             model.refiner.priors = (
                 load_part(folder, "priors", GeometryPriors.stage).eval().requires_grad_(False)
             )
-        return cls(model, device, steps, num_samples, keep_raw_outside_mask, precision)
+        return cls(model, device, settings, **options)
+
+    def with_settings(self, **options) -> TransDiffPipeline:
+        """The same loaded model run with other settings (e.g. another step count)."""
+        return type(self)(self.model, self.device, replace(self.settings, **options))
 
     @property
     def image_size(self) -> tuple[int, int]:
@@ -123,10 +144,13 @@ class TransDiffPipeline:
     def __call__(self, batch: dict, generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
         """A batch of :class:`~transdiff.data.sample.DepthSample` -> depth, uncertainty, refined depth, priors."""
         batch = {k: v.to(self.device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
-        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.precision == "bf16"):
-            out = self.model.predict(batch, self.steps, self.num_samples, generator=generator)
+        settings = self.settings
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=settings.precision == "bf16"):
+            out = self.model.predict(
+                batch, settings.num_inference_steps, settings.num_samples, generator=generator
+            )
         out = {k: v.float() for k, v in out.items()}
-        if self.keep_raw_outside_mask:
+        if settings.keep_raw_outside_mask:
             if "mask_prob" not in out:
                 raise ValueError(
                     "keep_raw_outside_mask needs the predicted mask, but this batch carried its refined depth "

@@ -21,6 +21,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from transdiff.configs import upgrade_model_config
 from transdiff.metrics.depth import METRIC_NAMES
 
 HEADERS = {
@@ -117,7 +118,9 @@ class Run:
     @property
     def config(self) -> dict:
         """The evaluated model config; a metrics.json of before it was recorded has the class only."""
-        return self.metrics.get("model_config") or {"_target_": self.metrics.get("model")}
+        return upgrade_model_config(
+            self.metrics.get("model_config") or {"_target_": self.metrics.get("model")}
+        )
 
     @property
     def dataset(self) -> str:
@@ -180,7 +183,7 @@ def _is_headline(run: Run) -> bool:
     config = run.config
     return (
         config.get("training_mode", "standard") == "standard"
-        and config.get("inference_steps", HEADLINE_STEPS) == HEADLINE_STEPS
+        and config.get("num_inference_steps", HEADLINE_STEPS) == HEADLINE_STEPS
     )
 
 
@@ -263,8 +266,8 @@ def _steps_sections(runs: Sequence[Run]) -> Sections:
         return [(f"t={r.config[key]}", r) for r in sorted(members, key=lambda r: -r.config[key])]
 
     return [
-        (None, rows("inference_steps", "standard", headline=True)),
-        (CHANGED_INFERENCE, rows("inference_steps", "standard", headline=False)),
+        (None, rows("num_inference_steps", "standard", headline=True)),
+        (CHANGED_INFERENCE, rows("num_inference_steps", "standard", headline=False)),
         (TRAINED_STEPS, rows("target_steps", "target_steps")),
     ]
 

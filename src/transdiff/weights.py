@@ -22,6 +22,7 @@ import torch
 from omegaconf import OmegaConf
 from safetensors.torch import load_file, save_file
 
+from transdiff.configs import upgrade_model_config
 from transdiff.io import file_sha256
 from transdiff.models.base import PlatformModel
 from transdiff.models.checkpoint import CheckpointError, build_model, model_from_checkpoint
@@ -156,7 +157,7 @@ def load_part(folder: str | Path, part: str, expected_stage: str | None = None) 
             f"{path}: its sha256 is not the one {INDEX_FILE} records: the file was changed or is corrupt "
             f"(a Git LFS pointer?); restore it (git checkout -- {path}) or export the weights again"
         )
-    model = build_model(OmegaConf.create(entry["model_config"]))
+    model = build_model(OmegaConf.create(upgrade_model_config(entry["model_config"])))
     state = load_file(str(path))
     reference = model.state_dict()
     state = {k: v.to(reference[k].dtype) if k in reference else v for k, v in state.items()}

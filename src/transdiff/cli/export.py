@@ -131,11 +131,15 @@ def main(argv: list[str] | None = None) -> Path:
         )
     frame = _reference_frame(args.data)
     # the priors the checkpoint names (its refiner's), as in the run that is published
-    full = TransDiffPipeline.from_checkpoint(checkpoints["transdiff"], steps=REFERENCE_STEPS, num_samples=1)
+    full = TransDiffPipeline.from_checkpoint(
+        checkpoints["transdiff"], num_inference_steps=REFERENCE_STEPS, num_samples=1
+    )
     reference = _depth(full, frame)
     staging = args.out.with_name(f".{args.out.name}.check")
     export_weights(checkpoints, staging, args.dtype)
-    half = _depth(TransDiffPipeline.from_pretrained(staging, steps=REFERENCE_STEPS, num_samples=1), frame)
+    half = _depth(
+        TransDiffPipeline.from_pretrained(staging, num_inference_steps=REFERENCE_STEPS, num_samples=1), frame
+    )
     error_mm = float(np.median(np.abs(half - reference)) * 1000)
     if args.plan_dir is not None:
         card, extra = plan_card(args.plan_dir, args.data, error_mm, checkpoints)
@@ -143,7 +147,7 @@ def main(argv: list[str] | None = None) -> Path:
         card = f"# Weights `{args.out.name}`\n\nHalf precision changes the depth by {error_mm:.3f} mm (median).\n"
         extra = {"half_precision_median_error_mm": error_mm}
     extra["sources"] = {p: str(c) for p, c in checkpoints.items()}
-    reference_arrays = frame | {"depth": reference, "steps": np.array(REFERENCE_STEPS)}
+    reference_arrays = frame | {"depth": reference, "num_inference_steps": np.array(REFERENCE_STEPS)}
     out = export_weights(checkpoints, args.out, args.dtype, card, extra, reference_arrays)
     shutil.rmtree(staging, ignore_errors=True)
     print(f"wrote {out}: {', '.join(checkpoints)}; half precision: {error_mm:.3f} mm median change")

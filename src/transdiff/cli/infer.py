@@ -14,6 +14,7 @@ frames it finished.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import sys
 from pathlib import Path
@@ -29,7 +30,7 @@ from transdiff.inference.intrinsics import intrinsics_from_values, read_intrinsi
 from transdiff.inference.outputs import OUTPUT_FORMATS, UNCERTAINTY_MAX, write_frame_outputs
 from transdiff.io import DataFormatError, safe_name
 from transdiff.models.checkpoint import CheckpointError
-from transdiff.pipeline import DEFAULT_IMAGE_SIZE, TransDiffPipeline
+from transdiff.pipeline import DEFAULT_IMAGE_SIZE, PipelineSettings, TransDiffPipeline
 from transdiff.weights import DEFAULT_WEIGHTS
 
 PROG = "transdiff-infer"
@@ -55,7 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
     model.add_argument(
         "--priors-checkpoint", help="geometry-priors checkpoint, if not where the TransDiff checkpoint says"
     )
-    model.add_argument("--steps", type=int, help="DDIM steps (default: the checkpoint's)")
+    model.add_argument("--num-inference-steps", type=int, help="DDIM steps (default: the model's)")
     model.add_argument("--num-samples", type=int, help="chains per frame; > 1 gives the uncertainty")
     model.add_argument(
         "--image-size", type=int, nargs=2, metavar=("H", "W"),
@@ -70,7 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
     model.add_argument(
         "--precision",
         default="32",
-        choices=TransDiffPipeline.PRECISIONS,
+        choices=PipelineSettings.PRECISIONS,
         help="bf16: bfloat16 autocast, as bf16-mixed training tests (faster where the CPU/GPU has bf16 units)",
     )
     frames = parser.add_argument_group("input")
@@ -138,9 +139,9 @@ def check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -
                 "missing intrinsics: pass --intrinsics FILE (.yaml, .npy, .json) or all of --fx --fy --cx --cy"
             )
     if (args.image_size is not None and min(args.image_size) < 1) or (
-        args.steps is not None and args.steps < 1
+        args.num_inference_steps is not None and args.num_inference_steps < 1
     ):
-        parser.error("--image-size and --steps must be positive")
+        parser.error("--image-size and --num-inference-steps must be positive")
     if args.num_samples is not None and args.num_samples < 1:
         parser.error("--num-samples must be >= 1")
     try:
@@ -172,12 +173,16 @@ def load_pipeline(args: argparse.Namespace) -> TransDiffPipeline:
             raise DataFormatError(f"{flag} {path}: file does not exist{hint}")
     if args.checkpoint is None and args.priors_checkpoint is not None:
         raise DataFormatError(f"--priors-checkpoint goes with --checkpoint{hint}")
-    options = (args.device, args.steps, args.num_samples, args.keep_raw_outside_mask, args.precision)
+    settings = PipelineSettings(
+        args.num_inference_steps, args.num_samples, args.keep_raw_outside_mask, args.precision
+    )
     try:
         if args.checkpoint is None:
-            pipeline = TransDiffPipeline.from_pretrained(args.weights, *options)
+            pipeline = TransDiffPipeline.from_pretrained(args.weights, args.device, settings)
         else:
-            pipeline = TransDiffPipeline.from_checkpoint(args.checkpoint, args.priors_checkpoint, *options)
+            pipeline = TransDiffPipeline.from_checkpoint(
+                args.checkpoint, args.priors_checkpoint, args.device, settings
+            )
     # ValueError: a config that does not build or an option it cannot serve; RuntimeError: weights of another shape
     except (CheckpointError, ValueError, RuntimeError) as error:
         raise DataFormatError(f"cannot load the model: {error}{hint}") from error
@@ -233,10 +238,7 @@ def run(args: argparse.Namespace, formats: list[str]) -> list[Path]:
         "checkpoint": str(args.checkpoint) if args.checkpoint else None,
         "weights": None if args.checkpoint else str(args.weights),
         "image_size": list(args.image_size),
-        "steps": pipeline.steps,
-        "num_samples": pipeline.num_samples,
-        "keep_raw_outside_mask": pipeline.keep_raw_outside_mask,
-        "precision": pipeline.precision,
+        **dataclasses.asdict(pipeline.settings),
     }
     written = []
     progress = tqdm(frames, desc=PROG, unit="frame", disable=args.folder is None)

@@ -14,6 +14,7 @@ from transdiff.configs import plain, to_dataclass
 from transdiff.grasp.planner import AntipodalPlanner
 from transdiff.grasp.rollout import GraspBenchmarkConfig, GraspRollout
 from transdiff.grasp.sources import METHODS, build_source
+from transdiff.pipeline import PipelineSettings
 
 log = logging.getLogger(__name__)
 
@@ -31,14 +32,18 @@ def run_from_config(cfg) -> dict[str, float]:
     run_dir = Path(cfg.paths.output_dir)
     benchmark = benchmark_config(cfg.benchmark)
     settings = plain((cfg.get("sources") or {}).get(cfg.method) or {})
+    checkpoint = settings.pop("checkpoint", None)
+    where = f"sources.{cfg.method}"
+    if cfg.method == "transdiff":
+        pipeline_settings = to_dataclass(PipelineSettings, settings, where)
+    elif settings:
+        raise ValueError(f"{where}: unknown key(s) {sorted(settings)}; this method takes only a checkpoint")
     source = build_source(
         cfg.method,
-        checkpoint=settings.get("checkpoint"),
+        checkpoint=checkpoint,
         priors_checkpoint=cfg.checkpoints.get("priors"),
         device=cfg.device,
-        steps=settings.get("steps"),
-        num_samples=settings.get("num_samples"),
-        keep_raw_outside_mask=bool(settings.get("keep_raw_outside_mask", False)),
+        pipeline_settings=pipeline_settings if cfg.method == "transdiff" else None,
     )
     rollout = GraspRollout(benchmark, run_dir, planner=AntipodalPlanner(benchmark.planner))
     indices = list(cfg.scenes) if cfg.get("scenes") is not None else None

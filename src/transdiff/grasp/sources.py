@@ -26,6 +26,7 @@ import torch
 import torch.nn.functional as F
 
 from transdiff.grasp.observe import Observation
+from transdiff.pipeline import PipelineSettings
 from transdiff.weights import DEFAULT_WEIGHTS, load_part
 
 METHODS = ("raw", "ground_truth", "regression", "cleargrasp", "transdiff")
@@ -146,11 +147,10 @@ def build_source(
     checkpoint: str | None = None,
     priors_checkpoint: str | None = None,
     device: str = "cpu",
-    steps: int | None = None,
-    num_samples: int | None = None,
-    keep_raw_outside_mask: bool = False,
+    pipeline_settings: PipelineSettings | None = None,
 ) -> DepthSource:
-    """The depth source named ``method`` (one of :data:`METHODS`), with a clear error for a missing input."""
+    """The depth source named ``method`` (one of :data:`METHODS`), with a clear error for a missing input;
+    ``pipeline_settings`` are TransDiff's."""
     if method == "raw":
         return RawSource()
     if method == "ground_truth":
@@ -180,17 +180,13 @@ def build_source(
     if method == "transdiff":
         from transdiff.pipeline import TransDiffPipeline
 
-        options = {
-            "device": device,
-            "steps": steps,
-            "num_samples": num_samples,
-            "keep_raw_outside_mask": keep_raw_outside_mask,
-        }
         if checkpoint:
             file = _require_file(checkpoint, method, "sources.transdiff.checkpoint")
-            pipeline = TransDiffPipeline.from_checkpoint(file, priors_checkpoint or None, **options)
+            pipeline = TransDiffPipeline.from_checkpoint(
+                file, priors_checkpoint or None, device, pipeline_settings
+            )
         else:
-            pipeline = TransDiffPipeline.from_pretrained(DEFAULT_WEIGHTS, **options)
+            pipeline = TransDiffPipeline.from_pretrained(DEFAULT_WEIGHTS, device, pipeline_settings)
         return PipelineSource(pipeline, name="transdiff")
     raise ValueError(f"unknown grasp depth method {method!r}; choose one of: {', '.join(METHODS)}")
 

@@ -1,6 +1,6 @@
 """Complete one frame at the model's working resolution and bring the results back to the frame's own size.
 
-    pipeline = TransDiffPipeline.from_checkpoint(ckpt, priors_checkpoint=priors, steps=10, num_samples=4)
+    pipeline = TransDiffPipeline.from_checkpoint(ckpt, priors_checkpoint=priors, num_inference_steps=10, num_samples=4)
     result = infer_frame(pipeline, rgb, depth_metres, K, grasps=True)
     result.depth, result.uncertainty, result.grasps   # (H, W) at the input size, grasps in the camera frame
 
@@ -69,7 +69,9 @@ def infer_frame(
     out = pipeline.run_frame(rgb, depth, K, image_size)
     working_K = out.pop("K")
     back = {key: resize_nearest(value, size) for key, value in out.items()}
-    if pipeline.keep_raw_outside_mask:  # again at the input size: the sensor's own pixels, not resized ones
+    if (
+        pipeline.settings.keep_raw_outside_mask
+    ):  # again at the input size: the sensor's own pixels, not resized ones
         full = {
             k: torch.from_numpy(back[k])[None, None]
             for k in ("depth", "uncertainty", "mask_prob")

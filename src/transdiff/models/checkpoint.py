@@ -13,6 +13,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import ConfigKeyError
 
+from transdiff.configs import upgrade_model_config
 from transdiff.models.base import CHECKPOINT_FORMAT, PlatformModel
 
 
@@ -77,7 +78,7 @@ def model_from_checkpoint(
         raise CheckpointError(
             f"{path}: is a '{meta.get('stage')}' checkpoint, expected a '{expected_stage}' one"
         )
-    stored = OmegaConf.create(meta["model_config"])
+    stored = OmegaConf.create(upgrade_model_config(meta["model_config"]))
     model = build_model(_merge_overrides(stored, overrides, str(path)) if overrides else stored)
     model.load_state_dict(checkpoint["state_dict"])
     model.image_size = tuple(meta["image_size"]) if meta.get("image_size") else None

@@ -87,16 +87,16 @@ def ddim_sample(
     denoise: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
     scheduler: DDIMScheduler,
     noise: torch.Tensor,
-    steps: int,
+    num_inference_steps: int,
 ) -> torch.Tensor:
-    """Run the deterministic DDIM chain from ``noise`` in ``steps`` steps; ``denoise(x_t, t)`` is the network.
+    """Run the deterministic DDIM chain from ``noise`` in ``num_inference_steps`` steps; ``denoise(x_t, t)`` is the network.
 
     Differentiable: called under autograd it back-propagates through every step (``target_steps`` training).
     ``scheduler`` is mutated (``set_timesteps``): pass one that no other code uses concurrently.
     """
-    if steps < 1:
-        raise ValueError(f"inference steps must be >= 1, got {steps}")
-    scheduler.set_timesteps(steps, device=noise.device)
+    if num_inference_steps < 1:
+        raise ValueError(f"num_inference_steps must be >= 1, got {num_inference_steps}")
+    scheduler.set_timesteps(num_inference_steps, device=noise.device)
     sample = noise
     for t in scheduler.timesteps:
         timesteps = t.expand(sample.shape[0])

@@ -18,7 +18,7 @@ The final estimate is the one-step x_0 of the random-t prediction (``training_mo
 the K-step DDIM chain from pure noise run inside the training step with gradients through every step
 (``training_mode=target_steps``, DiffusionDepth's "training with the target inference steps").
 
-Inference: DDIM (eta = 0) in ``inference_steps`` steps; with ``num_samples`` > 1, the per-pixel median of that
+Inference: DDIM (eta = 0) in ``num_inference_steps`` steps; with ``num_samples`` > 1, the per-pixel median of that
 many chains from different noise is the depth and their median absolute deviation its uncertainty.
 """
 
@@ -76,7 +76,7 @@ class TransDiff(DepthCompletionModel):
         diffusion: DiffusionConfig | None = None,
         training_mode: TrainingMode = "standard",
         target_steps: int | None = None,
-        inference_steps: int = 20,
+        num_inference_steps: int = 20,
         num_samples: int = 1,
         ddim_weight: float = 1.0,
         pixel_weight: float = 1.0,
@@ -94,13 +94,16 @@ class TransDiff(DepthCompletionModel):
             )
         if training_mode == "target_steps" and not (target_steps and target_steps >= 1):
             raise ValueError("transdiff: training_mode=target_steps needs model.target_steps >= 1")
-        if inference_steps < 1 or num_samples < 1:
+        if num_inference_steps < 1 or num_samples < 1:
             raise ValueError(
-                f"transdiff: inference_steps and num_samples must be >= 1, got {inference_steps}, {num_samples}"
+                "transdiff: num_inference_steps and num_samples must be >= 1, got "
+                f"{num_inference_steps}, {num_samples}"
             )
-        if training_mode == "target_steps" and target_steps != inference_steps:
+        if training_mode == "target_steps" and target_steps != num_inference_steps:
             log.warning(
-                "transdiff: trained for %d DDIM steps but set to infer with %d", target_steps, inference_steps
+                "transdiff: trained for %d DDIM steps but set to infer with %d",
+                target_steps,
+                num_inference_steps,
             )
         self.codec = codec.requires_grad_(False)
         self.conditioning = conditioning
@@ -125,7 +128,7 @@ class TransDiff(DepthCompletionModel):
         _, self.sampling_scheduler = build_schedulers(self.diffusion_config)
         self.training_mode = training_mode
         self.target_steps = target_steps
-        self.inference_steps = inference_steps
+        self.num_inference_steps = num_inference_steps
         self.num_samples = num_samples
         self.weights = {
             "ddim": ddim_weight,
@@ -294,13 +297,13 @@ class TransDiff(DepthCompletionModel):
         self,
         batch: dict,
         refined_depth: torch.Tensor | None,
-        steps: int | None = None,
+        num_inference_steps: int | None = None,
         num_samples: int | None = None,
         generator: torch.Generator | None = None,
     ) -> dict[str, torch.Tensor]:
         """``depth`` (B, 1, H, W) metres: the median of ``num_samples`` DDIM chains, and with more than one chain
         ``uncertainty``, their per-pixel median absolute deviation (torch's median: the lower middle value)."""
-        steps = steps or self.inference_steps
+        steps = num_inference_steps or self.num_inference_steps
         n = num_samples or self.num_samples
         with stage("condition"):
             condition = self.condition(batch, refined_depth)
@@ -327,18 +330,18 @@ class TransDiff(DepthCompletionModel):
     def predict(
         self,
         batch: dict,
-        steps: int | None = None,
+        num_inference_steps: int | None = None,
         num_samples: int | None = None,
         generator: torch.Generator | None = None,
     ) -> dict[str, torch.Tensor]:
         """The whole method on a batch: refined depth (priors + global optimization, or the cache), then
-        ``steps`` DDIM steps in ``num_samples`` chains (default :attr:`inference_steps`, :attr:`num_samples`).
+        ``num_inference_steps`` DDIM steps in ``num_samples`` chains (defaults: the model's).
         Returns ``depth``, ``uncertainty`` (several samples), ``refined_depth`` and, when computed here, the
         priors ``mask_prob``, ``boundary_prob``, ``normals``."""
         with stage("total"):
             intermediate = self.refine(batch)
             refined = intermediate.get("depth")
-            out = self.sample(batch, refined, steps, num_samples, generator)
+            out = self.sample(batch, refined, num_inference_steps, num_samples, generator)
         if refined is not None:
             out["refined_depth"] = refined
         return out | {k: v for k, v in intermediate.items() if k != "depth"}
