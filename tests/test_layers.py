@@ -12,7 +12,7 @@ PACKAGE = REPO / "src" / "transdiff"
 #: top to bottom; a module's layer is that of its first name under ``transdiff`` (``models.priors``: models)
 LAYERS = (
     ("cli",),
-    ("experiment", "bench", "demo", "stages", "refine"),
+    ("experiment", "demo", "stages", "refine"),
     ("pipeline", "grasp", "inference", "callbacks", "weights"),
     ("models",),
     ("data", "metrics", "geometry", "synth", "report", "visualize", "profiling"),

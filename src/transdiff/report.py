@@ -11,18 +11,23 @@ test split's transparent pixels, over all test images and per dataset subset:
 - conditioning (table IV): the TransDiff runs at the headline setting by ``conditioning``, a section per dataset.
 
 A row's name that two runs of one table share gets each run's directory (relative to their common folder).
+
+:func:`timing_table` and :func:`targets_table` lay out :class:`~transdiff.profiling.Measurement` s of
+``make bench``.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import statistics
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 from transdiff.configs import upgrade_model_config
 from transdiff.metrics.depth import METRIC_NAMES
+from transdiff.profiling import STAGES, Measurement, TimingTargets
 
 HEADERS = {
     "rmse": "RMSE",
@@ -310,3 +315,52 @@ def paper_tables(directories: Sequence[str | Path]) -> str:
         "Metres for RMSE/REL/MAE, percent for δ.\n"
     )
     return "\n".join([heading, *methods_tables(runs), *steps_tables(runs), *conditioning_tables(runs)])
+
+
+# --- timings (make bench) ---------------------------------------------------------------------------------
+
+
+def size_label(size: tuple[int, int]) -> str:
+    return f"{size[1]}x{size[0]}"
+
+
+def timing_table(measurements: list[Measurement]) -> str:
+    """Seconds per stage (the step column: the median DDIM step) and peak memory, a row per configuration."""
+    gpu = "gpu" in measurements[0].memory_mb
+    header = ["size", "steps", "chains", *STAGES, "denoiser step", "model", "frame", "peak RSS (MB)"]
+    header += ["peak GPU (MB)"] if gpu else []
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for m in measurements:
+        cells = [size_label(m.size), str(m.num_inference_steps), str(m.num_samples)]
+        cells += [f"{m.seconds[s]:.3f}" if s in m.seconds else "-" for s in STAGES]
+        cells += [f"{statistics.median(m.step_seconds):.3f}", f"{m.seconds['total']:.3f}"]
+        cells += [f"{m.seconds['frame']:.3f}", f"{m.memory_mb['rss']:.0f}"]
+        cells += [f"{m.memory_mb['gpu']:.0f}"] if gpu else []
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def targets_table(measurements: Sequence[Measurement], num_samples: int, targets: TimingTargets) -> str:
+    """Each target against what was measured: seconds per frame with ``num_samples`` chains at each target's
+    steps, and the peak memory of every configuration, at the targets' size."""
+    at_size = [m for m in measurements if m.size == targets.size]
+    where = size_label(targets.size)
+    memory = f"peak RSS at {where} (every configuration)"
+    lines = ["| target | measured | limit | result |", "|---|---|---|---|"]
+    for steps, limit in targets.seconds.items():
+        found = [m for m in at_size if m.num_inference_steps == steps and m.num_samples == num_samples]
+        name = f"frame at {where}, {steps} steps, {num_samples} chain{'s' * (num_samples > 1)}"
+        if not found:
+            lines.append(f"| {name} | not measured | {limit:.1f} s | - |")
+            continue
+        seconds = found[0].seconds["frame"]
+        lines.append(
+            f"| {name} | {seconds:.3f} s | {limit:.1f} s | {'pass' if seconds <= limit else 'FAIL'} |"
+        )
+    if at_size:
+        peak = max(m.memory_mb["rss"] for m in at_size)
+        result = "pass" if peak < targets.memory_mb else "FAIL"
+        lines.append(f"| {memory} | {peak:.0f} MB | {targets.memory_mb:.0f} MB | {result} |")
+    else:
+        lines.append(f"| {memory} | not measured | {targets.memory_mb:.0f} MB | - |")
+    return "\n".join(lines) + "\n"

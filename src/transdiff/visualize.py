@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import matplotlib
@@ -12,6 +13,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from transdiff.io import write_atomic  # noqa: E402
+from transdiff.profiling import STAGES, Measurement, TimingTargets  # noqa: E402
 
 
 def depth_range(*depths: np.ndarray) -> tuple[float, float]:
@@ -158,5 +160,75 @@ def glass_crops_figure(crops: list[dict]) -> plt.Figure:
             ax.set_yticks([])
             ax.set_title(name, fontsize=7)
         figure.colorbar(shown, ax=row[3], fraction=0.046)
+    figure.tight_layout()
+    return figure
+
+
+def stage_figure(measurements: Sequence[Measurement], targets: TimingTargets | None = None) -> plt.Figure:
+    """Stacked bars of the median time per stage, a panel per size, a bar per steps (x chains); the seconds
+    ``targets`` as lines on the panel of their size."""
+    sizes = sorted({m.size for m in measurements})
+    figure, axes = plt.subplots(1, len(sizes), figsize=(5.5 * len(sizes), 4), squeeze=False)
+    colours = plt.get_cmap("tab10").colors
+    for axis, size in zip(axes[0], sizes, strict=True):
+        members = [m for m in measurements if m.size == size]
+        x = np.arange(len(members))
+        bottom = np.zeros(len(members))
+        for colour, name in zip(colours, (*STAGES, "other"), strict=False):
+            if name == "other":
+                heights = [
+                    max(0.0, m.seconds["frame"] - sum(m.seconds.get(s, 0.0) for s in STAGES)) for m in members
+                ]
+            else:
+                heights = [m.seconds.get(name, 0.0) for m in members]
+            axis.bar(x, heights, bottom=bottom, color=colour, label=name)
+            bottom += heights
+        if targets is not None and size == targets.size:
+            for steps, limit in targets.seconds.items():
+                axis.axhline(limit, color="black", linestyle="--", linewidth=0.8)
+                axis.text(
+                    len(members) - 0.5, limit, f"target {steps} steps", ha="right", va="bottom", fontsize=7
+                )
+        axis.set_xticks(x, [m.label for m in members])
+        axis.set_xlabel("DDIM steps (x chains)")
+        axis.set_ylabel("seconds per frame (median)")
+        axis.set_title(f"{size[1]}x{size[0]}")
+    axes[0][0].legend(fontsize=8)
+    figure.tight_layout()
+    return figure
+
+
+def _refined(run) -> bool:
+    return run.config.get("conditioning", "refined") == "refined"
+
+
+def steps_figure(sweep: Sequence, runs: Sequence) -> plt.Figure | None:
+    """RMSE on transparent pixels against the DDIM steps of the sweep's runs (one model evaluated with each),
+    overall and per subset; the ``runs`` trained for their steps as stars."""
+    direct = [r for r in sweep if "num_inference_steps" in r.config and _refined(r)]
+    trained = [r for r in runs if r.config.get("training_mode") == "target_steps" and _refined(r)]
+    if not direct:
+        return None
+    figure, axis = plt.subplots(figsize=(6, 4))
+    subsets = [None, *sorted({s for r in direct for s in r.subsets})]
+    for colour, subset in zip(plt.get_cmap("tab10").colors, subsets, strict=False):
+
+        def rmse(run, subset=subset) -> float:
+            results = run.metrics["test"]["transparent"]
+            return (results["overall"] if subset is None else results["per_subset"][subset])["rmse"]
+
+        members = [r for r in direct if subset is None or subset in r.subsets]
+        points = sorted((r.config["num_inference_steps"], rmse(r)) for r in members)
+        axis.plot(*zip(*points, strict=True), marker="o", color=colour, label=subset or "all test images")
+        for run in trained:
+            if subset is None or subset in run.subsets:
+                axis.scatter(run.config["target_steps"], rmse(run), marker="*", s=120, color=colour)
+    if trained:
+        axis.scatter([], [], marker="*", s=120, color="gray", label="trained for its steps")
+    axis.set_xticks(sorted({r.config["num_inference_steps"] for r in direct}))
+    axis.set_xlabel("DDIM steps at inference")
+    axis.set_ylabel("RMSE (m), transparent pixels")
+    axis.set_title("TransDiff: RMSE against inference steps")
+    axis.legend(fontsize=8)
     figure.tight_layout()
     return figure

@@ -42,3 +42,11 @@ def pixel_rays(K: np.ndarray, height: int, width: int) -> np.ndarray:
 def backproject(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
     """Camera-frame points (H, W, 3) of a depth image (z = depth; pixel (u, v) on the ray ``K^-1 [u, v, 1]``)."""
     return pixel_rays(K, *depth.shape) * np.asarray(depth, dtype=np.float64)[..., None]
+
+
+def project(points: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Pixel coordinates (..., 2) as (u, v) of camera-frame points (..., 3) with z > 0: the inverse of
+    :func:`backproject` (skew handled)."""
+    points, K = np.asarray(points, dtype=np.float64), np.asarray(K, dtype=np.float64)
+    x, y = points[..., 0] / points[..., 2], points[..., 1] / points[..., 2]
+    return np.stack([K[0, 0] * x + K[0, 1] * y + K[0, 2], K[1, 1] * y + K[1, 2]], axis=-1)

@@ -22,15 +22,14 @@ from pathlib import Path
 
 import numpy as np
 import pybullet as pb
-import pybullet_data
 from scipy.spatial.transform import Rotation
 
 from transdiff.grasp.grasp_format import MAX_WIDTH, hand_pose
+from transdiff.grasp.hand import PANDA_DIR
 from transdiff.grasp.scenes import GraspScene
 from transdiff.io import write_atomic
 from transdiff.synth.physics import TIME_STEP, _pose_from_bullet, add_glass, add_table
 
-PANDA_DIR = Path(pybullet_data.getDataPath()) / "franka_panda"
 HAND_LINKS = ("panda_hand", "panda_leftfinger", "panda_rightfinger")
 FINGER_JOINTS = ("panda_finger_joint1", "panda_finger_joint2")
 #: where the hand waits between attempts: far above the table, out of everything's way

@@ -25,7 +25,8 @@
    gives one (TransDiff's), so that grasps avoid contacts on surfaces the method is unsure of.
 6. **Fallback** (``fallback``, on by default): when no candidate passes every check, the planner still commits to
    its best guesses, those that pass the hard checks (points between the fingers, width, table, collisions) and
-   fail the fewest others, each failed check costing 1 of score (so a fallback grasp scores below 0 in the logs).
+   fail the fewest others, each failed check costing ``fallback_penalty`` of score (so a fallback grasp scores
+   below 0 in the logs).
    A learned planner (the paper's GraspNet) always proposes its best grasp, so that poor depth shows in the
    success rate; ``fallback=false`` makes the planner refuse instead, which ends the round.
 
@@ -40,23 +41,21 @@ A learned planner (GraspNet with graspnet-baseline's CUDA code and weights) plug
 
 from __future__ import annotations
 
-import functools
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
-import trimesh
-from scipy.spatial import ConvexHull, cKDTree
+from scipy.spatial import cKDTree
 
-from transdiff.geometry.camera import backproject
+from transdiff.grasp.cloud import PointCloud, point_cloud
 from transdiff.grasp.grasp_format import (
-    FINGER_JOINT_Z,
     FINGERTIP_OFFSET,
     MAX_WIDTH,
     empty_grasps,
     make_grasps,
     transform_grasps,
 )
+from transdiff.grasp.hand import HandGeometry, hand_below_table, hand_collides, hand_geometry
 
 
 @dataclass
@@ -119,9 +118,13 @@ class PlannerConfig:
     uncertainty_weight: float = 20.0
     #: reject grasps whose contacts' mean uncertainty exceeds this (m); None: no limit
     max_contact_uncertainty: float | None = None
-    #: score weights: friction-cone margin, contact length along the fingers (full at 3 cm), approach from above,
-    #: points between the fingers (full at 50)
+    #: score weights: friction-cone margin, contact length along the fingers (full at ``full_contact_length``),
+    #: approach from above, points between the fingers (full at ``full_points_between``)
     weights: tuple[float, float, float, float] = (0.4, 0.3, 0.2, 0.1)
+    full_contact_length: float = 0.03
+    full_points_between: int = 50
+    #: score a fallback grasp loses per check it fails (so that fallbacks rank below every clean grasp)
+    fallback_penalty: float = 1.0
     seed: int = 0
 
 
@@ -131,215 +134,6 @@ class PlanResult:
     seconds: float
     stats: dict[str, float] = field(default_factory=dict)
     K: np.ndarray | None = None  # the intrinsics of the depth image the grasps were planned on
-
-
-# --- geometry of depth images --------------------------------------------------------------------------------
-
-
-def _one_sided(points: np.ndarray, depth: np.ndarray, axis: int, step: int, max_jump: float):
-    """Difference vectors along an image axis: forward or backward, whichever jumps less in depth."""
-    forward = np.roll(points, -step, axis=axis) - points
-    backward = points - np.roll(points, step, axis=axis)
-    d_forward = np.abs(np.roll(depth, -step, axis=axis) - depth)
-    d_backward = np.abs(depth - np.roll(depth, step, axis=axis))
-    valid_f = (np.roll(depth, -step, axis=axis) > 0) & (d_forward < max_jump)
-    valid_b = (np.roll(depth, step, axis=axis) > 0) & (d_backward < max_jump)
-    n = depth.shape[axis]
-    index = np.arange(n)
-    edge_f = np.expand_dims(index >= n - step, axis=1 - axis)
-    edge_b = np.expand_dims(index < step, axis=1 - axis)
-    valid_f &= ~edge_f
-    valid_b &= ~edge_b
-    use_forward = valid_f & (~valid_b | (d_forward <= d_backward))
-    diff = np.where(use_forward[..., None], forward, backward)
-    return diff, valid_f | valid_b
-
-
-def depth_normals(depth: np.ndarray, K: np.ndarray, step: int = 1, max_jump: float = 0.02):
-    """Camera-frame unit normals (H, W, 3) facing the camera, and where they are defined (H, W) bool."""
-    points = backproject(depth, K)
-    du, valid_u = _one_sided(points, depth, 1, step, max_jump)
-    dv, valid_v = _one_sided(points, depth, 0, step, max_jump)
-    normals = np.cross(dv, du)
-    valid = valid_u & valid_v & (depth > 0)
-    normals = np.where(valid[..., None], normals, 0.0)
-    normals /= np.maximum(np.linalg.norm(normals, axis=-1, keepdims=True), 1e-12)
-    # a 3x3 mean of the unit normals (only the defined ones), renormalised
-    padded = np.pad(normals, ((1, 1), (1, 1), (0, 0)))
-    h, w = depth.shape
-    smooth = sum(padded[dy : dy + h, dx : dx + w] for dy in range(3) for dx in range(3))
-    norm = np.linalg.norm(smooth, axis=-1, keepdims=True)
-    valid &= norm[..., 0] > 1e-6
-    return np.where(valid[..., None], smooth / np.maximum(norm, 1e-12), 0.0), valid
-
-
-def silhouette_normals(normals: np.ndarray, to_camera: np.ndarray, max_tilt: float) -> np.ndarray:
-    """Normals (N, 3) turned by up to ``max_tilt`` radians away from the camera, in the plane of the normal and
-    the line of sight, but never past perpendicular to it: ``n = cos(a) u + sin(a) c`` (``c`` toward the camera,
-    ``u`` perpendicular to it) becomes ``cos(a') u + sin(a') c`` with ``a' = max(a - max_tilt, 0)``."""
-    along = np.sum(normals * to_camera, axis=1)
-    perpendicular = normals - along[:, None] * to_camera
-    length = np.linalg.norm(perpendicular, axis=1)
-    tilt = np.arctan2(along, length)
-    turned = np.where(tilt > 0, np.maximum(tilt - max_tilt, 0.0), tilt)
-    u = perpendicular / np.maximum(length, 1e-12)[:, None]
-    out = np.cos(turned)[:, None] * u + np.sin(turned)[:, None] * to_camera
-    return np.where((length > 1e-9)[:, None], out, normals)
-
-
-@dataclass
-class PointCloud:
-    """Object points of a depth image in the world frame, with their normals and pixels."""
-
-    points: np.ndarray  # (N, 3)
-    normals: np.ndarray  # (N, 3)
-    pixels: np.ndarray  # (N, 2) (v, u)
-    contact_normals: np.ndarray  # (N, 3) the normals turned away from the camera (see silhouette_normals)
-    uncertainty: np.ndarray | None  # (N,) metres
-    camera_position: np.ndarray  # (3,)
-    K: np.ndarray
-    camera_from_world: np.ndarray  # (4, 4)
-    object_pixels: np.ndarray  # (H, W) bool: valid depth above the table
-
-    def object_share(self, start: np.ndarray, end: np.ndarray, samples: int = 9) -> float:
-        """Share of the pixels seen along the segment start-end (world points) that show object surface."""
-        t = np.linspace(0.1, 0.9, samples)[:, None]
-        points = start + t * (end - start)
-        local = points @ self.camera_from_world[:3, :3].T + self.camera_from_world[:3, 3]
-        uv = local[:, :2] / np.maximum(local[:, 2:], 1e-9) * [self.K[0, 0], self.K[1, 1]] + self.K[:2, 2]
-        u, v = np.round(uv).astype(int).T
-        h, w = self.object_pixels.shape
-        inside = (local[:, 2] > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
-        hits = np.zeros(samples, bool)
-        hits[inside] = self.object_pixels[v[inside], u[inside]]
-        return float(hits.mean())
-
-
-def point_cloud(
-    depth: np.ndarray,
-    K: np.ndarray,
-    world_from_camera: np.ndarray,
-    config: PlannerConfig | None = None,
-    uncertainty: np.ndarray | None = None,
-) -> PointCloud:
-    config = config or PlannerConfig()
-    depth = np.where(np.isfinite(depth), depth, 0.0)
-    normals, valid = depth_normals(depth, K, config.normal_step_px, config.max_depth_jump)
-    rotation, origin = world_from_camera[:3, :3], world_from_camera[:3, 3]
-    points = backproject(depth, K) @ rotation.T + origin
-    objects = (
-        (depth > 0)
-        & (points[..., 2] > config.min_height)
-        & (points[..., 2] < config.workspace_top)
-        & (np.abs(points[..., 0]) < config.workspace_half)
-        & (np.abs(points[..., 1]) < config.workspace_half)
-    )
-    inside = objects & valid
-    v, u = np.nonzero(inside)
-    world_normals = normals[v, u] @ rotation.T
-    to_camera = origin - points[v, u]
-    to_camera /= np.maximum(np.linalg.norm(to_camera, axis=1, keepdims=True), 1e-12)
-    return PointCloud(
-        points=points[v, u],
-        normals=world_normals,
-        pixels=np.column_stack([v, u]),
-        contact_normals=silhouette_normals(world_normals, to_camera, np.radians(config.silhouette_tilt_deg)),
-        uncertainty=None if uncertainty is None else np.asarray(uncertainty, dtype=np.float64)[v, u],
-        camera_position=origin.copy(),
-        K=np.asarray(K, dtype=np.float64),
-        camera_from_world=np.linalg.inv(world_from_camera),
-        object_pixels=objects,
-    )
-
-
-# --- the hand ------------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class HandGeometry:
-    """Convex hulls of the Panda hand in its own frame, swept from the pre-grasp pose to the grasp pose:
-    ``(normals (k, 3), offsets (k,))`` with ``normals @ p + offsets <= 0`` inside. A finger's hull is given
-    closed (q = 0); at opening q the left one moves by +q along y, the right one by -q."""
-
-    palm: tuple[np.ndarray, np.ndarray]
-    left: tuple[np.ndarray, np.ndarray]
-    right: tuple[np.ndarray, np.ndarray]
-    palm_vertices: np.ndarray
-    left_vertices: np.ndarray
-    right_vertices: np.ndarray
-    palm_front: float  # z of the palm's face toward the fingers
-    pad_half_height: float  # half the fingers' extent along the hand's x
-    reach: float  # radius around the grasp centre that holds the swept hand
-
-
-def _swept_hull(vertices: np.ndarray, distance: float):
-    swept = np.vstack([vertices, vertices - [0.0, 0.0, distance]])
-    hull = ConvexHull(swept)
-    return (hull.equations[:, :3], hull.equations[:, 3]), swept[hull.vertices]
-
-
-@functools.cache
-def hand_geometry(pregrasp_distance: float = 0.05) -> HandGeometry:
-    from transdiff.grasp.gripper import PANDA_DIR
-
-    def vertices(name: str) -> np.ndarray:
-        mesh = trimesh.load(PANDA_DIR / "meshes" / "collision" / f"{name}.obj", force="mesh")
-        return np.asarray(mesh.convex_hull.vertices, dtype=np.float64)
-
-    palm = vertices("hand")
-    finger = vertices("finger") + [0.0, 0.0, FINGER_JOINT_Z]
-    mirrored = finger * [-1.0, -1.0, 1.0]  # the right finger is the left one turned half a turn about z
-    palm_planes, palm_swept = _swept_hull(palm, pregrasp_distance)
-    left_planes, left_swept = _swept_hull(finger, pregrasp_distance)
-    right_planes, right_swept = _swept_hull(mirrored, pregrasp_distance)
-    everything = np.vstack(
-        [palm_swept, left_swept + [0, MAX_WIDTH / 2, 0], right_swept - [0, MAX_WIDTH / 2, 0]]
-    )
-    return HandGeometry(
-        palm=palm_planes,
-        left=left_planes,
-        right=right_planes,
-        palm_vertices=palm_swept,
-        left_vertices=left_swept,
-        right_vertices=right_swept,
-        palm_front=float(palm[:, 2].max()),
-        pad_half_height=0.009,
-        reach=float(np.linalg.norm(everything - [0, 0, FINGERTIP_OFFSET], axis=1).max()) + 0.01,
-    )
-
-
-def _inside(points: np.ndarray, planes: tuple[np.ndarray, np.ndarray], shift_y: float, margin: float):
-    normals, offsets = planes
-    # a hull moved by +shift_y along y: n . (p - s e_y) + b <= 0
-    return np.all(points @ normals.T + (offsets - normals[:, 1] * shift_y) <= margin, axis=1)
-
-
-def hand_collides(
-    local: np.ndarray, opening: float, hand: HandGeometry, margin: float, tolerated: int = 0
-) -> bool:
-    """Whether hand-frame points fall in the swept palm or either open finger (each opening/2 off centre)."""
-    half = opening / 2
-    count = 0
-    for planes, shift in ((hand.palm, 0.0), (hand.left, half), (hand.right, -half)):
-        count += int(_inside(local, planes, shift, margin).sum())
-        if count > tolerated:
-            return True
-    return False
-
-
-def hand_below_table(
-    rotation: np.ndarray, origin: np.ndarray, opening: float, hand: HandGeometry, margin: float
-) -> bool:
-    half = opening / 2
-    lowest = min(
-        float(((vertices + [0.0, shift, 0.0]) @ rotation.T + origin)[:, 2].min())
-        for vertices, shift in (
-            (hand.palm_vertices, 0.0),
-            (hand.left_vertices, half),
-            (hand.right_vertices, -half),
-        )
-    )
-    return lowest < margin
 
 
 # --- the sampler ---------------------------------------------------------------------------------------------
@@ -536,11 +330,11 @@ def _check(
         w = config.weights
         score = (
             w[0] * max(0.0, min(cos_lo, cos_hi) - cos_cone) / (1 - cos_cone)
-            + w[1] * min(1.0, length / 0.03)
+            + w[1] * min(1.0, length / config.full_contact_length)
             + w[2] * max(0.0, -approach[2])
-            + w[3] * min(1.0, between.sum() / 50)
+            + w[3] * min(1.0, between.sum() / config.full_points_between)
             - config.uncertainty_weight * risk
-            - len(soft)
+            - config.fallback_penalty * len(soft)
         )
         grasp_centre = origin + (FINGERTIP_OFFSET - depth) * approach
         rotation_grasp = np.column_stack([approach, closing, binormal])

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from transdiff.geometry.camera import project
 from transdiff.grasp import metrics
 from transdiff.grasp.grasp_format import GRASP_COLUMNS, transform_grasps
 from transdiff.grasp.gripper import GraspWorld, GripperConfig, execute_grasp, hand_urdf
@@ -184,7 +185,7 @@ class GraspRollout:
                     "grasps_found": len(plan.grasps),
                     "uncertainty_at_contacts": ""
                     if uncertainty is None
-                    else _contact_uncertainty(plan, uncertainty),
+                    else _contact_uncertainty(plan, uncertainty, config.planner.width_margin),
                 } | {f"grasp_{name}": float(value) for name, value in zip(GRASP_COLUMNS, grasp, strict=True)}
                 rows.append(row)
                 if keep_frames:
@@ -273,18 +274,18 @@ class GraspRollout:
         return save_figure(figure, self.out_dir / "strips" / f"{result.info['round']}.png")
 
 
-def _contact_uncertainty(plan, uncertainty: np.ndarray) -> float:
-    """The method's uncertainty (m) at the chosen grasp's two contacts (their projections into the image)."""
+def _contact_uncertainty(plan, uncertainty: np.ndarray, width_margin: float) -> float:
+    """The method's uncertainty (m) at the chosen grasp's two contacts (their projections into the image): the
+    hand opened ``width_margin`` beyond each contact."""
     grasp = plan.grasps[0]
     rotation, centre = grasp[4:13].reshape(3, 3), grasp[13:16]
-    half = max(grasp[1] / 2 - 0.005, 0.0)
+    half = max(grasp[1] / 2 - width_margin, 0.0)
     values = []
     for side in (-1.0, 1.0):
         point = centre + side * half * rotation[:, 1]
         if point[2] <= 0:
             continue
-        u = int(round(plan.K[0, 0] * point[0] / point[2] + plan.K[0, 2]))
-        v = int(round(plan.K[1, 1] * point[1] / point[2] + plan.K[1, 2]))
+        u, v = np.round(project(point, plan.K)).astype(int)
         if 0 <= v < uncertainty.shape[0] and 0 <= u < uncertainty.shape[1]:
             values.append(float(uncertainty[v, u]))
     return round(float(np.mean(values)), 5) if values else float("nan")

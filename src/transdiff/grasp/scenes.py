@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from transdiff.geometry.camera import intrinsics_from_fov
+from transdiff.geometry.camera import intrinsics_from_fov, project
 from transdiff.synth import glassware
 from transdiff.synth.appearance import environment_map, table_texture
 from transdiff.synth.generate import _drop_pose, _glass_material, _glass_variant, sample_lights
@@ -186,7 +186,7 @@ def _framing_camera(config: GraspSceneConfig, objects, target, direction, distan
     for _ in range(20):
         pose = look_at(target + distance * direction, target)
         local = (corners - pose[:3, 3]) @ pose[:3, :3]
-        uv = local[:, :2] / local[:, 2:] * [K[0, 0], K[1, 1]] + K[:2, 2]
+        uv = project(local, K)
         if (
             np.all(local[:, 2] > 0.1)
             and np.all(uv >= margin)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from transdiff.geometry.camera import project
 from transdiff.grasp.grasp_format import FINGER_LENGTH
 from transdiff.visualize import _colour_depth, depth_range, plt
 
@@ -19,7 +20,7 @@ def grasp_polyline(grasp: np.ndarray, K: np.ndarray) -> np.ndarray | None:
     points = np.vstack([points[:2], (points[1] + points[2]) / 2 - 0.03 * approach, points[2:]])
     if np.any(points[:, 2] <= 1e-3):
         return None
-    return points[:, :2] / points[:, 2:] * [K[0, 0], K[1, 1]] + K[:2, 2]
+    return project(points, K)
 
 
 def attempt_strip(frames: list[dict], title: str = "", max_columns: int = 8):

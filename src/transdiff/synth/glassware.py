@@ -28,6 +28,7 @@ import trimesh
 from scipy.interpolate import PchipInterpolator
 from scipy.spatial import ConvexHull, QhullError
 
+from transdiff.io import write_atomic
 from transdiff.synth.scene import GlassMaterial
 
 #: sweep points per quarter turn: 48 sections around a round glass, 52 around a square one
@@ -539,38 +540,14 @@ def _mesh_key(mesh: trimesh.Trimesh) -> str:
     return digest.hexdigest()[:32]
 
 
-def _obj_text(meshes: list[trimesh.Trimesh]) -> str:
-    """Wavefront OBJ with one object per mesh (global vertex numbering, as PyBullet and V-HACD read it)."""
-    lines, base = [], 1
-    for i, mesh in enumerate(meshes):
-        lines.append(f"o part_{i}")
-        lines += [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in mesh.vertices]
-        lines += [f"f {a} {b} {c}" for a, b, c in mesh.faces + base]
-        base += len(mesh.vertices)
-    return "\n".join(lines) + "\n"
+def _write_obj(meshes: list[trimesh.Trimesh], path: Path) -> None:
+    """Wavefront OBJ with one object per mesh (``o`` groups: PyBullet makes a convex hull of each)."""
+    trimesh.Scene(meshes).export(path, file_type="obj", include_normals=False, include_texture=False)
 
 
 def _read_obj(path: Path) -> list[trimesh.Trimesh]:
-    """The objects of an OBJ file as separate meshes."""
-    vertices: list[list[float]] = []
-    parts: list[list[list[int]]] = []
-    for line in path.read_text().splitlines():
-        fields = line.split()
-        if not fields:
-            continue
-        if fields[0] == "o" or (fields[0] == "f" and not parts):
-            parts.append([])
-        if fields[0] == "v":
-            vertices.append([float(x) for x in fields[1:4]])
-        elif fields[0] == "f":
-            parts[-1].append([int(f.split("/")[0]) - 1 for f in fields[1:4]])
-    all_vertices = np.array(vertices)
-    meshes = []
-    for faces in filter(None, parts):
-        part = trimesh.Trimesh(all_vertices, np.array(faces), process=False)
-        part.remove_unreferenced_vertices()
-        meshes.append(part)
-    return meshes
+    """The objects of an OBJ file of disjoint parts (V-HACD's, :func:`_write_obj`'s) as separate meshes."""
+    return list(trimesh.load(path, force="mesh", process=False).split(only_watertight=False))
 
 
 def _farthest_points(points: np.ndarray, count: int) -> np.ndarray:
@@ -637,20 +614,13 @@ def collision_obj(mesh: trimesh.Trimesh, cache_dir: Path) -> Path:
         return target
     with tempfile.TemporaryDirectory(prefix="vhacd-") as work:
         source, result = Path(work) / "in.obj", Path(work) / "out.obj"
-        source.write_text(_obj_text([mesh]))
+        _write_obj([mesh], source)
         with _stdout_to_devnull():
             pybullet.vhacd(str(source), str(result), str(Path(work) / "log.txt"), **VHACD_PARAMS)
         if not result.exists() or result.stat().st_size == 0:
             raise RuntimeError(f"V-HACD wrote no decomposition for a mesh of {len(mesh.faces)} faces")
-        text = _obj_text(_fit_hulls(mesh, _read_obj(result)))
-    fd, staged = tempfile.mkstemp(dir=cache_dir, prefix=f".{target.stem}-", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as out:
-            out.write(text)
-        os.replace(staged, target)
-    finally:
-        Path(staged).unlink(missing_ok=True)
-    return target
+        parts = _fit_hulls(mesh, _read_obj(result))
+    return write_atomic(target, lambda tmp: _write_obj(parts, tmp))
 
 
 def convex_parts(mesh: trimesh.Trimesh, cache_dir: Path) -> list[trimesh.Trimesh]:
