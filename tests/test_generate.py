@@ -90,14 +90,14 @@ def test_manifest_lists_every_sample_with_its_split(generated):
 
 
 def _glass_meshes(meta: dict):
-    from transdiff.synth.generate import _glass_variant
+    from transdiff.synth.generate import glass_variant
 
     meshes = []
     for o in meta["objects"]:
         if o["transparent"]:
             name, variant = o["name"].split("#")
             meshes.append(
-                (_glass_variant(name, int(variant)).apply_transform(np.array(o["pose"])), o["instance_id"])
+                (glass_variant(name, int(variant)).apply_transform(np.array(o["pose"])), o["instance_id"])
             )
     return meshes
 

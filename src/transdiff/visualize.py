@@ -74,7 +74,7 @@ def save_figure(figure: plt.Figure, path: str | Path, dpi: int = 90) -> Path:
         plt.close(figure)
 
 
-def _colour_depth(depth: np.ndarray, low: float, high: float) -> np.ndarray:
+def colour_depth(depth: np.ndarray, low: float, high: float) -> np.ndarray:
     shown = plt.get_cmap("turbo")(np.clip((depth - low) / (high - low), 0, 1))[..., :3]
     return np.where(depth[..., None] > 0, shown, 0.0)
 
@@ -96,8 +96,8 @@ def contact_sheet(samples: list[dict], title: str = "") -> plt.Figure:
         boundaries = sample["boundaries"][0].numpy().clip(0, 2)
         images = (
             sample["rgb"].permute(1, 2, 0).numpy(),
-            _colour_depth(raw, low, high),
-            _colour_depth(gt, low, high),
+            colour_depth(raw, low, high),
+            colour_depth(gt, low, high),
             sample["mask"][0].numpy().astype(float),
             np.where(
                 np.linalg.norm(normals, axis=-1, keepdims=True) > 0, (normals * [1, -1, -1] + 1) / 2, 0.0
@@ -127,7 +127,7 @@ def comparison_grid(rows: list[dict]) -> plt.Figure:
     )
     for r, row in enumerate(rows):
         low, high = depth_range(*row["depths"].values())
-        images = (row["rgb"], *(_colour_depth(d, low, high) for d in row["depths"].values()))
+        images = (row["rgb"], *(colour_depth(d, low, high) for d in row["depths"].values()))
         for c, (axis, image) in enumerate(zip(axes[r], images, strict=True)):
             axis.imshow(np.clip(image, 0, 1))
             if c and row["mask"].any():
@@ -149,8 +149,8 @@ def glass_crops_figure(crops: list[dict]) -> plt.Figure:
         low, high = depth_range(crop["gt"], crop["pred"])
         error = np.where(crop["glass"] & (crop["gt"] > 0), crop["pred"] - crop["gt"], np.nan)
         row[0].imshow(crop["rgb"].clip(0, 1))
-        row[1].imshow(_colour_depth(crop["pred"], low, high))
-        row[2].imshow(_colour_depth(crop["gt"], low, high))
+        row[1].imshow(colour_depth(crop["pred"], low, high))
+        row[2].imshow(colour_depth(crop["gt"], low, high))
         shown = row[3].imshow(error, cmap="RdBu_r", vmin=-0.05, vmax=0.05)
         row[0].set_ylabel(crop["title"], fontsize=7)
         for ax, name in zip(

@@ -23,6 +23,9 @@ iteration converges to the solution of the full system, and it stops when no pix
 depth, which would be off by up to centimetres where normals and raw depth disagree. Where the data term does not
 dominate (small ``inertia_weight``, large focal lengths) or the holes cover most of the image, "auto" factorises the
 full system instead.
+
+One module, over 400 lines: the energy, its two solvers and their shared sparse operators are one method, tested
+against ClearGrasp's C++ output as a whole.
 """
 
 from __future__ import annotations

@@ -28,7 +28,7 @@ from transdiff.grasp.grasp_format import MAX_WIDTH, hand_pose
 from transdiff.grasp.hand import PANDA_DIR
 from transdiff.grasp.scenes import GraspScene
 from transdiff.io import write_atomic
-from transdiff.synth.physics import TIME_STEP, _pose_from_bullet, add_glass, add_table
+from transdiff.synth.physics import TIME_STEP, add_glass, add_table, pose_from_bullet
 
 HAND_LINKS = ("panda_hand", "panda_leftfinger", "panda_rightfinger")
 FINGER_JOINTS = ("panda_finger_joint1", "panda_finger_joint2")
@@ -264,7 +264,7 @@ class GraspWorld:
         position, quaternion = pb.getBasePositionAndOrientation(
             self.bodies[instance_id], physicsClientId=self.client
         )
-        return _pose_from_bullet(position, quaternion, info.centre_of_mass)
+        return pose_from_bullet(position, quaternion, info.centre_of_mass)
 
     def poses(self) -> dict[int, np.ndarray]:
         return {i: self.pose(i) for i in self.bodies}

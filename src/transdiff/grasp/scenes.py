@@ -1,6 +1,6 @@
 """Seeded scenes for the grasp benchmark: 1-5 of the 8 known glasses on a table, and a wrist camera.
 
-The glasses are the generator's own (:func:`transdiff.synth.generate._glass_variant`: a shape, one of
+The glasses are the generator's own (:func:`transdiff.synth.generate.glass_variant`: a shape, one of
 ``variants_per_shape`` fixed proportions, the same meshes and cached V-HACD decompositions as the training set);
 materials, table texture, lights and environment come from the generator's samplers too, so that the pictures a
 learned method sees here look like its training data. Two layouts:
@@ -24,7 +24,7 @@ import trimesh
 from transdiff.geometry.camera import intrinsics_from_fov, project
 from transdiff.synth import glassware
 from transdiff.synth.appearance import environment_map, table_texture
-from transdiff.synth.generate import _drop_pose, _glass_material, _glass_variant, sample_lights
+from transdiff.synth.generate import drop_pose, glass_material, glass_variant, sample_lights
 from transdiff.synth.physics import Body, settle
 from transdiff.synth.scene import Camera, PlacedObject, Scene, Table, look_at
 
@@ -137,12 +137,12 @@ def build_scene(config: GraspSceneConfig, seed: int, cache_dir: Path, index: int
     for _ in range(count):
         name = str(config.shapes[rng.integers(len(config.shapes))])
         variant = int(rng.integers(config.variants_per_shape))
-        drawn.append((name, variant, _glass_variant(name, variant), _glass_material(name, rng)))
+        drawn.append((name, variant, glass_variant(name, variant), glass_material(name, rng)))
     if config.mode == "packed":
         poses = _packed_poses(rng, [mesh for _, _, mesh, _ in drawn], config)
     else:
         poses = [
-            _drop_pose(rng, mesh, config.half_extent, 0.01 + 0.12 * i, rng.random() < config.side_probability)
+            drop_pose(rng, mesh, config.half_extent, 0.01 + 0.12 * i, rng.random() < config.side_probability)
             for i, (_, _, mesh, _) in enumerate(drawn)
         ]
     kept = [(d, p) for d, p in zip(drawn, poses, strict=True) if p is not None]

@@ -6,7 +6,7 @@ import numpy as np
 
 from transdiff.geometry.camera import project
 from transdiff.grasp.grasp_format import FINGER_LENGTH
-from transdiff.visualize import _colour_depth, depth_range, plt
+from transdiff.visualize import colour_depth, depth_range, plt
 
 
 def grasp_polyline(grasp: np.ndarray, K: np.ndarray) -> np.ndarray | None:
@@ -31,9 +31,9 @@ def attempt_strip(frames: list[dict], title: str = "", max_columns: int = 8):
     figure, axes = plt.subplots(2, columns, figsize=(3.0 * columns, 4.8), squeeze=False)
     for c, frame in enumerate(frames):
         low, high = depth_range(frame["raw_depth"], frame["depth"])
-        top = frame["rgb"] if frame["rgb"] is not None else _colour_depth(frame["raw_depth"], low, high)
+        top = frame["rgb"] if frame["rgb"] is not None else colour_depth(frame["raw_depth"], low, high)
         axes[0][c].imshow(np.clip(top, 0, 1))
-        axes[1][c].imshow(_colour_depth(frame["depth"], low, high))
+        axes[1][c].imshow(colour_depth(frame["depth"], low, high))
         ok = frame["label"].startswith("success")
         if frame["grasp"] is not None:
             line = grasp_polyline(frame["grasp"], frame["K"])

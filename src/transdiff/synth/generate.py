@@ -5,6 +5,9 @@ and renamed when complete, so the folder never lists a half-written sample; a re
 so an interrupted run continues where it stopped. Scene ``i`` depends only on (seed, i) and the config: any
 shard or rerun produces the same data. Shards (``shard_index`` of ``num_shards``) split the scene list for Hydra
 multirun or a cluster; each shard rewrites the manifest from what is on disk when it finishes.
+
+One module, over 400 lines: the scene sampler, the worker that renders and labels a scene, and the resumable,
+sharded writer are the generator's one pipeline (scenes of the grasp benchmark reuse its sampler).
 """
 
 from __future__ import annotations
@@ -131,12 +134,12 @@ def plan(config: GeneratorConfig) -> list[tuple[str, str, int]]:
     ]
 
 
-def _glass_variant(name: str, variant: int) -> trimesh.Trimesh:
+def glass_variant(name: str, variant: int) -> trimesh.Trimesh:
     """Variant ``variant`` of a shape: fixed proportions, so its convex decomposition is computed once."""
     return glassware.make_glass(name, np.random.default_rng([list(glassware.SHAPES).index(name), variant]))
 
 
-def _glass_material(name: str, rng: np.random.Generator) -> GlassMaterial:
+def glass_material(name: str, rng: np.random.Generator) -> GlassMaterial:
     """The shape's substance with a little spread: near-neutral tints, now and then a slightly rough surface."""
     base = glassware.SHAPES[name].material
     tint = np.clip(rng.uniform(0.88, 1.0) * rng.uniform(0.94, 1.0, 3), 0, 1)
@@ -167,7 +170,7 @@ def _convex_obj(mesh: trimesh.Trimesh, cache_dir: Path) -> Path:
     return path
 
 
-def _drop_pose(rng: np.random.Generator, mesh: trimesh.Trimesh, spread: float, height: float, side: bool):
+def drop_pose(rng: np.random.Generator, mesh: trimesh.Trimesh, spread: float, height: float, side: bool):
     yaw = rng.uniform(0, 2 * np.pi)
     rotation = trimesh.transformations.rotation_matrix(yaw, [0, 0, 1])
     lift = 0.0
@@ -202,16 +205,16 @@ def build_scene(config: GeneratorConfig, split: str, seed: int, cache_dir: Path)
             if glass:
                 name = str(shapes[rng.integers(len(shapes))])
                 variant = int(rng.integers(scene_config.variants_per_shape))
-                mesh = _glass_variant(name, variant)
+                mesh = glass_variant(name, variant)
                 collision = glassware.collision_obj(mesh, cache_dir)
-                material = _glass_material(name, rng)
+                material = glass_material(name, rng)
             else:
                 name, variant = "distractor", -1
                 mesh = _distractor(rng)
                 collision = _convex_obj(mesh, cache_dir)
                 material = OpaqueMaterial(tuple(rng.uniform(0.05, 0.9, 3)), float(rng.uniform(0.2, 0.8)))
             side = glass and rng.random() < scene_config.side_probability
-            pose = _drop_pose(rng, mesh, scene_config.spread, 0.01 + 0.12 * index, side)
+            pose = drop_pose(rng, mesh, scene_config.spread, 0.01 + 0.12 * index, side)
             objects.append(PlacedObject(f"{name}#{variant}", mesh, pose, material, index + 1))
             bodies.append(Body(collision, float(mesh.volume * 1500), pose, mesh.center_mass))
         table = Table(table_texture(rng))

@@ -10,6 +10,9 @@ wall of both. Meshes follow :mod:`transdiff.synth.scene`: metres, base on z = 0,
 A moving mesh collides in PyBullet as its convex hull, which would fill the cavity of an open glass;
 :func:`collision_obj` decomposes a glass into convex parts with V-HACD (``pybullet.vhacd``) once per mesh and
 caches the result on disk.
+
+One module, over 400 lines: the profiles, the meshes built from them and their collision parts are one
+vocabulary (a shape's parameters), which splitting would scatter across files.
 """
 
 from __future__ import annotations

@@ -23,7 +23,7 @@ class Body:
     centre_of_mass: np.ndarray  # (3,) in the object frame
 
 
-def _pose_from_bullet(position, quaternion, centre_of_mass: np.ndarray) -> np.ndarray:
+def pose_from_bullet(position, quaternion, centre_of_mass: np.ndarray) -> np.ndarray:
     """PyBullet tracks the inertial frame (at the centre of mass); the scene wants the mesh frame."""
     pose = np.eye(4)
     pose[:3, :3] = Rotation.from_quat(quaternion).as_matrix()
@@ -101,7 +101,7 @@ def settle(
             on_table = (
                 abs(position[0]) < table_half_size and abs(position[1]) < table_half_size and position[2] > 0
             )
-            poses.append(_pose_from_bullet(position, quaternion, body.centre_of_mass) if on_table else None)
+            poses.append(pose_from_bullet(position, quaternion, body.centre_of_mass) if on_table else None)
         return poses
     finally:
         pb.disconnect(client)

@@ -35,6 +35,9 @@ the scalar renderer). The caller renders one scene per worker process; importing
 state, and the variant is set on the first render in each process (whose first LLVM render also compiles its
 kernels, about 0.8 s; Dr.Jit caches them in memory and on disk). Both ``spawn`` and ``fork`` workers were tested
 here, the latter also after the parent had rendered.
+
+One module, over 400 lines, because it is the one owner of Mitsuba: the scene description, the variant probe and
+the render passes share its state and its process-wide setup.
 """
 
 from __future__ import annotations
