@@ -5,6 +5,7 @@
 #   make grasp ARGS='-m method=raw,ground_truth,regression,cleargrasp,transdiff checkpoints.priors=<priors ckpt>
 #                    sources.regression.checkpoint=<ckpt> sources.transdiff.checkpoint=<ckpt>'   # + grasp_table.md
 defaults:
+  - schema/grasp_benchmark@benchmark
   - _self_
   - checkpoints: default
   - paths: default
@@ -33,58 +34,22 @@ sources:
     # the sensor's depth wherever it is valid outside the predicted glass mask (ClearGrasp's rule), TransDiff's inside
     keep_raw_outside_mask: true
 
+# Every benchmark key and its default is a field of transdiff.grasp.rollout.GraspBenchmarkConfig (its scene:
+# grasp.scenes.GraspSceneConfig, planner: grasp.planner.PlannerConfig, gripper: grasp.gripper.GripperConfig,
+# sensor: synth.sensor.SensorConfig, the generator's depth-sensor model); transdiff-grasp --cfg job prints them
+# all, an unknown key is an error. The keys most often set: benchmark.render_rgb (auto: path-trace the RGB only
+# for methods that look at it; true: always, so that every method sees the same raw depth), benchmark.variant,
+# benchmark.scene.mode (packed | pile), benchmark.planner.uncertainty_weight (0: uncertainty-blind),
+# benchmark.planner.fallback, benchmark.gripper.allow_contact.
 benchmark:
   num_scenes: ${num_scenes}
   seed: ${seed}
-  # auto: path-trace the RGB only for methods that look at it (raw / ground truth then skip it); true: always,
-  # so that every method sees the same raw depth (the sensor favours specular highlights for surface hits)
-  render_rgb: auto
-  spp: 32
-  variant: auto              # mitsuba: auto | scalar_rgb | llvm_ad_rgb
-  threads: null              # Dr.Jit threads (null: every core)
   # V-HACD decompositions of the glasses, content-addressed: shared with `make data`'s set
   cache_dir: ${paths.data_dir}/synthetic-cpu/.cache
-  max_consecutive_failures: 2
-  max_attempts: null         # per round (null: 2 x objects + 2)
-  use_uncertainty: true      # pass the method's uncertainty (TransDiff with num_samples > 1) to the planner
-  strip_scenes: 3            # picture strips of the first scenes' attempts
-  scene:
-    min_objects: 1
-    max_objects: 5
-    # the generator's 8 known shapes (transdiff.synth.glassware.KNOWN_SHAPES), the paper's 8 objects
-    shapes: [tumbler, wine_glass, bottle, water_bottle, jar, bowl, beaker, square_bottle]
-    mode: packed             # packed: upright, random yaw, no overlap | pile: dropped, some on their side
-    variants_per_shape: 6    # the cpu profile's: the known glasses of its training set
-    half_extent: 0.14        # m, glass centres within this of the table centre
-    clearance: 0.04          # m between glasses (packed)
-    side_probability: 0.25   # pile
-    width: 320
-    height: 240
-    min_elevation_deg: 40    # the wrist camera, one view per round
-    max_elevation_deg: 60
-    min_distance: 0.45
-    max_distance: 0.6
   planner:
-    num_seeds: 300
-    approach_angles: 12
-    friction: 0.5            # the cone's half-angle is atan(friction)
-    silhouette_tilt_deg: 25
-    width_margin: 0.005
-    min_contact_length: 0.01
-    min_object_between: 0.7
-    max_evaluations: 600
-    # (uncertainty_weight: the score penalty per metre of the method's uncertainty at the contacts, 20 by
-    # default in transdiff.grasp.planner.PlannerConfig, 0 uncertainty-blind)
-    max_contact_uncertainty: null
     seed: ${seed}
-  gripper:
-    pregrasp_distance: 0.05
-    lift_height: 0.1
-    min_finger_width: 0.004
-    min_raise: 0.05
-    allow_contact: true
-  # the depth-sensor model (transdiff.synth.sensor.SensorConfig); {} = the generator's settings
-  sensor: {}
+    # the hand the planner sweeps starts where the gripper's approach does
+    pregrasp_distance: ${benchmark.gripper.pregrasp_distance}
 
 hydra:
   callbacks:

@@ -13,6 +13,10 @@ import cv2
 import numpy as np
 import pytest
 
+from transdiff.cli.schemas import register
+
+register()  # the Hydra schemas that conf/grasp.yaml and conf/generate.yaml name, as their apps do
+
 REPO = Path(__file__).resolve().parents[1]
 FIXTURES = Path(os.environ.get("TRANSDIFF_FIXTURES", REPO.parent / "shared" / "fixtures"))
 

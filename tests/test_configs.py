@@ -137,3 +137,47 @@ def test_refine_config_composes(model):
     cfg = _compose("refine", [f"model={model}"])
     assert cfg.model.oracle == (model == "cleargrasp_oracle")
     assert OmegaConf.to_container(cfg, resolve=True)["out_dir"].endswith("/refined")
+
+
+@pytest.mark.parametrize(
+    ("app", "override"), [("generate", "scene.max_glases=3"), ("grasp", "benchmark.planner.num_seed=3")]
+)
+def test_a_key_the_schema_lacks_is_refused_when_the_config_composes(app, override):
+    from hydra.errors import ConfigCompositionException
+
+    with pytest.raises(ConfigCompositionException, match=f"Could not override '{override.split('=')[0]}'"):
+        _compose(app, [override])
+
+
+def _leaves(node, prefix=""):
+    for key, value in node.items():
+        if isinstance(value, dict):
+            yield from _leaves(value, f"{prefix}{key}.")
+        else:
+            yield f"{prefix}{key}", value
+
+
+@pytest.mark.parametrize(("app", "node"), [("grasp", "benchmark"), ("generate", None)])
+def test_the_yaml_states_no_default_of_its_schema_again(app, node):
+    """Every field comes from the dataclass (the composed node has all of them); a value the YAML sets is one
+    that differs from the dataclass's default, or is an interpolation."""
+    import dataclasses
+
+    from transdiff.grasp.rollout import GraspBenchmarkConfig
+    from transdiff.synth.generate import GenerateCommand
+
+    schema = GraspBenchmarkConfig if app == "grasp" else GenerateCommand
+    composed = _compose(app, [])
+    composed = composed[node] if node else composed
+    assert {f.name for f in dataclasses.fields(schema)} <= set(composed)
+    defaults = OmegaConf.to_container(OmegaConf.structured(schema))
+    written = OmegaConf.to_container(OmegaConf.load(CONF / f"{app}.yaml"))
+    written = written[node] if node else {k: v for k, v in written.items() if k != "defaults"}
+    restated = []
+    for key, value in _leaves(written):
+        default = defaults
+        for part in key.split("."):
+            default = default[part]
+        if not (isinstance(value, str) and "${" in value) and value == default:
+            restated.append(key)
+    assert not restated, f"{app}.yaml restates the defaults of {', '.join(restated)}"

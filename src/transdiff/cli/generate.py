@@ -4,6 +4,9 @@ import hydra
 from omegaconf import DictConfig
 
 from transdiff.cli import CONFIG_DIR
+from transdiff.cli.schemas import register
+
+register()
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="generate")

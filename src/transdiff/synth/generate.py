@@ -22,9 +22,10 @@ import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from multiprocessing import get_context
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import trimesh
@@ -483,8 +484,20 @@ def _announce_and_generate(
     return generate_sample(config, sample_id, split, seed, threads)
 
 
+@dataclass
+class GenerateCommand(GeneratorConfig):
+    """``transdiff-generate``'s config (the schema of conf/generate.yaml): the generator's and the command's own
+    keys (:data:`COMMAND_KEYS`)."""
+
+    task_name: str = "generate"
+    #: a picture of the first samples of every split, <out_dir>/contact_sheet.png
+    contact_sheet: bool = True
+    #: conf/paths (root, data and log folders)
+    paths: Any = None
+
+
 #: keys of conf/generate.yaml that are the command's, not the generator's
-COMMAND_KEYS = ("task_name", "paths", "contact_sheet")
+COMMAND_KEYS = tuple(f.name for f in fields(GenerateCommand))[len(fields(GeneratorConfig)) :]
 
 
 def config_from_hydra(cfg) -> GeneratorConfig:
