@@ -22,6 +22,7 @@ from transdiff.cli import CONFIG_DIR
 from transdiff.grasp.benchmark import benchmark_config
 from transdiff.grasp.grasp_format import MAX_WIDTH, transform_grasps
 from transdiff.grasp.gripper import GraspWorld, execute_grasp, hand_urdf
+from transdiff.grasp.hand import hand_collides, hand_geometry
 from transdiff.grasp.metrics import summarize
 from transdiff.grasp.observe import observe
 from transdiff.grasp.planner import PlannerConfig, plan_grasps
@@ -69,6 +70,29 @@ def test_scenes_are_deterministic_for_a_seed(grasp_cache):
     assert min(gaps) > 2 * 0.03 + config.clearance - 0.01
     other = build_scene(config, scene_seeds(7, 3)[2], grasp_cache)
     assert not np.allclose(centres, [o.pose[:2, 3] for o in other.scene.objects])
+
+
+def test_the_collision_check_finds_the_points_that_the_plain_plane_test_finds():
+    """The box and plane-share shortcuts of hand_collides change no answer: every point within the margin of a
+    swept hull's planes counts, no other."""
+    hand = hand_geometry(0.05)
+    rng = np.random.default_rng(0)
+
+    def plain(points, opening, margin, tolerated):
+        inside = sum(
+            int(np.all(points @ n.T + (b - n[:, 1] * shift) <= margin, axis=1).sum())
+            for (n, b), shift in ((hand.palm, 0.0), (hand.left, opening / 2), (hand.right, -opening / 2))
+        )
+        return inside > tolerated
+
+    answers = []
+    for _ in range(60):
+        points = rng.normal(size=(2000, 3)) * 0.15 + [0.0, 0.0, 0.08]
+        opening, tolerated = rng.uniform(0.0, MAX_WIDTH), int(rng.integers(0, 60))
+        expected = plain(points, opening, 0.002, tolerated)
+        assert hand_collides(points, opening, hand, 0.002, tolerated) == expected
+        answers.append(expected)
+    assert 0 < sum(answers) < len(answers)  # both answers occur
 
 
 def test_the_hand_lifts_a_glass_planned_on_the_ground_truth_cloud(grasp_cache):

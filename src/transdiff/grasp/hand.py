@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pybullet_data
 import trimesh
-from scipy.spatial import ConvexHull
+from scipy.spatial import ConvexHull, HalfspaceIntersection
 
 from transdiff.grasp.grasp_format import FINGER_JOINT_Z, FINGERTIP_OFFSET, MAX_WIDTH
 
@@ -18,6 +18,8 @@ from transdiff.grasp.grasp_format import FINGER_JOINT_Z, FINGERTIP_OFFSET, MAX_W
 PANDA_DIR = Path(pybullet_data.getDataPath()) / "franka_panda"
 #: half the finger pads' extent (m) along the hand's x: points farther off the fingers' plane are not between them
 PAD_HALF_HEIGHT = 0.009
+#: the hull plane test runs in this many shares of the planes (each on the points the earlier ones left)
+PLANE_SHARES = 4
 
 
 @dataclass(frozen=True)
@@ -35,6 +37,7 @@ class HandGeometry:
     palm_front: float  # z of the palm's face toward the fingers
     pad_half_height: float  # half the fingers' extent along the hand's x
     reach: float  # radius around the grasp centre that holds the swept hand
+    pregrasp_distance: float  # how far back along the approach the sweep starts (m)
 
 
 def _swept_hull(vertices: np.ndarray, distance: float):
@@ -68,13 +71,33 @@ def hand_geometry(pregrasp_distance: float = 0.05) -> HandGeometry:
         palm_front=float(palm[:, 2].max()),
         pad_half_height=PAD_HALF_HEIGHT,
         reach=float(np.linalg.norm(everything - [0, 0, FINGERTIP_OFFSET], axis=1).max()) + 0.01,
+        pregrasp_distance=pregrasp_distance,
     )
 
 
-def _inside(points: np.ndarray, planes: tuple[np.ndarray, np.ndarray], shift_y: float, margin: float):
-    normals, offsets = planes
-    # a hull moved by +shift_y along y: n . (p - s e_y) + b <= 0
-    return np.all(points @ normals.T + (offsets - normals[:, 1] * shift_y) <= margin, axis=1)
+@functools.cache
+def _grown_bounds(pregrasp_distance: float, part: str, margin: float) -> tuple[np.ndarray, np.ndarray]:
+    """Corners (low, high) of the box around the hull ``part`` grown by ``margin`` along its face normals: no
+    point outside that box can pass the hull's plane test, so :func:`_inside` tests only the points in it."""
+    hand = hand_geometry(pregrasp_distance)
+    normals, offsets = getattr(hand, part)
+    interior = getattr(hand, f"{part}_vertices").mean(axis=0)
+    corners = HalfspaceIntersection(np.column_stack([normals, offsets - margin]), interior).intersections
+    return corners.min(axis=0) - 1e-9, corners.max(axis=0) + 1e-9
+
+
+def _inside_count(points: np.ndarray, hand: HandGeometry, part: str, shift_y: float, margin: float) -> int:
+    """How many points lie within ``margin`` of the hull ``part`` moved by ``shift_y`` along y."""
+    low, high = _grown_bounds(hand.pregrasp_distance, part, margin)
+    shift = np.array([0.0, shift_y, 0.0])
+    points = points[np.all((points >= low + shift) & (points <= high + shift), axis=1)]
+    normals, offsets = getattr(hand, part)
+    # a hull moved by +shift_y along y: n . (p - s e_y) + b <= 0; a point must pass every plane, so the planes are
+    # tested a share at a time on the points that passed the shares before
+    limits = margin - (offsets - normals[:, 1] * shift_y)
+    for share in np.array_split(np.arange(len(normals)), PLANE_SHARES):
+        points = points[np.all(points @ normals[share].T <= limits[share], axis=1)]
+    return len(points)
 
 
 def hand_collides(
@@ -83,8 +106,8 @@ def hand_collides(
     """Whether hand-frame points fall in the swept palm or either open finger (each opening/2 off centre)."""
     half = opening / 2
     count = 0
-    for planes, shift in ((hand.palm, 0.0), (hand.left, half), (hand.right, -half)):
-        count += int(_inside(local, planes, shift, margin).sum())
+    for part, shift in (("palm", 0.0), ("left", half), ("right", -half)):
+        count += _inside_count(local, hand, part, shift, margin)
         if count > tolerated:
             return True
     return False
