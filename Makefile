@@ -80,7 +80,7 @@ demo: install ## the main job end to end on generated data; writes outputs/demo/
 cpu: install ## the whole cpu profile (conf/stages/cpu.yaml): data, every model, evaluation, bench -> outputs/cpu/REPORT.md
 	$(BIN)/python -m transdiff.stages cpu $(ARGS)
 
-cpu-grasp: install ## make cpu, then the 120-scene grasp table of its models (about an hour more on 2 cores)
+cpu-grasp: install ## make cpu, then the 120-scene grasp table of its models (2-3 hours more on 2 cores)
 	$(BIN)/python -m transdiff.stages cpu --with grasp $(ARGS)
 
 weights: install ## publish make cpu's transdiff, priors and regression into weights/cpu (half precision, model card)

@@ -75,7 +75,7 @@ stages:
            "{transdiff.dir}", "{transdiff-k2.dir}", "{transdiff-only_rgb.dir}", "--sweep={steps.dir}",
            "--grasp=${out_dir}/grasp"]
   grasp:
-    # the 120-scene grasp table, about an hour on 2 cores: make cpu-grasp (python -m transdiff.stages cpu --with grasp)
+    # the 120-scene grasp table, 2-3 hours on 2 cores (25-50 core-seconds a scene and method): make cpu-grasp (python -m transdiff.stages cpu --with grasp)
     command: grasp
     optional: true
     cores: 2
