@@ -34,6 +34,7 @@ def run_from_config(cfg) -> dict[str, float]:
     settings = plain((cfg.get("sources") or {}).get(cfg.method) or {})
     checkpoint = settings.pop("checkpoint", None)
     where = f"sources.{cfg.method}"
+    pipeline_settings = None
     if cfg.method == "transdiff":
         pipeline_settings = to_dataclass(PipelineSettings, settings, where)
     elif settings:
@@ -43,7 +44,7 @@ def run_from_config(cfg) -> dict[str, float]:
         checkpoint=checkpoint,
         priors_checkpoint=cfg.checkpoints.get("priors"),
         device=cfg.device,
-        pipeline_settings=pipeline_settings if cfg.method == "transdiff" else None,
+        pipeline_settings=pipeline_settings,
     )
     rollout = GraspRollout(benchmark, run_dir, planner=AntipodalPlanner(benchmark.planner))
     indices = list(cfg.scenes) if cfg.get("scenes") is not None else None
