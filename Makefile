@@ -8,6 +8,8 @@ ARGS ?=
 NAME ?=
 RUN ?=
 DIRS ?=
+# the test suite's worker processes: one a core, at most 4 (each holds torch and its toy models)
+TEST_WORKERS ?= $(shell n=$$(nproc); echo $$(( n < 4 ? n : 4 )))
 export PROJECT_ROOT := $(CURDIR)
 export WANDB_MODE ?= offline
 export WANDB_SILENT ?= true
@@ -45,8 +47,8 @@ llvm: ## install Debian/Ubuntu's libllvm19 (3-4x faster rendering) when root or 
 	($$sudo apt-get update -qq && $$sudo env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libllvm19 >/dev/null) \
 		|| echo "note: apt-get could not install libllvm19: Mitsuba renders with scalar_rgb, 3-4x slower"
 
-test: install ## run the test suite
-	$(BIN)/pytest -q
+test: install ## run the test suite, one pytest-xdist worker a core (TEST_WORKERS=1: in one process)
+	$(BIN)/pytest -q -n $(TEST_WORKERS)
 
 train: install ## train: make train ARGS='experiment=smoke'
 	$(BIN)/transdiff-train $(ARGS)

@@ -5,13 +5,18 @@ from __future__ import annotations
 
 import json
 import os
+import pickle
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import TypeVar
 
 import cv2
 import numpy as np
 import pytest
+import torch
+from filelock import FileLock
 
 from transdiff.cli.schemas import register
 
@@ -19,6 +24,30 @@ register()  # the Hydra schemas that conf/grasp.yaml and conf/generate.yaml name
 
 REPO = Path(__file__).resolve().parents[1]
 FIXTURES = Path(os.environ.get("TRANSDIFF_FIXTURES", REPO.parent / "shared" / "fixtures"))
+T = TypeVar("T")
+
+# `make test` runs the tests in pytest-xdist workers, one a core: each worker and the commands it starts then use
+# their share of the cores, not all of them each (torch takes every core by default, and two such workers thrash)
+if "PYTEST_XDIST_WORKER_COUNT" in os.environ:
+    os.environ.setdefault(
+        "OMP_NUM_THREADS", str(max(1, (os.cpu_count() or 1) // int(os.environ["PYTEST_XDIST_WORKER_COUNT"])))
+    )
+    torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
+
+
+def build_once(tmp_path_factory, name: str, build: Callable[[Path], T]) -> T:
+    """``build(folder)`` once per test run, however many xdist workers need it: the first builds it under a lock
+    in the folder the workers share and pickles its result, the others wait for it and read that. Costly
+    artefacts (trained toy stages, generated sets) are then made once, not once a worker."""
+    if "PYTEST_XDIST_WORKER" not in os.environ:
+        return build(tmp_path_factory.mktemp(name))
+    folder = tmp_path_factory.getbasetemp().parent / name
+    result = folder / "built.pickle"
+    with FileLock(f"{folder}.lock"):
+        if not result.is_file():
+            folder.mkdir(exist_ok=True)
+            result.write_bytes(pickle.dumps(build(folder)))
+    return pickle.loads(result.read_bytes())
 
 
 @pytest.fixture(scope="session")
@@ -35,9 +64,12 @@ def toy_root(tmp_path_factory) -> Path:
     """A small toy set in ClearGrasp's real layout: 12 train, 4 val, 4 test frames at 80x64."""
     from transdiff.data.toy import ToySceneConfig, write_toy_cleargrasp
 
-    root = tmp_path_factory.mktemp("toy-cleargrasp")
-    return write_toy_cleargrasp(
-        root, {"train": 12, "val": 4, "test": 4}, seed=7, config=ToySceneConfig(80, 64)
+    return build_once(
+        tmp_path_factory,
+        "toy-cleargrasp",
+        lambda root: write_toy_cleargrasp(
+            root, {"train": 12, "val": 4, "test": 4}, seed=7, config=ToySceneConfig(80, 64)
+        ),
     )
 
 
@@ -108,6 +140,16 @@ def run_cli(module: str, *args: str, cwd: Path | None = None, check: bool = True
     return result
 
 
+#: a TransDiff small enough for the toy set's 64x80 frames: a denoiser and a visual condition 4x narrower than
+#: conf/model/transdiff.yaml's, which make a test's training and 20-step sampling several times cheaper
+TINY_TRANSDIFF = [
+    "model.denoiser.channels=32",
+    "model.denoiser.num_blocks=1",
+    "model.condition.channels=16",
+    "model.condition.widths=[8,16,32,64]",
+]
+
+
 def toy_data_args(root: Path, batch_size: int = 4) -> list[str]:
     """The toy set at 64x80 (a multiple of the depth codec's downsampling), small batches, no workers."""
     return [
@@ -125,7 +167,10 @@ def stage_runs(toy_root, tmp_path_factory) -> dict:
     """TransDiff's stages on the toy set, as a user runs them: geometry priors, depth autoencoder, the
     refined-depth cache, then the diffusion stage (2 epochs each, small networks). Returns their folders and
     best checkpoints."""
-    base = tmp_path_factory.mktemp("stages")
+    return build_once(tmp_path_factory, "stages", lambda base: _train_stages(toy_root, base))
+
+
+def _train_stages(toy_root: Path, base: Path) -> dict:
     quick = ["logger=csv", "trainer.max_epochs=2", "trainer.precision=32-true"]
     run_cli(
         "train",
@@ -159,6 +204,7 @@ def stage_runs(toy_root, tmp_path_factory) -> dict:
         *toy_data_args(toy_root),
         *links,
         *quick,
+        *TINY_TRANSDIFF,
         f"data.refined_cache={base / 'refined'}",
         "trainer.check_val_every_n_epoch=1",
         "model.num_samples=3",

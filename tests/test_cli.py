@@ -12,7 +12,7 @@ import OpenEXR
 import pytest
 import torch
 
-from conftest import REPO, run_cli, toy_data_args
+from conftest import REPO, TINY_TRANSDIFF, build_once, run_cli, toy_data_args
 from transdiff.data.toy import ToySceneConfig, write_toy_cleargrasp
 
 SWEEPS = REPO / "sweeps"
@@ -43,9 +43,12 @@ def test_fast_dev_run_of_each_model(model, toy_root, tmp_path):
 @pytest.fixture(scope="module")
 def smoke_run(tmp_path_factory) -> Path:
     """The README's `make train ARGS='experiment=smoke'`, writing its toy set into a fresh folder."""
-    base = tmp_path_factory.mktemp("smoke")
-    run_cli("train", "experiment=smoke", f"data.root={base / 'toy'}", f"hydra.run.dir={base / 'run'}")
-    return base / "run"
+
+    def train(base: Path) -> Path:
+        run_cli("train", "experiment=smoke", f"data.root={base / 'toy'}", f"hydra.run.dir={base / 'run'}")
+        return base / "run"
+
+    return build_once(tmp_path_factory, "smoke", train)
 
 
 def test_smoke_experiment_trains_and_beats_the_sensor(smoke_run):
@@ -217,46 +220,56 @@ def test_eval_raw_on_the_cleargrasp_fixture_agrees_with_an_independent_recomputa
     assert list((tmp_path / "panels").glob("test_*.png"))
 
 
-def test_each_sweep_runs_with_fast_dev_run(toy_root, stage_runs, tmp_path):
-    """Train sweeps with fast_dev_run; the eval sweep on the toy TransDiff checkpoint."""
-    expected_jobs = {
-        "baselines": 5,
-        "regression_lr": 4,
-        "inference_steps": 4,
-        "inference_steps_direct": 5,
-        "conditioning": 2,
-    }
-    assert set(expected_jobs) == {p.stem for p in SWEEPS.glob("*.yaml")}, (
+#: each sweep of sweeps/ and the number of jobs its grid makes
+SWEEP_JOBS = {
+    "baselines": 5,
+    "regression_lr": 4,
+    "inference_steps": 4,
+    "inference_steps_direct": 5,
+    "conditioning": 2,
+}
+
+
+def test_every_sweep_states_its_job_count():
+    assert set(SWEEP_JOBS) == {p.stem for p in SWEEPS.glob("*.yaml")}, (
         "give each new sweep its job count here"
     )
-    for sweep, jobs in expected_jobs.items():
-        evaluates = "- /eval" in (SWEEPS / f"{sweep}.yaml").read_text()
-        specific = {
-            "regression_lr": ["model.net.widths=[8,16]"],
-            "inference_steps_direct": [f"ckpt_path={stage_runs['checkpoints']['transdiff']}"],
-        }.get(sweep, [])
-        run_cli(
-            "evaluate" if evaluates else "train",
-            "--config-dir",
-            str(SWEEPS),
-            "--config-name",
-            sweep,
-            "++trainer.fast_dev_run=true",
-            *specific,
-            *stage_runs["links"],
-            *toy_data_args(toy_root),
-            "logger=none",
-            f"hydra.sweep.dir={tmp_path / sweep}",
-        )
-        results = sorted((tmp_path / sweep).glob("*/metrics.json"))
-        assert len(results) == jobs, sweep
-        for path in results:
-            assert np.isfinite(json.loads(path.read_text())["test"]["transparent"]["overall"]["rmse"])
-    steps = sorted(
-        json.loads(p.read_text())["model_config"]["num_inference_steps"]
-        for p in (tmp_path / "inference_steps_direct").glob("*/metrics.json")
+
+
+@pytest.mark.parametrize("sweep", sorted(SWEEP_JOBS))
+def test_each_sweep_runs_with_fast_dev_run(sweep, toy_root, stage_runs, tmp_path):
+    """Train sweeps with fast_dev_run; the eval sweep on the toy TransDiff checkpoint."""
+    evaluates = "- /eval" in (SWEEPS / f"{sweep}.yaml").read_text()
+    specific = {
+        "regression_lr": ["model.net.widths=[8,16]"],
+        "inference_steps": [*TINY_TRANSDIFF, "model.num_samples=1"],
+        "inference_steps_direct": [
+            f"ckpt_path={stage_runs['checkpoints']['transdiff']}",
+            "++model_overrides.num_samples=1",
+        ],
+        "conditioning": [*TINY_TRANSDIFF, "model.num_samples=1", "model.num_inference_steps=2"],
+    }.get(sweep, [])
+    run_cli(
+        "evaluate" if evaluates else "train",
+        "--config-dir",
+        str(SWEEPS),
+        "--config-name",
+        sweep,
+        "++trainer.fast_dev_run=true",
+        *specific,
+        *stage_runs["links"],
+        *toy_data_args(toy_root),
+        "logger=none",
+        "callbacks=minimal",
+        f"hydra.sweep.dir={tmp_path}",
     )
-    assert steps == [2, 5, 10, 15, 20]
+    results = sorted(tmp_path.glob("*/metrics.json"))
+    assert len(results) == SWEEP_JOBS[sweep]
+    for path in results:
+        assert np.isfinite(json.loads(path.read_text())["test"]["transparent"]["overall"]["rmse"])
+    if sweep == "inference_steps_direct":
+        steps = sorted(json.loads(p.read_text())["model_config"]["num_inference_steps"] for p in results)
+        assert steps == [2, 5, 10, 15, 20]
 
 
 def _checkpoint_step(path: Path) -> int:

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import REPO
+from conftest import REPO, build_once
 from raycast import cast, pixel_rays
 from transdiff.data.synthetic import SyntheticGlass
 from transdiff.io import read_exr, read_exr_depth, read_png, read_rgb
@@ -51,6 +51,13 @@ def _env():
     return os.environ | {"PROJECT_ROOT": str(REPO), "HYDRA_FULL_ERROR": "1"}
 
 
+def run_generate(out: Path, cache: Path, *extra: str, env: dict | None = None) -> subprocess.CompletedProcess:
+    """``transdiff-generate`` of the small set into ``out``, to its end; its exit status is the caller's to check."""
+    return subprocess.run(
+        generate_command(out, cache, *extra), env=env or _env(), capture_output=True, text=True, timeout=600
+    )
+
+
 @pytest.fixture(scope="session")
 def cache_dir(tmp_path_factory) -> Path:
     return tmp_path_factory.mktemp("vhacd-cache")
@@ -59,12 +66,14 @@ def cache_dir(tmp_path_factory) -> Path:
 @pytest.fixture(scope="session")
 def generated(tmp_path_factory, cache_dir) -> Path:
     """The reference set: 6 scenes, 2 worker processes, uninterrupted."""
-    out = tmp_path_factory.mktemp("synthetic") / "set"
-    result = subprocess.run(
-        generate_command(out, cache_dir, "workers=2"), env=_env(), capture_output=True, text=True, timeout=600
-    )
-    assert result.returncode == 0, result.stderr[-4000:]
-    return out
+
+    def generate(folder: Path) -> Path:
+        out = folder / "set"
+        result = run_generate(out, cache_dir, "workers=2")
+        assert result.returncode == 0, result.stderr[-4000:]
+        return out
+
+    return build_once(tmp_path_factory, "synthetic", generate)
 
 
 def _meta(root: Path, sample_id: str) -> dict:
@@ -201,9 +210,7 @@ def test_a_killed_run_resumes_to_the_same_set_with_one_worker(generated, cache_d
     process.wait()
     written = len(list((out / "samples").glob("[0-9]*")))
     assert 0 < written < 6, "the run was not interrupted mid-way"
-    result = subprocess.run(
-        generate_command(out, cache_dir, "workers=1"), env=_env(), capture_output=True, text=True, timeout=600
-    )
+    result = run_generate(out, cache_dir, "workers=1")
     assert result.returncode == 0, result.stderr[-4000:]
     assert json.loads((out / "manifest.json").read_text()) == json.loads(
         (generated / "manifest.json").read_text()
@@ -214,15 +221,12 @@ def test_a_killed_run_resumes_to_the_same_set_with_one_worker(generated, cache_d
 
 
 def test_other_settings_in_the_same_folder_are_refused(generated, cache_dir):
-    result = subprocess.run(
-        generate_command(generated, cache_dir, "spp=8"),
-        env=_env(),
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    result = run_generate(generated, cache_dir, "spp=8")
     assert result.returncode != 0 and "generated with other settings" in result.stderr
 
+
+#: one scene in one worker, no contact sheet: the cheapest run that renders
+ONE_SCENE = ("num_scenes=1", "workers=1", "contact_sheet=false")
 
 #: Debian 12's LLVM 15: Dr.Jit loads it, then aborts the process on the first kernel with a float minimum
 LLVM_15 = Path("/usr/lib/x86_64-linux-gnu/libLLVM-15.so")
@@ -236,11 +240,14 @@ def on_llvm_15(tmp_path_factory, cache_dir) -> tuple[subprocess.CompletedProcess
         pytest.skip(
             f"{LLVM_15} (an LLVM that loads but cannot compile Mitsuba's kernels) is not on this machine"
         )
-    env = _env() | {"DRJIT_LIBLLVM_PATH": str(LLVM_15), "XDG_CACHE_HOME": str(tmp_path_factory.mktemp("xdg"))}
-    env.pop("TRANSDIFF_MITSUBA_VARIANT", None)
-    out = tmp_path_factory.mktemp("llvm-15") / "set"
-    command = generate_command(out, cache_dir, "num_scenes=1", "workers=1", "contact_sheet=false")
-    return subprocess.run(command, env=env, capture_output=True, text=True, timeout=600), out, env
+
+    def generate(folder: Path) -> tuple[subprocess.CompletedProcess, Path, dict]:
+        env = _env() | {"DRJIT_LIBLLVM_PATH": str(LLVM_15), "XDG_CACHE_HOME": str(folder / "xdg")}
+        env.pop("TRANSDIFF_MITSUBA_VARIANT", None)
+        out = folder / "set"
+        return run_generate(out, cache_dir, *ONE_SCENE, env=env), out, env
+
+    return build_once(tmp_path_factory, "llvm-15", generate)
 
 
 def test_an_llvm_that_cannot_compile_the_kernels_renders_with_scalar_and_says_so(on_llvm_15):
@@ -261,12 +268,8 @@ def test_a_worker_that_crashes_is_reported_with_its_scene(on_llvm_15, cache_dir,
     cache.parent.mkdir(parents=True)
     verdicts = json.loads((Path(env["XDG_CACHE_HOME"]) / "transdiff" / "llvm-probe.json").read_text())
     cache.write_text(json.dumps(dict.fromkeys(verdicts)))  # as if the probe had passed LLVM 15
-    result = subprocess.run(
-        generate_command(tmp_path / "set", cache_dir, "num_scenes=1", "workers=1", "contact_sheet=false"),
-        env=env | {"XDG_CACHE_HOME": str(tmp_path / "xdg")},
-        capture_output=True,
-        text=True,
-        timeout=600,
+    result = run_generate(
+        tmp_path / "set", cache_dir, *ONE_SCENE, env=env | {"XDG_CACHE_HOME": str(tmp_path / "xdg")}
     )
     assert result.returncode != 0 and "LLVM ERROR" in result.stderr
     assert (
