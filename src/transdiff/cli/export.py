@@ -130,9 +130,9 @@ def main(argv: list[str] | None = None) -> Path:
             "need the transdiff and priors checkpoints: pass a `make cpu` folder or --transdiff --priors"
         )
     frame = _reference_frame(args.data)
-    # the priors the checkpoint names (its refiner's), as in the run that is published
+    # with the priors that are published, which may be other than those the checkpoint names (its refiner's)
     full = TransDiffPipeline.from_checkpoint(
-        checkpoints["transdiff"], num_inference_steps=REFERENCE_STEPS, num_samples=1
+        checkpoints["transdiff"], checkpoints["priors"], num_inference_steps=REFERENCE_STEPS, num_samples=1
     )
     reference = _depth(full, frame)
     staging = args.out.with_name(f".{args.out.name}.check")
