@@ -16,10 +16,12 @@ stages:
   priors:
     command: train
     # [16..128]: 4x cheaper than the default [32..256], which learnt no mask in one 22-min epoch on one core;
-    # the raw depth as input too: its holes and see-through depth on glass tell the mask
+    # the raw depth as input too: its holes and see-through depth on glass tell the mask. 70 min on one core
+    # (456 steps): the priors are what the refined depth's glass error depends on most; after 18 min (129 steps)
+    # ClearGrasp's median glass error was 1.05 cm (mask IoU 0.69), after 70 min 0.77 cm (mask IoU 0.95)
     args: [experiment=priors, data=synthetic, "data.root=${data_root}", "model.net.widths=[16,32,64,128]",
            model.use_raw_depth=true,
-           trainer.max_epochs=40, "trainer.max_time=00:00:18:00"]
+           trainer.max_epochs=40, "trainer.max_time=00:01:10:00"]
     after: [data]
   autoencoder:
     command: train
