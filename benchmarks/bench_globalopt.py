@@ -14,9 +14,9 @@ import statistics
 import time
 
 import numpy as np
+from common import fixtures_dir
 from scipy import ndimage
 
-from transdiff.bench import fixtures_dir
 from transdiff.geometry.depth2depth import complete_depth_with_info, sphere_scene
 
 SIZES = ((144, 256), (240, 320), (480, 640))

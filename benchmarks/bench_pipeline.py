@@ -29,6 +29,7 @@ from itertools import zip_longest
 from pathlib import Path
 
 import torch
+from common import fixtures_dir
 from torch.utils.data import default_collate
 from tqdm import tqdm
 
@@ -54,7 +55,6 @@ from transdiff.report import (
 from transdiff.visualize import comparison_grid, save_figure, stage_figure, steps_figure
 from transdiff.weights import DEFAULT_WEIGHTS, load_part, read_index
 
-REPO = Path(__file__).resolve().parents[1]
 #: The evaluation runs of ``make cpu``: every method of the methods table and the ablations.
 RUNS = (
     "outputs/cpu/eval-raw",
@@ -69,11 +69,6 @@ STEPS_SWEEP = "outputs/cpu/steps"
 #: The whole pipeline at the paper's 320x240: a second a frame at 5 DDIM steps, two at 20, under 2 GB.
 TARGETS = TimingTargets(size=(240, 320), seconds={5: 1.0, 20: 2.0}, memory_mb=2000.0)
 QUALITATIVE_FRAMES = 4
-
-
-def fixtures_dir() -> Path:
-    """The public-format sample files: ``$TRANSDIFF_FIXTURES``, or ``shared/fixtures`` beside the repository."""
-    return Path(os.environ.get("TRANSDIFF_FIXTURES", REPO.parent / "shared" / "fixtures"))
 
 
 def evaluation_set(root: Path, size: tuple[int, int] | None) -> FrameDataset:

@@ -6,7 +6,13 @@ import math
 
 import pytest
 
-from transdiff.grasp.metrics import declutter_rates, first_grasp_success, success_rate, summarize
+from transdiff.grasp.metrics import (
+    declutter_rates,
+    first_grasp_success,
+    success_by_target_error,
+    success_rate,
+    summarize,
+)
 
 
 def _row(round_, attempt, objects, success, removed=None, plan=0.5):
@@ -71,6 +77,28 @@ def test_rows_of_a_round_must_agree_on_its_object_count():
         declutter_rates([_row("a", 0, 3, 1), _row("a", 1, 2, 0)])
 
 
+def test_success_by_the_grasped_glass_error():
+    # errors 2 mm (S), 4 mm (F), 7 mm (S), 3 cm (F), 8 cm (F), and one attempt on no known object
+    log = [
+        _row("a", i, 5, success) | {"target_error": error}
+        for i, (success, error) in enumerate(
+            [(1, 0.002), (0, 0.004), (1, 0.007), (0, 0.03), (0, 0.08), (1, "")]
+        )
+    ]
+    bins = success_by_target_error(log)
+    assert [(b["low"], b["high"]) for b in bins] == [
+        (0.0, 0.005),
+        (0.005, 0.01),
+        (0.01, 0.02),
+        (0.02, 0.05),
+        (0.05, None),
+    ]
+    assert [b["attempts"] for b in bins] == [2, 1, 0, 1, 1]
+    assert [b["sr"] for b in bins[:2]] == [0.5, 1.0] and math.isnan(bins[2]["sr"])
+    assert bins[3]["sr"] == bins[4]["sr"] == 0.0
+    assert [b["attempts"] for b in success_by_target_error(log, edges=[0.01])] == [3, 2]
+
+
 def test_the_methods_table_reads_every_grasp_run(tmp_path):
     import json
 
@@ -87,5 +115,15 @@ def test_the_methods_table_reads_every_grasp_run(tmp_path):
     rows = [line for line in table.splitlines() if line.startswith("| ") and "method" not in line]
     assert [row.split("|")[1].strip() for row in rows] == ["raw", "ground_truth", "transdiff"]
     assert "| transdiff | 90.0 | 45.0 |" in table
+    assert "grasped glass" not in table  # no run logged its target errors
+    # a run that did: its SR per error bin, with the attempts
+    payload = json.loads((tmp_path / "transdiff" / "metrics.json").read_text())
+    payload["by_target_error"] = success_by_target_error(
+        [_row("a", 0, 2, 1) | {"target_error": 0.003}, _row("a", 1, 2, 0) | {"target_error": 0.06}]
+    )
+    (tmp_path / "transdiff" / "metrics.json").write_text(json.dumps(payload))
+    table = grasp_table([tmp_path])
+    assert "| method | < 0.5 cm | 0.5-1 cm | 1-2 cm | 2-5 cm | >= 5 cm |" in table
+    assert "| transdiff | 100 (1) | - | - | - | 0 (1) |" in table
     with pytest.raises(FileNotFoundError):
         grasp_table([tmp_path / "other"])

@@ -172,7 +172,11 @@ def test_rollout_writes_an_attempt_log_that_gives_its_metrics(grasp_cache, tmp_p
     assert all(len([k for k in row if k.startswith("grasp_")]) == 17 for row in rows)
     with open(tmp_path / "rounds.csv") as handle:
         assert [r["end"] for r in csv.DictReader(handle)] == ["cleared", "cleared"]
-    assert json.loads((tmp_path / "metrics.json").read_text())["grasp"]["sr"] == 1.0
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["grasp"]["sr"] == 1.0
+    # the ground truth's error on the grasped glass is nil: both attempts in the first bin
+    assert [float(r["target_error"]) for r in rows] == [0.0, 0.0] and rows[0]["target"] > 0
+    assert [b["attempts"] for b in metrics["by_target_error"]] == [2, 0, 0, 0, 0]
     assert (tmp_path / "strips" / "scene0000.png").stat().st_size > 0
     # a round ends when no grasp is found: without the fallback, the raw depth of a glass gives none here
     strict = GraspRollout(_benchmark(grasp_cache, planner={"fallback": False}))

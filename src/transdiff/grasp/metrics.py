@@ -10,6 +10,9 @@ in ``empty_rounds`` so that it counts in the declutter rate.
 - DR (declutter rate) = objects removed / objects, per round, then the mean over rounds (the paper's and VGN's
   "percent cleared"); ``dr_pooled`` = all objects removed / all objects.
 - first-grasp success: the share of rounds whose first attempt succeeded.
+- SR by the grasped glass's depth error (:func:`success_by_target_error`): attempts binned by the method's median
+  |error| on the object the planner aimed at (``target_error``), so that a method's failures can be read against
+  its per-glass accuracy.
 """
 
 from __future__ import annotations
@@ -59,6 +62,38 @@ def first_grasp_success(rows: Sequence[Mapping], empty_rounds: Iterable[int] = (
     ]
     firsts += [0 for _ in empty_rounds]
     return float(np.mean(firsts)) if firsts else float("nan")
+
+
+#: bin edges (m) of the grasped glass's median depth error in :func:`success_by_target_error`
+TARGET_ERROR_EDGES = (0.005, 0.01, 0.02, 0.05)
+
+
+def success_by_target_error(
+    rows: Sequence[Mapping], edges: Sequence[float] = TARGET_ERROR_EDGES
+) -> list[dict[str, float]]:
+    """Per bin of ``target_error`` (``[0, e0), [e0, e1), ..., [e_last, inf)``, metres): ``low``, ``high``
+    (None for the last, open bin), ``attempts`` and ``sr`` (NaN for an empty bin). Rows without a target error (no known object aimed at, or a
+    log written before the column existed) are left out."""
+    errors, successes = [], []
+    for row in rows:
+        value = row.get("target_error", "")
+        if value not in ("", None):
+            errors.append(float(value))
+            successes.append(int(row["success"]))
+    errors, successes = np.asarray(errors), np.asarray(successes)
+    bounds = [0.0, *edges, float("inf")]
+    bins = []
+    for low, high in zip(bounds[:-1], bounds[1:], strict=True):
+        inside = (errors >= low) & (errors < high)
+        bins.append(
+            {
+                "low": low,
+                "high": None if np.isinf(high) else high,
+                "attempts": float(inside.sum()),
+                "sr": float(successes[inside].mean()) if inside.any() else float("nan"),
+            }
+        )
+    return bins
 
 
 def summarize(rows: Sequence[Mapping], empty_rounds: Sequence[int] = ()) -> dict[str, float]:

@@ -13,6 +13,7 @@ import math
 import sys
 from pathlib import Path
 
+from transdiff.grasp.metrics import TARGET_ERROR_EDGES
 from transdiff.grasp.sources import METHODS
 from transdiff.io import write_atomic
 
@@ -32,7 +33,7 @@ COLUMNS = (
 
 
 def grasp_runs(dirs: list[Path]) -> list[tuple[str, Path, dict]]:
-    """(method, run directory, metrics) of every grasp run's ``metrics.json`` under ``dirs``."""
+    """(method, run directory, payload) of every grasp run's ``metrics.json`` under ``dirs``."""
     runs = []
     for root in dirs:
         root = Path(root)
@@ -43,7 +44,7 @@ def grasp_runs(dirs: list[Path]) -> list[tuple[str, Path, dict]]:
             except (OSError, json.JSONDecodeError):
                 continue
             if payload.get("task") == "grasp" and "grasp" in payload:
-                runs.append((payload.get("method", "?"), file.parent, payload["grasp"]))
+                runs.append((payload.get("method", "?"), file.parent, payload))
     order = {m: i for i, m in enumerate(METHODS)}
     return sorted(runs, key=lambda r: (order.get(r[0], len(order)), str(r[1])))
 
@@ -56,20 +57,47 @@ def _cell(value, scale: float) -> str:
     return f"{value:.0f}" if float(value).is_integer() else f"{value:.2f}"
 
 
+def _bin_label(low: float, high: float | None) -> str:
+    if high is None:
+        return f">= {100 * low:g} cm"
+    return f"< {100 * high:g} cm" if low == 0 else f"{100 * low:g}-{100 * high:g} cm"
+
+
 def grasp_table(dirs: list[Path]) -> str:
+    """The grasp table, then SR against the grasped glass's depth error for the runs that logged it."""
     runs = grasp_runs(dirs)
     if not runs:
         raise FileNotFoundError(f"no grasp metrics.json under {', '.join(str(d) for d in dirs)}")
     names = [m for m, _, _ in runs]
+    labels = {
+        id(payload): method if names.count(method) == 1 else f"{method} ({run_dir.name})"
+        for method, run_dir, payload in runs
+    }
     lines = [
         "| method | " + " | ".join(header for _, header, _ in COLUMNS) + " |",
         "|---|" + "---:|" * len(COLUMNS),
     ]
-    for method, run_dir, summary in runs:
-        name = method if names.count(method) == 1 else f"{method} ({run_dir.name})"
-        lines.append(f"| {name} | " + " | ".join(_cell(summary.get(k), s) for k, _, s in COLUMNS) + " |")
+    for _, _, payload in runs:
+        summary = payload["grasp"]
+        lines.append(
+            f"| {labels[id(payload)]} | " + " | ".join(_cell(summary.get(k), s) for k, _, s in COLUMNS) + " |"
+        )
     paper = ", ".join(f"{m} {sr} / {dr}" for m, (sr, dr) in PAPER.items())
     lines += ["", f"Paper (table VI, real robot) SR / DR: {paper}."]
+    binned = [(labels[id(p)], p["by_target_error"]) for _, _, p in runs if p.get("by_target_error")]
+    if binned:
+        bounds = [0.0, *TARGET_ERROR_EDGES, None]
+        headers = [_bin_label(low, high) for low, high in zip(bounds[:-1], bounds[1:], strict=True)]
+        lines += [
+            "",
+            "SR (%) by the method's median depth error on the grasped glass (attempts in brackets):",
+            "",
+            "| method | " + " | ".join(headers) + " |",
+            "|---|" + "---:|" * len(headers),
+        ]
+        for label, bins in binned:
+            cells = ["-" if not b["attempts"] else f"{100 * b['sr']:.0f} ({b['attempts']:.0f})" for b in bins]
+            lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 

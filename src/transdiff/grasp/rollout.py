@@ -55,6 +55,8 @@ ATTEMPT_COLUMNS = (
     "sim_seconds",
     "grasps_found",
     "uncertainty_at_contacts",
+    "target_error",
+    "target_bias",
 )
 
 
@@ -186,7 +188,11 @@ class GraspRollout:
                     "uncertainty_at_contacts": ""
                     if uncertainty is None
                     else _contact_uncertainty(plan, uncertainty, config.planner.width_margin),
-                } | {f"grasp_{name}": float(value) for name, value in zip(GRASP_COLUMNS, grasp, strict=True)}
+                }
+                row |= _target_error(observation, estimate.depth, int(grasp[16]))
+                row |= {
+                    f"grasp_{name}": float(value) for name, value in zip(GRASP_COLUMNS, grasp, strict=True)
+                }
                 rows.append(row)
                 if keep_frames:
                     label = f"{'success' if outcome.success else outcome.reason} (object {int(grasp[16])})"
@@ -235,7 +241,7 @@ class GraspRollout:
         summary = self.summarize(rows, rounds)
         summary["seconds"] = time.perf_counter() - started
         if self.out_dir is not None:
-            self.write_metrics(source.name, summary)
+            self.write_metrics(source.name, summary, rows)
         return summary
 
     @staticmethod
@@ -254,11 +260,12 @@ class GraspRollout:
             rounds,
         )
 
-    def write_metrics(self, method: str, summary: dict[str, float]) -> Path:
+    def write_metrics(self, method: str, summary: dict[str, float], rows: list[dict] = ()) -> Path:
         payload = {
             "task": "grasp",
             "method": method,
             "grasp": summary,
+            "by_target_error": metrics.success_by_target_error(rows),
             "config": json.loads(json.dumps(asdict(self.config), default=str)),
         }
         path = self.out_dir / "metrics.json"
@@ -272,6 +279,20 @@ class GraspRollout:
         title = f"{result.info['method']}: {result.info['round']} ({result.info['shapes']}), ended: {result.info['end']}"
         figure = attempt_strip(result.frames, title)
         return save_figure(figure, self.out_dir / "strips" / f"{result.info['round']}.png")
+
+
+def _target_error(observation: Observation, depth: np.ndarray, target: int) -> dict[str, float | str]:
+    """The method's depth error (m) on the grasped object, the glass the attempt stands or falls with: the median
+    |error| and the median signed error (negative: nearer than it is) over its pixels with ground truth; empty for
+    a grasp on no known object."""
+    pixels = (observation.instance == target) & (observation.gt_depth > 0) & (depth > 0)
+    if target <= 0 or not pixels.any():
+        return {"target_error": "", "target_bias": ""}
+    error = depth[pixels] - observation.gt_depth[pixels]
+    return {
+        "target_error": round(float(np.median(np.abs(error))), 5),
+        "target_bias": round(float(np.median(error)), 5),
+    }
 
 
 def _contact_uncertainty(plan, uncertainty: np.ndarray, width_margin: float) -> float:
