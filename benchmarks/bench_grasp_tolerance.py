@@ -23,9 +23,11 @@ import argparse
 from pathlib import Path
 
 import numpy as np
+import yaml
 from scipy.ndimage import gaussian_filter
 
-from transdiff.grasp.rollout import GraspBenchmarkConfig, GraspRollout
+from transdiff.grasp.benchmark import benchmark_config
+from transdiff.grasp.rollout import GraspRollout
 from transdiff.grasp.sources import DepthEstimate, DepthSource, build_source
 from transdiff.io import write_atomic
 from transdiff.pipeline import PipelineSettings
@@ -100,14 +102,30 @@ def main(argv: list[str] | None = None) -> int:
         "--errors",
         help="kind:size,... on the ground truth instead of a method (kinds: " + ", ".join(ERROR_KINDS) + ")",
     )
+    parser.add_argument(
+        "--planner",
+        nargs="*",
+        default=[],
+        metavar="KEY=VALUE",
+        help="PlannerConfig fields for every run, e.g. friction=0.4",
+    )
     parser.add_argument("--scenes", type=int, default=30, help="the first this many benchmark scenes")
     parser.add_argument("--cache-dir", default="data/synthetic-cpu/.cache", help="V-HACD cache (make data's)")
     parser.add_argument("--out", default="outputs/bench/grasp_tolerance")
     args = parser.parse_args(argv)
 
     out = Path(args.out)
-    config = GraspBenchmarkConfig(
-        num_scenes=args.scenes, cache_dir=args.cache_dir, render_rgb=not args.errors
+    try:
+        planner = {key: yaml.safe_load(value) for key, value in (item.split("=", 1) for item in args.planner)}
+    except ValueError:
+        parser.error(f"--planner {args.planner}: write KEY=VALUE pairs, e.g. friction=0.4")
+    config = benchmark_config(
+        {
+            "num_scenes": args.scenes,
+            "cache_dir": args.cache_dir,
+            "render_rgb": not args.errors,
+            "planner": planner,
+        }
     )
     if args.errors:
         try:
@@ -129,7 +147,8 @@ def main(argv: list[str] | None = None) -> int:
         sources = [(f"{a:g}", f"alpha-{a:g}", BlendedSource(source, a)) for a in alphas]
         title, first = f"{args.method} blended with the ground truth", "alpha"
     lines = [
-        f"# Grasping against glass depth error: {title}, {args.scenes} scenes",
+        f"# Grasping against glass depth error: {title}, {args.scenes} scenes"
+        + (f", planner {' '.join(args.planner)}" if args.planner else ""),
         "",
         f"| {first} | glass RMSE (m) | glass median abs error (m) | SR (%) | DR (%) | attempts |",
         "|---|---|---|---|---|---|",

@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from transdiff.data.sample import build_sample, resize_sample
+from transdiff.geometry.filters import surface_median
 from transdiff.models.checkpoint import model_from_checkpoint
 from transdiff.models.cleargrasp import dilated_mask
 from transdiff.models.priors import GeometryPriors
@@ -50,13 +51,19 @@ class PipelineSettings:
 
     ``precision="bf16"`` runs the networks under bfloat16 autocast, as ``trainer.precision=bf16-mixed`` trains
     and tests them (the codec's depth layers stay float32): faster on CPUs with AMX/AVX512-BF16 and on GPUs,
-    slower on CPUs without."""
+    slower on CPUs without.
+
+    ``glass_median_px`` filters the depth inside the predicted glass mask with a median over its own pixels
+    (:func:`~transdiff.geometry.filters.surface_median`): the decoder's full-resolution RGB guidance carries the render's pixel noise into the
+    glass depth as speckle, which a grasp planner reads as surface normals."""
 
     #: DDIM steps per chain
     num_inference_steps: int | None = None
     #: DDIM chains per frame: their median is the depth, their spread the uncertainty (more than one)
     num_samples: int | None = None
     keep_raw_outside_mask: bool = False
+    #: the window (px, odd; 0: off) of the median over the predicted glass
+    glass_median_px: int = 0
     precision: str = "32"
 
     PRECISIONS: ClassVar[tuple[str, ...]] = ("32", "bf16")
@@ -64,6 +71,10 @@ class PipelineSettings:
     def __post_init__(self):
         if self.precision not in self.PRECISIONS:
             raise ValueError(f"precision must be one of {self.PRECISIONS}, got {self.precision!r}")
+        if self.glass_median_px < 0 or (self.glass_median_px and self.glass_median_px % 2 == 0):
+            raise ValueError(
+                f"glass_median_px must be 0 (off) or an odd window size, got {self.glass_median_px}"
+            )
         for name in ("num_inference_steps", "num_samples"):
             value = getattr(self, name)
             if value is not None and value < 1:
@@ -87,11 +98,11 @@ class TransDiffPipeline:
         if model.refiner is not None:
             model.refiner.to(self.device)
             model.refiner.setup("predict")  # load the priors network now: a bad checkpoint fails here
-        if settings.keep_raw_outside_mask and model.refiner is None:
-            raise ValueError(
-                "keep_raw_outside_mask needs the predicted glass mask, and this model has no refiner (priors) "
-                "to predict it"
-            )
+        for name in ("keep_raw_outside_mask", "glass_median_px"):
+            if getattr(settings, name) and model.refiner is None:
+                raise ValueError(
+                    f"{name} needs the predicted glass mask, and this model has no refiner (priors) to predict it"
+                )
         #: the settings with the model's values in place of ``None``
         self.settings = replace(
             settings,
@@ -150,12 +161,15 @@ class TransDiffPipeline:
                 batch, settings.num_inference_steps, settings.num_samples, generator=generator
             )
         out = {k: v.float() for k, v in out.items()}
+        if (settings.keep_raw_outside_mask or settings.glass_median_px) and "mask_prob" not in out:
+            raise ValueError(
+                "keep_raw_outside_mask and glass_median_px need the predicted mask, but this batch carried its "
+                "refined depth (a refined-depth cache): pass batches without refined_depth"
+            )
+        if settings.glass_median_px:
+            glass = out["mask_prob"] > 0.5
+            out["depth"] = surface_median(out["depth"], settings.glass_median_px, mask=glass)
         if settings.keep_raw_outside_mask:
-            if "mask_prob" not in out:
-                raise ValueError(
-                    "keep_raw_outside_mask needs the predicted mask, but this batch carried its refined depth "
-                    "(a refined-depth cache): pass batches without refined_depth"
-                )
             out = keep_sensor_depth(out, batch["raw_depth"], self.model.refiner.mask_dilation_px)
         return out
 

@@ -67,6 +67,12 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="keep the sensor's depth where valid outside the predicted glass mask (ClearGrasp's rule)",
     )
+    model.add_argument(
+        "--glass-median-px",
+        type=int,
+        default=0,
+        help="a median (odd window, px) over the predicted glass's own depth: removes its speckle (0: off)",
+    )
     model.add_argument("--device", default="cpu", help="torch device (default cpu)")
     model.add_argument(
         "--precision",
@@ -174,7 +180,11 @@ def load_pipeline(args: argparse.Namespace) -> TransDiffPipeline:
     if args.checkpoint is None and args.priors_checkpoint is not None:
         raise DataFormatError(f"--priors-checkpoint goes with --checkpoint{hint}")
     settings = PipelineSettings(
-        args.num_inference_steps, args.num_samples, args.keep_raw_outside_mask, args.precision
+        num_inference_steps=args.num_inference_steps,
+        num_samples=args.num_samples,
+        keep_raw_outside_mask=args.keep_raw_outside_mask,
+        glass_median_px=args.glass_median_px,
+        precision=args.precision,
     )
     try:
         if args.checkpoint is None:

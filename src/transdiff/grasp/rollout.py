@@ -317,6 +317,7 @@ def _frame(observation: Observation, estimate: DepthEstimate, grasp, label: str)
         "rgb": observation.rgb if observation.rendered else None,
         "raw_depth": observation.raw_depth,
         "depth": estimate.depth,
+        "gt_depth": observation.gt_depth,
         "K": observation.K,
         "grasp": None if grasp is None else np.asarray(grasp),
         "label": label,
