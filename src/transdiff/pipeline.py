@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from transdiff.data.sample import build_sample, resize_sample
-from transdiff.geometry.filters import surface_median
+from transdiff.geometry.filters import masked_median
 from transdiff.models.checkpoint import model_from_checkpoint
 from transdiff.models.cleargrasp import dilated_mask
 from transdiff.models.priors import GeometryPriors
@@ -54,7 +54,7 @@ class PipelineSettings:
     slower on CPUs without.
 
     ``glass_median_px`` filters the depth inside the predicted glass mask with a median over its own pixels
-    (:func:`~transdiff.geometry.filters.surface_median`): the decoder's full-resolution RGB guidance carries the render's pixel noise into the
+    (:func:`~transdiff.geometry.filters.masked_median`): the decoder's full-resolution RGB guidance carries the render's pixel noise into the
     glass depth as speckle, which a grasp planner reads as surface normals."""
 
     #: DDIM steps per chain
@@ -168,7 +168,7 @@ class TransDiffPipeline:
             )
         if settings.glass_median_px:
             glass = out["mask_prob"] > 0.5
-            out["depth"] = surface_median(out["depth"], settings.glass_median_px, mask=glass)
+            out["depth"] = masked_median(out["depth"], glass, settings.glass_median_px)
         if settings.keep_raw_outside_mask:
             out = keep_sensor_depth(out, batch["raw_depth"], self.model.refiner.mask_dilation_px)
         return out

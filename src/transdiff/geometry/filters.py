@@ -1,41 +1,31 @@
-"""Depth denoising that keeps silhouettes: a median over each pixel's own surface.
+"""A median over a mask's own pixels: TransDiff's glass depth without its speckle.
 
-A grasp planner reads surface normals and contact extremes off single pixels, so per-pixel noise of a few
-millimetres (a sensor's, or the speckle a learned decoder copies from a noisy RGB) fails grasps that a smooth
-error of the same size leaves intact (``benchmarks/bench_grasp_tolerance.py --errors``). A plain median would
-also pull a silhouette towards the background behind it; here a neighbour counts only when it lies on the same
-surface: valid, within ``max_jump`` in depth of the centre pixel, and inside ``mask`` when one is given.
+The depth decoder's full-resolution RGB guidance copies the render's pixel noise into the glass depth as speckle,
+with outliers of several centimetres. A grasp planner reads normals and contact extremes off single pixels, so
+per-pixel noise fails grasps that a smooth error of the same size leaves intact (5 mm on the ground truth's glass,
+20 scenes: farther 100% SR, nearer 94.1%, smooth 94.1%, per-pixel 79.7%; ``benchmarks/bench_grasp_tolerance.py
+--errors``). Only the mask's pixels enter the median, so a glass's silhouette is not pulled towards the table
+behind it. Two variants did worse: a median over the whole depth map before planning took the ground truth from
+97.8% to 65.9% SR (it erases rims a pixel or two wide), and one that skips neighbours more than 2 cm away in depth
+leaves exactly the large outliers in place (TransDiff 69.8% against 80.4%, 30 scenes).
 """
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 
 
-def surface_median(
-    depth: torch.Tensor | np.ndarray,
-    size: int,
-    max_jump: float = float("inf"),
-    mask: torch.Tensor | np.ndarray | None = None,
-) -> torch.Tensor | np.ndarray:
-    """``depth`` (B, 1, H, W) tensor or (H, W) array, 0 = missing, with every valid pixel (inside ``mask`` if
-    given) replaced by the median of the ``size`` x ``size`` window's pixels on its surface (see the module
-    docstring); ``size`` < 3 returns ``depth`` itself. The type of ``depth`` comes back."""
+def masked_median(depth: torch.Tensor, mask: torch.Tensor, size: int) -> torch.Tensor:
+    """``depth`` (B, 1, H, W) with every ``mask`` pixel replaced by the median of the mask's pixels in the
+    ``size`` x ``size`` window around it (torch's median: the lower middle value); ``size`` < 3 returns ``depth``
+    itself."""
     if size < 3:
         return depth
     if size % 2 == 0:
         raise ValueError(f"the median window must be odd, got {size}")
-    as_array = isinstance(depth, np.ndarray)
-    values = torch.from_numpy(np.asarray(depth, np.float32))[None, None] if as_array else depth
-    keep = values > 0
-    if mask is not None:
-        keep &= torch.from_numpy(np.asarray(mask, bool))[None, None] if as_array else mask.bool()
-    radius, (b, _, h, w) = size // 2, values.shape
-    windows = F.unfold(F.pad(values, (radius,) * 4), size).view(b, size * size, h, w)
-    inside = F.unfold(F.pad(keep.float(), (radius,) * 4), size).view(b, size * size, h, w) > 0.5
-    inside &= (windows - values).abs() <= max_jump
-    median = torch.where(inside, windows, torch.full_like(windows, float("nan"))).nanmedian(dim=1).values
-    out = torch.where(keep[:, 0], median, values[:, 0])[:, None]
-    return out[0, 0].numpy() if as_array else out
+    radius, (b, _, h, w) = size // 2, depth.shape
+    values = torch.where(mask, depth, torch.full_like(depth, float("nan")))
+    windows = F.unfold(F.pad(values, (radius,) * 4, value=float("nan")), size)  # (B, size^2, H*W)
+    median = windows.nanmedian(dim=1).values.view(b, 1, h, w)
+    return torch.where(mask, median, depth)
