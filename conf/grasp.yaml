@@ -34,7 +34,7 @@ sources:
     # the sensor's depth wherever it is valid outside the predicted glass mask (ClearGrasp's rule), TransDiff's inside
     keep_raw_outside_mask: true
     # a median (px, odd; 0: off) over the predicted glass's own depth: the speckle the decoder copies from the
-    # RGB's render noise fails grasps (30 scenes, K=2 weights: 5 px lifts SR 69.3 -> 80.4%, DR 83.3 -> 95.8%)
+    # RGB's render noise fails grasps (60 scenes, weights/cpu: 5 px lifts SR 65.5 -> 75.9%, DR 79.6 -> 89.4%)
     glass_median_px: 5
 
 # Every benchmark key and its default is a field of transdiff.grasp.rollout.GraspBenchmarkConfig (its scene:
