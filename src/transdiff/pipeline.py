@@ -54,8 +54,8 @@ class PipelineSettings:
     slower on CPUs without.
 
     ``glass_median_px`` filters the depth inside the predicted glass mask with a median over its own pixels
-    (:func:`~transdiff.geometry.filters.masked_median`): the decoder's full-resolution RGB guidance carries the render's pixel noise into the
-    glass depth as speckle, which a grasp planner reads as surface normals."""
+    (:func:`~transdiff.geometry.filters.masked_median`): the decoder's full-resolution RGB guidance carries the
+    render's pixel noise into the glass depth as speckle, which a grasp planner reads as surface normals."""
 
     #: DDIM steps per chain
     num_inference_steps: int | None = None
