@@ -72,8 +72,8 @@ def success_by_target_error(
     rows: Sequence[Mapping], edges: Sequence[float] = TARGET_ERROR_EDGES
 ) -> list[dict[str, float]]:
     """Per bin of ``target_error`` (``[0, e0), [e0, e1), ..., [e_last, inf)``, metres): ``low``, ``high``
-    (None for the last, open bin), ``attempts`` and ``sr`` (NaN for an empty bin). Rows without a target error (no known object aimed at, or a
-    log written before the column existed) are left out."""
+    (None for the last, open bin), ``attempts`` and ``sr`` (NaN for an empty bin). Rows without a target error
+    (no known object aimed at, or a log written before the column existed) are left out."""
     errors, successes = [], []
     for row in rows:
         value = row.get("target_error", "")

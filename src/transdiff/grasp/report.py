@@ -13,7 +13,6 @@ import math
 import sys
 from pathlib import Path
 
-from transdiff.grasp.metrics import TARGET_ERROR_EDGES
 from transdiff.grasp.sources import METHODS
 from transdiff.io import write_atomic
 
@@ -69,25 +68,22 @@ def grasp_table(dirs: list[Path]) -> str:
     if not runs:
         raise FileNotFoundError(f"no grasp metrics.json under {', '.join(str(d) for d in dirs)}")
     names = [m for m, _, _ in runs]
-    labels = {
-        id(payload): method if names.count(method) == 1 else f"{method} ({run_dir.name})"
+    named = [
+        (method if names.count(method) == 1 else f"{method} ({run_dir.name})", payload)
         for method, run_dir, payload in runs
-    }
+    ]
     lines = [
         "| method | " + " | ".join(header for _, header, _ in COLUMNS) + " |",
         "|---|" + "---:|" * len(COLUMNS),
     ]
-    for _, _, payload in runs:
+    for label, payload in named:
         summary = payload["grasp"]
-        lines.append(
-            f"| {labels[id(payload)]} | " + " | ".join(_cell(summary.get(k), s) for k, _, s in COLUMNS) + " |"
-        )
+        lines.append(f"| {label} | " + " | ".join(_cell(summary.get(k), s) for k, _, s in COLUMNS) + " |")
     paper = ", ".join(f"{m} {sr} / {dr}" for m, (sr, dr) in PAPER.items())
     lines += ["", f"Paper (table VI, real robot) SR / DR: {paper}."]
-    binned = [(labels[id(p)], p["by_target_error"]) for _, _, p in runs if p.get("by_target_error")]
+    binned = [(label, p["by_target_error"]) for label, p in named if p.get("by_target_error")]
     if binned:
-        bounds = [0.0, *TARGET_ERROR_EDGES, None]
-        headers = [_bin_label(low, high) for low, high in zip(bounds[:-1], bounds[1:], strict=True)]
+        headers = [_bin_label(b["low"], b["high"]) for b in binned[0][1]]  # the bins each run stored
         lines += [
             "",
             "SR (%) by the method's median depth error on the grasped glass (attempts in brackets):",

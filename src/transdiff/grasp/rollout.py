@@ -260,7 +260,7 @@ class GraspRollout:
             rounds,
         )
 
-    def write_metrics(self, method: str, summary: dict[str, float], rows: list[dict] = ()) -> Path:
+    def write_metrics(self, method: str, summary: dict[str, float], rows: list[dict]) -> Path:
         payload = {
             "task": "grasp",
             "method": method,
