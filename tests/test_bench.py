@@ -13,7 +13,9 @@ import torch
 from torch.utils.data import default_collate
 
 from conftest import REPO
+from test_grasp_sim import ONE_TUMBLER, _benchmark
 from transdiff.data.cleargrasp import ClearGrasp
+from transdiff.grasp.rollout import GraspRollout
 from transdiff.pipeline import TransDiffPipeline
 from transdiff.profiling import StageTimer, stage, timed
 
@@ -98,3 +100,30 @@ def test_the_bench_script_writes_a_complete_report(stage_runs, toy_root, tmp_pat
         "timings.json",
     }
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".bench")]  # the temporary folder is gone
+
+
+@pytest.mark.skipif(not (REPO / "weights" / "cpu" / "weights.json").is_file(), reason="no shipped weights")
+def test_the_grasp_glasses_bench_scores_each_glass_and_the_true_priors_bound_the_optimization(
+    tmp_path, monkeypatch
+):
+    """One frame (a tumbler, geometry only) stands in for the rendered grasp frames: the table has a row per
+    method, the network-priors optimization is the pipeline's refined depth, and with every prior true the
+    optimization puts the glass within millimetres."""
+    monkeypatch.syspath_prepend(str(REPO / "benchmarks"))
+    import bench_grasp_glasses as bench
+
+    rollout = GraspRollout(_benchmark(tmp_path / "cache", scene=dict(ONE_TUMBLER)))
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    bench.save_frame(rollout.first_frame(0, render_rgb=False), frames / "scene000.npz")
+    out = tmp_path / "glasses.md"
+    assert bench.main(["--scenes", "1", "--ablate", "--frames", str(frames), "--out", str(out)]) == 0
+    rows = {
+        cells[0]: [float(c) for c in cells[1:]]
+        for line in out.read_text().splitlines()
+        if line.startswith("| ") and not line.startswith("| depth")
+        for cells in [[c.strip() for c in line.strip("|").split("|")]]
+    }
+    assert all(row[0] == 1 for row in rows.values())  # one glass, counted by every method
+    assert rows["refined, network priors"] == rows["refined (ClearGrasp)"]
+    assert rows["refined, all true priors"][1] < 0.5  # cm

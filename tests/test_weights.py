@@ -7,7 +7,9 @@ import json
 
 import numpy as np
 import pytest
+import torch
 from PIL import Image
+from safetensors.torch import load_file
 
 from conftest import run_cli
 from test_infer import infer, plane_scene
@@ -83,6 +85,35 @@ def test_a_changed_missing_or_foreign_weights_file_is_refused_by_name(exported, 
         TransDiffPipeline.from_pretrained(tmp_path)
 
 
+def test_export_replaces_one_part_of_a_published_set_and_keeps_the_others_weights(
+    exported, tmp_path, monkeypatch
+):
+    """``transdiff-export --priors <ckpt> --base <folder>``: new priors with the published diffusion."""
+    from transdiff.cli import export
+
+    rgb, depth, K = plane_scene(SIZE)
+    monkeypatch.setattr(export, "_reference_frame", lambda root: {"rgb": rgb, "raw_depth": depth, "K": K})
+    base = exported["float16"]
+    priors = exported["checkpoints"]["priors"]
+    out = export.main(["--priors", str(priors), "--base", str(base), "--out", str(tmp_path / "new")])
+    old, new = read_index(base), read_index(out)
+    kept, published = (load_file(str(folder / "transdiff.safetensors")) for folder in (out, base))
+    assert kept.keys() == published.keys()
+    assert all(torch.equal(kept[k], published[k]) and kept[k].dtype == published[k].dtype for k in kept)
+    assert new["parts"]["transdiff"]["source_checkpoint"] == old["parts"]["transdiff"]["source_checkpoint"]
+    assert new["parts"]["priors"]["source_checkpoint"] == str(priors)
+    assert new["sources"] == {"priors": str(priors), "transdiff": str(base)}
+    assert new["data"] == "toy"  # the base's records stay
+    card = (out / "MODEL_CARD.md").read_text()
+    assert card.startswith("# toy") and f"- `priors`: `{priors}`" in card and card.count("## Files") == 1
+    # the reference is the published diffusion with the new full-precision priors; the folder reproduces it
+    reference = np.load(out / REFERENCE_FILE)
+    pipeline = TransDiffPipeline.from_pretrained(
+        out, num_inference_steps=export.REFERENCE_STEPS, num_samples=1
+    )
+    assert np.median(np.abs(pipeline.run_frame(rgb, depth, K)["depth"] - reference["depth"])) < 1e-3
+
+
 @pytest.mark.skipif(
     not (DEFAULT_WEIGHTS / INDEX_FILE).is_file(), reason=f"no shipped weights in {DEFAULT_WEIGHTS}"
 )
@@ -154,3 +185,20 @@ def test_infer_on_the_real_cleargrasp_frame_with_the_shipped_weights(fixtures_di
     assert {"grasps.json", "frame.json"} <= names
     depth = np.load(out / "depth.npy")
     assert depth.shape == (720, 1280) and np.isfinite(depth).all()
+
+
+@pytest.mark.skipif(
+    not (DEFAULT_WEIGHTS / INDEX_FILE).is_file(), reason=f"no shipped weights in {DEFAULT_WEIGHTS}"
+)
+def test_a_priors_checkpoint_replaces_the_shipped_priors_of_the_grasp_source(stage_runs):
+    """``transdiff-grasp method=transdiff checkpoints.priors=<ckpt>``: a priors run with the shipped diffusion."""
+    from transdiff.grasp.sources import build_source
+    from transdiff.models.checkpoint import model_from_checkpoint
+
+    checkpoint = stage_runs["checkpoints"]["priors"]
+    priors = build_source("transdiff", priors_checkpoint=checkpoint).pipeline.model.refiner.priors
+    expected = model_from_checkpoint(checkpoint).state_dict()
+    assert priors.state_dict().keys() == expected.keys()
+    assert all(torch.equal(v, expected[k]) for k, v in priors.state_dict().items())
+    with pytest.raises(FileNotFoundError, match="checkpoints.priors=missing.ckpt does not exist"):
+        build_source("transdiff", priors_checkpoint="missing.ckpt")

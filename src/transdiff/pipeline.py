@@ -131,15 +131,20 @@ class TransDiffPipeline:
         folder: str | Path = DEFAULT_WEIGHTS,
         device: str | torch.device = "cpu",
         settings: PipelineSettings | None = None,
+        priors_checkpoint: str | Path | None = None,
         **options,
     ) -> TransDiffPipeline:
         """Load a weights folder (:mod:`transdiff.weights`; default the shipped ``weights/cpu``): its
-        ``transdiff`` part, with the priors of its ``priors`` part."""
+        ``transdiff`` part, with the priors of its ``priors`` part, or of ``priors_checkpoint`` (a priors run
+        tried with the published diffusion)."""
         model = load_part(folder, "transdiff", TransDiff.stage)
         if model.refiner is not None and not model.refiner.oracle:
-            model.refiner.priors = (
-                load_part(folder, "priors", GeometryPriors.stage).eval().requires_grad_(False)
+            priors = (
+                model_from_checkpoint(priors_checkpoint, expected_stage=GeometryPriors.stage)
+                if priors_checkpoint
+                else load_part(folder, "priors", GeometryPriors.stage)
             )
+            model.refiner.priors = priors.eval().requires_grad_(False)
         return cls(model, device, settings, **options)
 
     def with_settings(self, **options) -> TransDiffPipeline:

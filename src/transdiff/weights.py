@@ -52,16 +52,18 @@ def _portable_config(config: Mapping) -> dict:
 
 
 def export_weights(
-    checkpoints: Mapping[str, str | Path],
+    checkpoints: Mapping[str, str | Path | PlatformModel],
     out: Path,
     dtype: str = "float16",
     card: str = "",
     extra: Mapping | None = None,
     reference: Mapping[str, np.ndarray] | None = None,
 ) -> Path:
-    """Write ``out`` from ``{part: checkpoint}``; the folder appears whole or not at all. ``extra`` (metrics,
-    commands, data) is stored in ``weights.json``; ``card`` becomes the top of ``MODEL_CARD.md``;
-    ``reference`` (a frame and the full-precision depth of it) is saved as ``reference.npz``."""
+    """Write ``out`` from ``{part: checkpoint}``; the folder appears whole or not at all. A part given as a
+    model (:func:`load_part` of a published folder, with its ``source_checkpoint`` attribute) is written as it
+    is, so one part of a published set can be replaced. ``extra`` (metrics, commands, data) is stored in
+    ``weights.json``; ``card`` becomes the top of ``MODEL_CARD.md``; ``reference`` (a frame and the
+    full-precision depth of it) is saved as ``reference.npz``."""
     if dtype not in DTYPES:
         raise ValueError(f"dtype must be one of {sorted(DTYPES)}, got {dtype!r}")
     out = Path(out)
@@ -70,7 +72,10 @@ def export_weights(
     try:
         parts, image_size = {}, None
         for part, checkpoint in checkpoints.items():
-            model = model_from_checkpoint(checkpoint)
+            if isinstance(checkpoint, PlatformModel):
+                model, checkpoint = checkpoint, getattr(checkpoint, "source_checkpoint", "")
+            else:
+                model = model_from_checkpoint(checkpoint)
             image_size = image_size or model.image_size
             state = {
                 k: (v.to(DTYPES[dtype]) if v.is_floating_point() else v).contiguous()
@@ -166,4 +171,6 @@ def load_part(folder: str | Path, part: str, expected_stage: str | None = None) 
     except RuntimeError as error:
         raise WeightsError(f"{path}: does not fit the model its config builds ({error})") from error
     model.image_size = tuple(index["image_size"]) if index.get("image_size") else None
+    #: the run the part was exported from (an export that keeps this part records it again)
+    model.source_checkpoint = entry.get("source_checkpoint", "")
     return model

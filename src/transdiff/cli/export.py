@@ -2,6 +2,7 @@
 
     transdiff-export outputs/cpu --out weights/cpu        # make weights: the plan's transdiff, priors, regression
     transdiff-export --transdiff <ckpt> --priors <ckpt> --out weights/mine
+    transdiff-export --priors <ckpt> --base weights/cpu --out weights/cpu  # one part of the set replaced
 
 Writes ``weights.json``, ``<part>.safetensors`` (half precision unless ``--dtype``), ``MODEL_CARD.md`` (data,
 commands, metrics of each run, the half-precision check) and ``reference.npz``: the full-precision checkpoint's
@@ -18,10 +19,14 @@ from pathlib import Path
 import numpy as np
 
 from transdiff.data.synthetic import SyntheticGlass
+from transdiff.models.base import PlatformModel
+from transdiff.models.checkpoint import model_from_checkpoint
+from transdiff.models.priors import GeometryPriors
+from transdiff.models.transdiff import TransDiff
 from transdiff.pipeline import TransDiffPipeline
 from transdiff.report import read_metrics
 from transdiff.stages import DONE_FILE, best_checkpoint
-from transdiff.weights import DEFAULT_WEIGHTS, DTYPES, export_weights
+from transdiff.weights import CARD_FILE, DEFAULT_WEIGHTS, DTYPES, export_weights, load_part, read_index
 
 PARTS = ("transdiff", "priors", "regression")
 #: DDIM steps and chains of the reference depth (one chain: the comparison needs no sampling spread)
@@ -109,11 +114,37 @@ full-precision checkpoint (`reference.npz`, {REFERENCE_STEPS} DDIM steps, one ch
     return card, extra
 
 
+def _pipeline(parts: dict, steps: int) -> TransDiffPipeline:
+    """The TransDiff pipeline of ``parts`` (checkpoints or published models), with the priors part as its
+    priors (which may be other than those the transdiff checkpoint names: its refiner's)."""
+    transdiff, priors = parts["transdiff"], parts["priors"]
+    if not isinstance(transdiff, PlatformModel):
+        transdiff = model_from_checkpoint(transdiff, expected_stage=TransDiff.stage)
+    if not isinstance(priors, PlatformModel):
+        priors = model_from_checkpoint(priors, expected_stage=GeometryPriors.stage)
+    if transdiff.refiner is not None:
+        transdiff.refiner.priors = priors.eval().requires_grad_(False)
+    return TransDiffPipeline(transdiff, num_inference_steps=steps, num_samples=1)
+
+
+def _base_card(base: Path, checkpoints: dict[str, Path]) -> str:
+    """The published card of ``base`` (without its files table, which export writes anew), and what replaced
+    which of its parts."""
+    card = (base / CARD_FILE).read_text().split("\n## Files\n")[0].rstrip()
+    replaced = "\n".join(f"- `{part}`: `{checkpoint}`" for part, checkpoint in checkpoints.items())
+    return f"{card}\n\n## Parts replaced since (the figures above are of the parts they replaced)\n\n{replaced}\n"
+
+
 def main(argv: list[str] | None = None) -> Path:
     parser = argparse.ArgumentParser(prog="transdiff-export", description=__doc__.splitlines()[0])
     parser.add_argument("plan_dir", nargs="?", type=Path, help="a `make cpu` folder (outputs/cpu)")
     for part in PARTS:
         parser.add_argument(f"--{part}", type=Path, help=f"the {part} checkpoint (default: the plan's best)")
+    parser.add_argument(
+        "--base",
+        type=Path,
+        help="a published weights folder whose parts stand in for those not given (replace one part of a set)",
+    )
     parser.add_argument(
         "--data", type=Path, default=Path("data/synthetic-cpu"), help="the set it was trained on"
     )
@@ -125,32 +156,37 @@ def main(argv: list[str] | None = None) -> Path:
         for part in PARTS:
             if part not in checkpoints and (args.plan_dir / part / DONE_FILE).is_file():
                 checkpoints[part] = best_checkpoint(args.plan_dir / part)
-    if not {"transdiff", "priors"} <= set(checkpoints):
+    base_parts = (
+        [] if args.base is None else [p for p in read_index(args.base)["parts"] if p not in checkpoints]
+    )
+    parts = dict(checkpoints) | {part: load_part(args.base, part) for part in base_parts}
+    if not {"transdiff", "priors"} <= set(parts):
         parser.error(
-            "need the transdiff and priors checkpoints: pass a `make cpu` folder or --transdiff --priors"
+            "need the transdiff and priors parts: pass a `make cpu` folder, --transdiff --priors, or --base"
         )
     frame = _reference_frame(args.data)
-    # with the priors that are published, which may be other than those the checkpoint names (its refiner's)
-    full = TransDiffPipeline.from_checkpoint(
-        checkpoints["transdiff"], checkpoints["priors"], num_inference_steps=REFERENCE_STEPS, num_samples=1
-    )
-    reference = _depth(full, frame)
+    reference = _depth(_pipeline(parts, REFERENCE_STEPS), frame)
     staging = args.out.with_name(f".{args.out.name}.check")
-    export_weights(checkpoints, staging, args.dtype)
+    export_weights(parts, staging, args.dtype)
     half = _depth(
         TransDiffPipeline.from_pretrained(staging, num_inference_steps=REFERENCE_STEPS, num_samples=1), frame
     )
     error_mm = float(np.median(np.abs(half - reference)) * 1000)
     if args.plan_dir is not None:
         card, extra = plan_card(args.plan_dir, args.data, error_mm, checkpoints)
+    elif args.base is not None:
+        card = _base_card(args.base, checkpoints)
+        kept = {k: v for k, v in read_index(args.base).items() if k not in ("format", "image_size", "parts")}
+        extra = kept | {"half_precision_median_error_mm": error_mm}
     else:
         card = f"# Weights `{args.out.name}`\n\nHalf precision changes the depth by {error_mm:.3f} mm (median).\n"
         extra = {"half_precision_median_error_mm": error_mm}
-    extra["sources"] = {p: str(c) for p, c in checkpoints.items()}
+    extra["sources"] = {p: str(c) for p, c in checkpoints.items()} | {p: f"{args.base}" for p in base_parts}
     reference_arrays = frame | {"depth": reference, "num_inference_steps": np.array(REFERENCE_STEPS)}
-    out = export_weights(checkpoints, args.out, args.dtype, card, extra, reference_arrays)
+    out = export_weights(parts, args.out, args.dtype, card, extra, reference_arrays)
     shutil.rmtree(staging, ignore_errors=True)
-    print(f"wrote {out}: {', '.join(checkpoints)}; half precision: {error_mm:.3f} mm median change")
+    kept = f" (kept from {args.base}: {', '.join(base_parts)})" if base_parts else ""
+    print(f"wrote {out}: {', '.join(checkpoints)}{kept}; half precision: {error_mm:.3f} mm median change")
     return out
 
 

@@ -31,6 +31,7 @@ from transdiff.grasp.planner import AntipodalPlanner, PlannerConfig
 from transdiff.grasp.scenes import GraspScene, GraspSceneConfig, build_scene, scene_seeds, with_poses
 from transdiff.grasp.sources import DepthEstimate, DepthSource, as_source
 from transdiff.io import write_atomic
+from transdiff.synth.scene import Scene
 from transdiff.synth.sensor import SensorConfig
 
 log = logging.getLogger(__name__)
@@ -122,6 +123,29 @@ class GraspRollout:
             return bool(source.needs_rgb)
         return bool(self.config.render_rgb)
 
+    def observe(self, scene: Scene, grasp_scene: GraspScene, attempt: int, render_rgb: bool) -> Observation:
+        """The wrist camera's frame of ``scene`` (``grasp_scene`` at the simulator's poses) before ``attempt``;
+        the sensor's noise is seeded by the scene and the attempt, so every method sees the same raw depth."""
+        config = self.config
+        return observe(
+            scene,
+            np.random.default_rng([grasp_scene.seed, attempt, 1]),
+            config.sensor,
+            render_rgb=render_rgb,
+            spp=config.spp,
+            variant=config.variant,
+            threads=config.threads,
+            sample_id=f"{grasp_scene.name}-{attempt}",
+        )
+
+    def first_frame(self, index: int, render_rgb: bool = True) -> Observation:
+        """The frame of scene ``index`` that its round's first attempt plans on (after the scene settles)."""
+        grasp_scene = self.scene(index)
+        with GraspWorld(grasp_scene, self.hand_file, self.config.gripper) as world:
+            world.settle(self.config.initial_settle_seconds)
+            scene = with_poses(grasp_scene, world.poses())
+        return self.observe(scene, grasp_scene, 0, render_rgb)
+
     def run_scene(self, index: int, source: DepthSource, keep_frames: bool = False) -> RoundResult:
         """One round on scene ``index``: its attempt rows, a summary of the round, and (``keep_frames``) what the
         strip shows of each attempt."""
@@ -138,16 +162,7 @@ class GraspRollout:
                     end = "cleared"
                     break
                 scene = with_poses(grasp_scene, world.poses())
-                observation = observe(
-                    scene,
-                    np.random.default_rng([grasp_scene.seed, attempt, 1]),
-                    config.sensor,
-                    render_rgb=self._render_rgb(source),
-                    spp=config.spp,
-                    variant=config.variant,
-                    threads=config.threads,
-                    sample_id=f"{grasp_scene.name}-{attempt}",
-                )
+                observation = self.observe(scene, grasp_scene, attempt, self._render_rgb(source))
                 estimate = source(observation)
                 uncertainty = estimate.uncertainty if config.use_uncertainty else None
                 plan = self.planner(

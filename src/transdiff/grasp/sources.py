@@ -180,13 +180,18 @@ def build_source(
     if method == "transdiff":
         from transdiff.pipeline import TransDiffPipeline
 
+        if priors_checkpoint:
+            priors_checkpoint = str(_require_file(priors_checkpoint, method, "checkpoints.priors"))
+
         if checkpoint:
             file = _require_file(checkpoint, method, "sources.transdiff.checkpoint")
             pipeline = TransDiffPipeline.from_checkpoint(
                 file, priors_checkpoint or None, device, pipeline_settings
             )
         else:
-            pipeline = TransDiffPipeline.from_pretrained(DEFAULT_WEIGHTS, device, pipeline_settings)
+            pipeline = TransDiffPipeline.from_pretrained(
+                DEFAULT_WEIGHTS, device, pipeline_settings, priors_checkpoint or None
+            )
         return PipelineSource(pipeline, name="transdiff")
     raise ValueError(f"unknown grasp depth method {method!r}; choose one of: {', '.join(METHODS)}")
 

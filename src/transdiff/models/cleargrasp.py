@@ -148,9 +148,11 @@ class ClearGraspBaseline(DepthCompletionModel):
         with stage("priors"):
             priors = self.predict_priors(batch)
         with stage("global optimization"):
-            return priors | {"depth": self._optimize(batch, priors)}
+            return priors | {"depth": self.optimize(batch, priors)}
 
-    def _optimize(self, batch: dict, priors: dict[str, torch.Tensor]) -> torch.Tensor:
+    def optimize(self, batch: dict, priors: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        """The depth (B, 1, H, W) the global optimization completes from given priors (``predict_priors``'
+        format): the priors of the network, of the ground truth, or a mix of both (what a better prior buys)."""
         delete = dilated_mask(priors["mask_prob"], self.mask_dilation_px)
         occlusion = priors["boundary_prob"][:, OCCLUSION : OCCLUSION + 1]
         weight = ((1.0 - occlusion) ** 3).clamp(min=self.min_boundary_weight)
