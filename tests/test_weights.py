@@ -85,7 +85,7 @@ def test_a_changed_missing_or_foreign_weights_file_is_refused_by_name(exported, 
         TransDiffPipeline.from_pretrained(tmp_path)
 
 
-def test_export_replaces_one_part_of_a_published_set_and_keeps_the_others_weights(
+def test_export_replaces_one_part_of_a_published_set_and_keeps_the_others_files(
     exported, tmp_path, monkeypatch
 ):
     """``transdiff-export --priors <ckpt> --base <folder>``: new priors with the published diffusion."""
@@ -95,17 +95,32 @@ def test_export_replaces_one_part_of_a_published_set_and_keeps_the_others_weight
     monkeypatch.setattr(export, "_reference_frame", lambda root: {"rgb": rgb, "raw_depth": depth, "K": K})
     base = exported["float16"]
     priors = exported["checkpoints"]["priors"]
-    out = export.main(["--priors", str(priors), "--base", str(base), "--out", str(tmp_path / "new")])
+    note = tmp_path / "note.md"
+    note.write_text("Trained longer: mask IoU 0.95.\n")
+    out = export.main(
+        ["--priors", str(priors), "--base", str(base), "--note", str(note), "--out", str(tmp_path / "new")]
+    )
     old, new = read_index(base), read_index(out)
-    kept, published = (load_file(str(folder / "transdiff.safetensors")) for folder in (out, base))
-    assert kept.keys() == published.keys()
-    assert all(torch.equal(kept[k], published[k]) and kept[k].dtype == published[k].dtype for k in kept)
-    assert new["parts"]["transdiff"]["source_checkpoint"] == old["parts"]["transdiff"]["source_checkpoint"]
+    assert new["parts"]["transdiff"] == old["parts"]["transdiff"]
+    kept, published = ((folder / "transdiff.safetensors").read_bytes() for folder in (out, base))
+    assert kept == published
+    # another dtype writes the part anew, from the same weights
+    wider = export.main(
+        ["--priors", str(priors), "--base", str(base), "--dtype", "float32", "--out", str(tmp_path / "f32")]
+    )
+    kept, published = (load_file(str(folder / "transdiff.safetensors")) for folder in (wider, base))
+    assert kept.keys() == published.keys() and all(kept[k].dtype == torch.float32 for k in kept)
+    assert all(torch.equal(kept[k], published[k].float()) for k in kept)
+    assert (
+        read_index(wider)["parts"]["transdiff"]["source_checkpoint"]
+        == old["parts"]["transdiff"]["source_checkpoint"]
+    )
     assert new["parts"]["priors"]["source_checkpoint"] == str(priors)
     assert new["sources"] == {"priors": str(priors), "transdiff": str(base)}
     assert new["data"] == "toy"  # the base's records stay
     card = (out / "MODEL_CARD.md").read_text()
     assert card.startswith("# toy") and f"- `priors`: `{priors}`" in card and card.count("## Files") == 1
+    assert "Trained longer: mask IoU 0.95." in card
     # the reference is the published diffusion with the new full-precision priors; the folder reproduces it
     reference = np.load(out / REFERENCE_FILE)
     pipeline = TransDiffPipeline.from_pretrained(

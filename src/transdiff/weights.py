@@ -60,8 +60,8 @@ def export_weights(
     reference: Mapping[str, np.ndarray] | None = None,
 ) -> Path:
     """Write ``out`` from ``{part: checkpoint}``; the folder appears whole or not at all. A part given as a
-    model (:func:`load_part` of a published folder, with its ``source_checkpoint`` attribute) is written as it
-    is, so one part of a published set can be replaced. ``extra`` (metrics, commands, data) is stored in
+    model of a published folder (:func:`load_part`) keeps its file, byte for byte where the dtype is the same,
+    so one part of a published set can be replaced. ``extra`` (metrics, commands, data) is stored in
     ``weights.json``; ``card`` becomes the top of ``MODEL_CARD.md``; ``reference`` (a frame and the
     full-precision depth of it) is saved as ``reference.npz``."""
     if dtype not in DTYPES:
@@ -72,8 +72,14 @@ def export_weights(
     try:
         parts, image_size = {}, None
         for part, checkpoint in checkpoints.items():
+            published = getattr(checkpoint, "published", None)
+            if published is not None and published["dtype"] == dtype:
+                image_size = image_size or checkpoint.image_size
+                shutil.copyfile(published["path"], work / published["file"])
+                parts[part] = {k: v for k, v in published.items() if k != "path"}
+                continue
             if isinstance(checkpoint, PlatformModel):
-                model, checkpoint = checkpoint, getattr(checkpoint, "source_checkpoint", "")
+                model, checkpoint = checkpoint, (published or {}).get("source_checkpoint", "")
             else:
                 model = model_from_checkpoint(checkpoint)
             image_size = image_size or model.image_size
@@ -171,6 +177,6 @@ def load_part(folder: str | Path, part: str, expected_stage: str | None = None) 
     except RuntimeError as error:
         raise WeightsError(f"{path}: does not fit the model its config builds ({error})") from error
     model.image_size = tuple(index["image_size"]) if index.get("image_size") else None
-    #: the run the part was exported from (an export that keeps this part records it again)
-    model.source_checkpoint = entry.get("source_checkpoint", "")
+    #: where the part comes from: an export that keeps this part copies its file and its record
+    model.published = entry | {"path": str(path)}
     return model

@@ -127,12 +127,15 @@ def _pipeline(parts: dict, steps: int) -> TransDiffPipeline:
     return TransDiffPipeline(transdiff, num_inference_steps=steps, num_samples=1)
 
 
-def _base_card(base: Path, checkpoints: dict[str, Path]) -> str:
-    """The published card of ``base`` (without its files table, which export writes anew), and what replaced
-    which of its parts."""
+def _base_card(base: Path, checkpoints: dict[str, Path], note: str) -> str:
+    """The published card of ``base`` (without its files table, which export writes anew), what replaced which
+    of its parts, and ``note`` (how the new parts were trained and what they measure)."""
     card = (base / CARD_FILE).read_text().split("\n## Files\n")[0].rstrip()
     replaced = "\n".join(f"- `{part}`: `{checkpoint}`" for part, checkpoint in checkpoints.items())
-    return f"{card}\n\n## Parts replaced since (the figures above are of the parts they replaced)\n\n{replaced}\n"
+    return (
+        f"{card}\n\n## Parts replaced since (the figures above are of the parts they replaced)\n\n{replaced}\n"
+        f"\n{note.strip()}\n"
+    )
 
 
 def main(argv: list[str] | None = None) -> Path:
@@ -144,6 +147,9 @@ def main(argv: list[str] | None = None) -> Path:
         "--base",
         type=Path,
         help="a published weights folder whose parts stand in for those not given (replace one part of a set)",
+    )
+    parser.add_argument(
+        "--note", type=Path, help="with --base: a Markdown file for the card on what replaced the parts"
     )
     parser.add_argument(
         "--data", type=Path, default=Path("data/synthetic-cpu"), help="the set it was trained on"
@@ -175,7 +181,7 @@ def main(argv: list[str] | None = None) -> Path:
     if args.plan_dir is not None:
         card, extra = plan_card(args.plan_dir, args.data, error_mm, checkpoints)
     elif args.base is not None:
-        card = _base_card(args.base, checkpoints)
+        card = _base_card(args.base, checkpoints, args.note.read_text() if args.note else "")
         kept = {k: v for k, v in read_index(args.base).items() if k not in ("format", "image_size", "parts")}
         extra = kept | {"half_precision_median_error_mm": error_mm}
     else:
