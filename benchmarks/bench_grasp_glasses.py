@@ -25,6 +25,7 @@ import yaml
 from common import REPO
 from tqdm import tqdm
 
+from transdiff.configs import to_dataclass
 from transdiff.grasp.benchmark import benchmark_config
 from transdiff.grasp.observe import Observation
 from transdiff.grasp.rollout import GraspRollout
@@ -97,7 +98,9 @@ def main(argv: list[str] | None = None) -> int:
 
     grasp_config = yaml.safe_load((REPO / "conf" / "grasp.yaml").read_text())
     sources = grasp_config["sources"]["transdiff"]
-    settings = PipelineSettings(**{k: v for k, v in sources.items() if k != "checkpoint"})
+    settings = to_dataclass(
+        PipelineSettings, sources, "conf/grasp.yaml sources.transdiff", ignore=["checkpoint"]
+    )
     pipeline = TransDiffPipeline.from_pretrained(settings=settings, priors_checkpoint=args.priors_checkpoint)
     refiner = pipeline.model.refiner
     rollout = GraspRollout(benchmark_config({"num_scenes": args.scenes, "cache_dir": args.cache_dir}))
