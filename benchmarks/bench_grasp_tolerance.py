@@ -15,6 +15,10 @@ logs.
 the ground truth with an error of one kind and size (m) on the glass pixels instead of a method's (``offset``:
 farther along the ray, ``closer``: nearer, ``noise``: independent per pixel with that standard deviation,
 ``smooth``: noise blurred over ``SMOOTH_SIGMA_PX`` and scaled to that standard deviation); no model is loaded.
+Two kinds ask what a predicted mask's outline does, their size in pixels: ``trim`` gives the glass's outer band of
+that width the sensor's depth where it has one (a mask that is tight, with the raw depth kept outside it), ``grow``
+extends the glass's depth that far over the background around it (a mask that spills, with the glass's depth
+carried into the spill).
 """
 
 from __future__ import annotations
@@ -24,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-from scipy.ndimage import gaussian_filter
+from scipy.ndimage import binary_erosion, distance_transform_edt, gaussian_filter
 
 from transdiff.grasp.benchmark import benchmark_config
 from transdiff.grasp.rollout import GraspRollout
@@ -54,7 +58,9 @@ class BlendedSource(DepthSource):
 
 #: the blur (pixels at 320x240) of the ``smooth`` error: a glass is 20-60 px wide there
 SMOOTH_SIGMA_PX = 6.0
-ERROR_KINDS = ("offset", "closer", "noise", "smooth")
+ERROR_KINDS = ("offset", "closer", "noise", "smooth", "trim", "grow")
+#: the kinds whose size is in pixels, not metres
+OUTLINE_KINDS = ("trim", "grow")
 
 
 class PerturbedSource(DepthSource):
@@ -70,6 +76,8 @@ class PerturbedSource(DepthSource):
 
     def estimate(self, observation) -> DepthEstimate:
         gt, glass = observation.gt_depth, observation.mask & (observation.gt_depth > 0)
+        if self.kind in OUTLINE_KINDS:
+            return self._outline(observation, gt, glass)
         if self.kind in ("offset", "closer"):
             error = np.full(gt.shape, self.size if self.kind == "offset" else -self.size)
         else:
@@ -79,6 +87,20 @@ class PerturbedSource(DepthSource):
             error *= self.size / max(float(error.std()), 1e-12)
         perturbed = gt.copy()
         perturbed[glass] += error[glass]
+        self.errors.append(perturbed[glass] - gt[glass])
+        return DepthEstimate(perturbed)
+
+    def _outline(self, observation, gt: np.ndarray, glass: np.ndarray) -> DepthEstimate:
+        pixels = int(self.size)
+        perturbed = gt.copy()
+        if self.kind == "trim":
+            band = glass & ~binary_erosion(glass, iterations=pixels)
+            sensed = band & (observation.raw_depth > 0)
+            perturbed[sensed] = observation.raw_depth[sensed]
+        else:
+            distance, (rows, cols) = distance_transform_edt(~glass, return_indices=True)
+            spill = ~glass & (distance <= pixels) & glass.any()
+            perturbed[spill] = np.minimum(gt[spill], gt[rows[spill], cols[spill]])
         self.errors.append(perturbed[glass] - gt[glass])
         return DepthEstimate(perturbed)
 
@@ -135,7 +157,12 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError:
             parser.error(f"--errors {args.errors!r}: write kind:size pairs, e.g. offset:0.01,noise:0.005")
         sources = [
-            (f"{kind} {size:g} m", f"{kind}-{size:g}", PerturbedSource(kind, size)) for kind, size in runs
+            (
+                f"{kind} {size:g} {'px' if kind in OUTLINE_KINDS else 'm'}",
+                f"{kind}-{size:g}",
+                PerturbedSource(kind, size),
+            )
+            for kind, size in runs
         ]
         title, first = "the ground truth with one kind of glass error", "error"
     else:

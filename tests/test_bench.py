@@ -127,3 +127,41 @@ def test_the_grasp_glasses_bench_scores_each_glass_and_the_true_priors_bound_the
     assert all(row[0] == 1 for row in rows.values())  # one glass, counted by every method
     assert rows["refined, network priors"] == rows["refined (ClearGrasp)"]
     assert rows["refined, all true priors"][1] < 0.5  # cm
+
+
+def test_the_tolerance_bench_outline_errors_trim_and_grow_the_glass_by_pixels(monkeypatch):
+    """``trim`` hands the glass's outer band to the sensor where it has a depth (a tight mask), ``grow`` carries
+    the glass's depth over the background beside it (a mask that spills), each exactly that many pixels wide."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    monkeypatch.syspath_prepend(str(REPO / "benchmarks"))
+    from bench_grasp_tolerance import PerturbedSource
+
+    gt = np.full((20, 20), 0.9)
+    mask = np.zeros((20, 20), bool)
+    mask[5:15, 5:15] = True
+    gt[mask] = 0.6
+    raw = np.where(mask, 0.85, 0.9)  # the sensor sees through the glass
+    raw[5, 5] = 0.0  # a hole: no sensor depth to hand over
+    frame = SimpleNamespace(gt_depth=gt, mask=mask, raw_depth=raw)
+
+    trimmed = PerturbedSource("trim", 2).estimate(frame).depth
+    band = mask.copy()
+    band[7:13, 7:13] = False
+    band[5, 5] = False
+    np.testing.assert_array_equal(trimmed[band], 0.85)
+    np.testing.assert_array_equal(trimmed[~band], gt[~band])
+
+    grown = PerturbedSource("grow", 2).estimate(frame).depth
+    rows, cols = np.mgrid[0:20, 0:20]
+    gap_rows, gap_cols = (
+        np.maximum(np.maximum(5 - rows, rows - 14), 0),
+        np.maximum(np.maximum(5 - cols, cols - 14), 0),
+    )
+    spill = ~mask & (np.hypot(gap_rows, gap_cols) <= 2)  # within 2 px of the glass, corners round
+    np.testing.assert_array_equal(grown[spill], 0.6)
+    np.testing.assert_array_equal(grown[~spill], gt[~spill])
+    with pytest.raises(ValueError, match="unknown error kind"):
+        PerturbedSource("shrink", 1)

@@ -8,7 +8,7 @@ from typing import Protocol
 
 import numpy as np
 
-from transdiff.geometry.camera import backproject, project
+from transdiff.geometry.camera import backproject, pixel_rays, project
 
 
 class CloudSettings(Protocol):
@@ -20,6 +20,7 @@ class CloudSettings(Protocol):
     workspace_half: float
     workspace_top: float
     silhouette_tilt_deg: float
+    contour_normals: bool
 
 
 def _one_sided(points: np.ndarray, depth: np.ndarray, axis: int, step: int, max_jump: float):
@@ -71,6 +72,41 @@ def silhouette_normals(normals: np.ndarray, to_camera: np.ndarray, max_tilt: flo
     u = perpendicular / np.maximum(length, 1e-12)[:, None]
     out = np.cos(turned)[:, None] * u + np.sin(turned)[:, None] * to_camera
     return np.where((length > 1e-9)[:, None], out, normals)
+
+
+def occluding_contour(depth: np.ndarray, K: np.ndarray, step: int, max_jump: float):
+    """Where a surface is seen to its grazing edge, and its normal there: camera-frame unit normals (H, W, 3)
+    and the contour pixels (H, W) bool.
+
+    A pixel is on an occluding contour when a neighbour ``step`` pixels away (of the 4) sees something farther by
+    more than ``max_jump`` (a hole in the depth is no evidence). At a smooth surface's occluding contour the normal
+    is perpendicular to the line of sight and points away from the surface, across the contour in the image, so
+    it is set from the image direction of the farther neighbours and the ray alone, not from differences of a
+    depth that has no support on the far side."""
+    h, w = depth.shape
+    outward = np.zeros((h, w, 2))
+    for dv, du in ((0, step), (0, -step), (step, 0), (-step, 0)):
+        neighbour = np.roll(depth, (-dv, -du), axis=(0, 1))
+        farther = (depth > 0) & (neighbour > 0) & (neighbour - depth > max_jump)
+        if du > 0:
+            farther[:, w - step :] = False
+        elif du < 0:
+            farther[:, :step] = False
+        elif dv > 0:
+            farther[h - step :] = False
+        else:
+            farther[:step] = False
+        outward[farther] += (du, dv)
+    contour = np.linalg.norm(outward, axis=-1) > 0
+    v, u = np.nonzero(contour)
+    ray = pixel_rays(K, h, w)[v, u]
+    ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+    # rays are affine in (u, v): a step across the contour in the image turns the ray by K^-1 [du, dv, 0]
+    tangent = outward[v, u] @ np.linalg.inv(np.asarray(K, dtype=np.float64))[:, :2].T
+    tangent -= np.sum(tangent * ray, axis=1, keepdims=True) * ray
+    normal = np.zeros((h, w, 3))
+    normal[v, u] = tangent / np.linalg.norm(tangent, axis=1, keepdims=True)
+    return normal, contour
 
 
 @dataclass
@@ -127,11 +163,16 @@ def point_cloud(
     world_normals = normals[v, u] @ rotation.T
     to_camera = origin - points[v, u]
     to_camera /= np.maximum(np.linalg.norm(to_camera, axis=1, keepdims=True), 1e-12)
+    contact_normals = silhouette_normals(world_normals, to_camera, np.radians(config.silhouette_tilt_deg))
+    if config.contour_normals:
+        normals_at_contour, contour = occluding_contour(depth, K, config.normal_step_px, config.max_depth_jump)
+        on_contour = contour[v, u]
+        contact_normals[on_contour] = normals_at_contour[v, u][on_contour] @ rotation.T
     return PointCloud(
         points=points[v, u],
         normals=world_normals,
         pixels=np.column_stack([v, u]),
-        contact_normals=silhouette_normals(world_normals, to_camera, np.radians(config.silhouette_tilt_deg)),
+        contact_normals=contact_normals,
         uncertainty=None if uncertainty is None else np.asarray(uncertainty, dtype=np.float64)[v, u],
         camera_position=origin.copy(),
         K=np.asarray(K, dtype=np.float64),

@@ -8,6 +8,9 @@
    its own surface, not of the jump), averaged over 3x3 pixels; they face the camera by construction. A camera
    sees a curved surface only up to short of its grazing edge, so normals at silhouettes lean toward it; for the
    friction-cone tests they may turn up to ``silhouette_tilt_deg`` away from it (:func:`silhouette_normals`).
+   On an occluding contour itself (a neighbour farther by more than ``max_depth_jump``) the contact normal is the
+   contour's, perpendicular to the line of sight (``contour_normals``, :func:`occluding_contour`): it needs only
+   the outline, which a completed glass keeps better than the curvature inside it.
 3. **Antipodal sampling**: seed points are drawn on the objects; a seed's partner is the point (no farther than
    the hand opens) whose connecting line lies best inside both friction cones (half-angle ``atan(friction)``,
    about the seed's inward and the partner's outward normal). That line is the closing axis; hand approaches are
@@ -100,6 +103,10 @@ class PlannerConfig:
     #: it measures there lean toward it by 10-35 degrees; for the friction-cone test a normal may be turned up to
     #: this many degrees away from the camera (never past perpendicular to the view)
     silhouette_tilt_deg: float = 25.0
+    #: on an occluding contour (a neighbour farther by more than ``max_depth_jump``) the contact normal is the
+    #: contour's: perpendicular to the line of sight, pointing across the contour (``cloud.occluding_contour``);
+    #: a completed glass whose depth flattens towards its outline then still shows the sides a hand closes on
+    contour_normals: bool = True
     #: neighbours farther apart than this in depth (m) give no normal
     max_depth_jump: float = 0.02
     #: an approach direction's z component is at most this (no grasps from below)
