@@ -43,7 +43,8 @@ sources:
 # all, an unknown key is an error. The keys most often set: benchmark.render_rgb (auto: path-trace the RGB only
 # for methods that look at it; true: always, so that every method sees the same raw depth), benchmark.variant,
 # benchmark.scene.mode (packed | pile), benchmark.planner.uncertainty_weight (0: uncertainty-blind),
-# benchmark.planner.fallback, benchmark.gripper.allow_contact.
+# benchmark.planner.fallback, benchmark.planner.contour_normals (false: differenced normals at outlines too),
+# benchmark.gripper.allow_contact.
 benchmark:
   num_scenes: ${num_scenes}
   seed: ${seed}
