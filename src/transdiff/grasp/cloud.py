@@ -85,17 +85,10 @@ def occluding_contour(depth: np.ndarray, K: np.ndarray, step: int, max_jump: flo
     depth that has no support on the far side."""
     h, w = depth.shape
     outward = np.zeros((h, w, 2))
+    padded = np.pad(depth, step)  # beyond the image: no depth, so no evidence
     for dv, du in ((0, step), (0, -step), (step, 0), (-step, 0)):
-        neighbour = np.roll(depth, (-dv, -du), axis=(0, 1))
+        neighbour = padded[step + dv : step + dv + h, step + du : step + du + w]
         farther = (depth > 0) & (neighbour > 0) & (neighbour - depth > max_jump)
-        if du > 0:
-            farther[:, w - step :] = False
-        elif du < 0:
-            farther[:, :step] = False
-        elif dv > 0:
-            farther[h - step :] = False
-        else:
-            farther[:step] = False
         outward[farther] += (du, dv)
     contour = np.linalg.norm(outward, axis=-1) > 0
     v, u = np.nonzero(contour)
