@@ -158,7 +158,9 @@ def point_cloud(
     to_camera /= np.maximum(np.linalg.norm(to_camera, axis=1, keepdims=True), 1e-12)
     contact_normals = silhouette_normals(world_normals, to_camera, np.radians(config.silhouette_tilt_deg))
     if config.contour_normals:
-        normals_at_contour, contour = occluding_contour(depth, K, config.normal_step_px, config.max_depth_jump)
+        normals_at_contour, contour = occluding_contour(
+            depth, K, config.normal_step_px, config.max_depth_jump
+        )
         on_contour = contour[v, u]
         contact_normals[on_contour] = normals_at_contour[v, u][on_contour] @ rotation.T
     return PointCloud(
