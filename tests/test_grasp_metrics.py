@@ -127,3 +127,52 @@ def test_the_methods_table_reads_every_grasp_run(tmp_path):
     assert "| transdiff | 100 (1) | - | - | - | 0 (1) |" in table
     with pytest.raises(FileNotFoundError):
         grasp_table([tmp_path / "other"])
+
+
+def _grasp_run(folder, scenes: dict[int, list[int]], priors: str = "weights/cpu"):
+    """A transdiff-grasp run directory over ``scenes`` (scene -> the successes of its attempts, [] = no grasp)."""
+    import csv
+    import json
+
+    from transdiff.grasp.metrics import summarize
+
+    folder.mkdir(parents=True)
+    (folder / ".hydra").mkdir()
+    (folder / ".hydra" / "config.yaml").write_text(f"sources: {{}}\ncheckpoints:\n  priors: {priors}\n")
+    rows, rounds = [], []
+    for scene, successes in scenes.items():
+        name = f"scene{scene:04d}"
+        rows += [
+            _row(name, i, 2, s) | {"target_error": 0.003 if s else 0.06} for i, s in enumerate(successes)
+        ]
+        rounds.append({"round": name, "scene": scene, "objects": 2, "attempts": len(successes)})
+    for file, table in (("attempts.csv", rows), ("rounds.csv", rounds)):
+        with open(folder / file, "w", newline="") as handle:
+            writer = csv.DictWriter(handle, fieldnames=list(table[0]))
+            writer.writeheader()
+            writer.writerows(table)
+    empty = [r["objects"] for r in rounds if r["attempts"] == 0]
+    payload = {"task": "grasp", "method": "transdiff", "grasp": summarize(rows, empty) | {"seconds": 10.0}}
+    (folder / "metrics.json").write_text(json.dumps(payload | {"config": {"num_scenes": 120}}))
+
+
+def test_pooled_runs_are_one_row_computed_from_their_attempts(tmp_path):
+    from transdiff.grasp.report import grasp_table, main
+
+    # run a: scene 0 S S (2/2 cleared), scene 1 F F (0/2); run b: scene 2 S F S (2/2), scene 3 no grasp (0/2)
+    _grasp_run(tmp_path / "a", {0: [1, 1], 1: [0, 0]})
+    _grasp_run(tmp_path / "b", {2: [1, 0, 1], 3: []})
+    _grasp_run(tmp_path / "other-priors", {0: [1, 1]}, priors="weights/candidates/priors-462.ckpt")
+    separate = grasp_table([tmp_path / "a", tmp_path / "b"])
+    assert "| transdiff (a) | 50.0 | 50.0 |" in separate and "| transdiff (b) | 66.7 | 50.0 |" in separate
+    table = grasp_table([tmp_path], pool=True)
+    # 7 attempts, 4 successes; DR per round (1 + 0 + 1 + 0) / 4; first grasps 2 of 4 rounds
+    assert "| transdiff (a) | 57.1 | 50.0 | 50.0 | 50.0 | 7 | 4 |" in table
+    assert "| transdiff (other-priors) | 100.0 | 100.0 |" in table  # other checkpoints: not pooled
+    assert f"{tmp_path / 'a'}, {tmp_path / 'b'}" in table
+    assert "| transdiff (a) | 100 (4) | - | - | - | 0 (3) |" in table
+    # the same scene twice would count twice
+    _grasp_run(tmp_path / "again", {1: [1]})
+    with pytest.raises(ValueError, match="scene 1 is in two runs"):
+        grasp_table([tmp_path], pool=True)
+    assert main(["--pool", str(tmp_path)]) == 1

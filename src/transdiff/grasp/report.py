@@ -1,18 +1,28 @@
 """The grasp table (the paper's table VI) from the ``metrics.json`` of ``transdiff-grasp`` runs.
 
     python -m transdiff.grasp.report outputs/grasp/multiruns/<stamp> [outputs/grasp/runs/<stamp> ...]
+    python -m transdiff.grasp.report --pool <run over scenes 0-59> <run over scenes 60-119> ...
 
 prints it and writes ``<first directory>/grasp_table.md``; a Hydra multirun of ``transdiff-grasp`` writes it into
 its sweep directory by itself when its jobs are done (:class:`GraspTableCallback`).
+
+``--pool`` reads the 120-scene benchmark split over processes or machines (``scenes=[...]`` per run): runs of one
+method with the same settings (the benchmark's, and the Hydra run's ``sources`` and ``checkpoints``) become one
+row, their SR and DR computed anew from the attempt logs, as one run over all their scenes would have.
 """
 
 from __future__ import annotations
 
+import argparse
+import csv
 import json
 import math
 import sys
 from pathlib import Path
 
+import yaml
+
+from transdiff.grasp import metrics
 from transdiff.grasp.sources import METHODS
 from transdiff.io import write_atomic
 
@@ -48,6 +58,64 @@ def grasp_runs(dirs: list[Path]) -> list[tuple[str, Path, dict]]:
     return sorted(runs, key=lambda r: (order.get(r[0], len(order)), str(r[1])))
 
 
+def _run_settings(run_dir: Path, payload: dict) -> str:
+    """What makes two runs of one method the same experiment: the benchmark config (``scenes`` aside, which is
+    what a split varies) and, for a Hydra run, its ``sources`` and ``checkpoints`` (the depth model)."""
+    settings = {"benchmark": payload.get("config", {})}
+    hydra_config = run_dir / ".hydra" / "config.yaml"
+    if hydra_config.is_file():
+        config = yaml.safe_load(hydra_config.read_text()) or {}
+        settings |= {key: config.get(key) for key in ("sources", "checkpoints")}
+    return json.dumps(settings, sort_keys=True, default=str)
+
+
+def _read_csv(path: Path) -> list[dict]:
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"{path} is missing: pooling recomputes the rates from each run's attempt logs"
+        )
+    with open(path, newline="") as handle:
+        return list(csv.DictReader(handle))
+
+
+def pool_runs(runs: list[tuple[str, Path, dict]]) -> list[tuple[str, Path, dict]]:
+    """``runs`` with each group of one method and the same settings merged into one payload whose ``grasp`` and
+    ``by_target_error`` are recomputed from the group's ``attempts.csv`` and ``rounds.csv``. The runs of a group
+    must cover different scenes (a scene in two runs would count twice)."""
+    groups: dict[tuple[str, str], list[tuple[Path, dict]]] = {}
+    for method, run_dir, payload in runs:
+        groups.setdefault((method, _run_settings(run_dir, payload)), []).append((run_dir, payload))
+    pooled = []
+    for (method, _), members in groups.items():
+        if len(members) == 1:
+            pooled.append((method, members[0][0], members[0][1]))
+            continue
+        rows, rounds, seen = [], [], {}
+        for run_dir, _ in members:
+            for scene_round in _read_csv(run_dir / "rounds.csv"):
+                scene = scene_round["scene"]
+                if scene in seen:
+                    raise ValueError(
+                        f"scene {scene} is in two runs of {method} with the same settings ({seen[scene]} and "
+                        f"{run_dir}): pool runs over disjoint scenes"
+                    )
+                seen[scene] = run_dir
+                rounds.append(scene_round)
+            rows += _read_csv(run_dir / "attempts.csv")
+        empty = [int(r["objects"]) for r in rounds if int(r["attempts"]) == 0]
+        summary = metrics.summarize(rows, empty)
+        summary["seconds"] = sum(p["grasp"].get("seconds", float("nan")) for _, p in members)
+        payload = {
+            "task": "grasp",
+            "method": method,
+            "grasp": summary,
+            "by_target_error": metrics.success_by_target_error(rows),
+            "pooled": [str(run_dir) for run_dir, _ in members],
+        }
+        pooled.append((method, members[0][0], payload))
+    return pooled
+
+
 def _cell(value, scale: float) -> str:
     if value is None or (isinstance(value, float) and math.isnan(value)):
         return "-"
@@ -62,11 +130,14 @@ def _bin_label(low: float, high: float | None) -> str:
     return f"< {100 * high:g} cm" if low == 0 else f"{100 * low:g}-{100 * high:g} cm"
 
 
-def grasp_table(dirs: list[Path]) -> str:
-    """The grasp table, then SR against the grasped glass's depth error for the runs that logged it."""
+def grasp_table(dirs: list[Path], pool: bool = False) -> str:
+    """The grasp table, then SR against the grasped glass's depth error for the runs that logged it; ``pool``:
+    runs of one experiment over different scenes as one row (:func:`pool_runs`)."""
     runs = grasp_runs(dirs)
     if not runs:
         raise FileNotFoundError(f"no grasp metrics.json under {', '.join(str(d) for d in dirs)}")
+    if pool:
+        runs = pool_runs(runs)
     names = [m for m, _, _ in runs]
     named = [
         (method if names.count(method) == 1 else f"{method} ({run_dir.name})", payload)
@@ -81,6 +152,9 @@ def grasp_table(dirs: list[Path]) -> str:
         lines.append(f"| {label} | " + " | ".join(_cell(summary.get(k), s) for k, _, s in COLUMNS) + " |")
     paper = ", ".join(f"{m} {sr} / {dr}" for m, (sr, dr) in PAPER.items())
     lines += ["", f"Paper (table VI, real robot) SR / DR: {paper}."]
+    pooled = [f"{label}: {', '.join(p['pooled'])}" for label, p in named if p.get("pooled")]
+    if pooled:
+        lines += ["", "Pooled over runs: " + "; ".join(pooled) + "."]
     binned = [(label, p["by_target_error"]) for label, p in named if p.get("by_target_error")]
     if binned:
         headers = [_bin_label(b["low"], b["high"]) for b in binned[0][1]]  # the bins each run stored
@@ -117,13 +191,18 @@ class GraspTableCallback(Callback):
 
 
 def main(argv: list[str] | None = None) -> int:
-    dirs = [Path(a) for a in (sys.argv[1:] if argv is None else argv)]
-    if not dirs:
-        print("usage: python -m transdiff.grasp.report <run or multirun dir> [...]", file=sys.stderr)
-        return 2
+    parser = argparse.ArgumentParser(
+        prog="python -m transdiff.grasp.report", description=__doc__.split("\n")[0]
+    )
+    parser.add_argument("dirs", nargs="+", type=Path, help="grasp run or multirun directories")
+    parser.add_argument(
+        "--pool", action="store_true", help="one row per method and settings over the runs' scenes together"
+    )
+    args = parser.parse_args(argv)
+    dirs = args.dirs
     try:
-        table = grasp_table(dirs)
-    except FileNotFoundError as error:
+        table = grasp_table(dirs, pool=args.pool)
+    except (FileNotFoundError, ValueError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 1
     write_atomic(
