@@ -23,10 +23,10 @@ from transdiff.grasp.benchmark import benchmark_config
 from transdiff.grasp.grasp_format import MAX_WIDTH, transform_grasps
 from transdiff.grasp.gripper import GraspWorld, execute_grasp, hand_urdf
 from transdiff.grasp.hand import hand_collides, hand_geometry
-from transdiff.grasp.metrics import summarize
+from transdiff.grasp.metrics import read_log, summarize
 from transdiff.grasp.observe import observe
 from transdiff.grasp.planner import PlannerConfig, plan_grasps
-from transdiff.grasp.rollout import GraspBenchmarkConfig, GraspRollout, read_attempts
+from transdiff.grasp.rollout import GraspBenchmarkConfig, GraspRollout
 from transdiff.grasp.scenes import GraspSceneConfig, build_scene, scene_seeds, with_poses
 from transdiff.grasp.sources import GroundTruthSource, RawSource, build_source
 from transdiff.models.base import DepthCompletionModel
@@ -165,7 +165,7 @@ def test_rollout_writes_an_attempt_log_that_gives_its_metrics(grasp_cache, tmp_p
     rollout = GraspRollout(_benchmark(grasp_cache), tmp_path)
     summary = rollout.run(GroundTruthSource(), scene_indices=[0, 1], progress=False)
     assert summary["sr"] == 1.0 and summary["dr"] == 1.0 and summary["rounds"] == 2
-    rows = read_attempts(tmp_path / "attempts.csv")
+    rows = read_log(tmp_path / "attempts.csv")
     assert len(rows) == summary["attempts"] == 2
     assert summarize(rows)["sr"] == summary["sr"]
     assert {r["method"] for r in rows} == {"ground_truth"} and rows[0]["reason"] == "success"

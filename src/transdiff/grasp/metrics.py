@@ -17,7 +17,9 @@ in ``empty_rounds`` so that it counts in the declutter rate.
 
 from __future__ import annotations
 
+import csv
 from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
 
 import numpy as np
 
@@ -116,3 +118,22 @@ def summarize(rows: Sequence[Mapping], empty_rounds: Sequence[int] = ()) -> dict
         "plan_seconds": float(np.mean(plan)) if plan else float("nan"),
         "depth_seconds": float(np.mean(depth)) if depth else float("nan"),
     }
+
+
+def read_log(path: str | Path) -> list[dict]:
+    """Rows of a run's ``attempts.csv`` or ``rounds.csv`` (numbers as numbers), for :func:`summarize`."""
+    rows = []
+    with open(path, newline="") as handle:
+        for row in csv.DictReader(handle):
+            rows.append({k: _number(v) for k, v in row.items()})
+    return rows
+
+
+def _number(value: str):
+    try:
+        return int(value)
+    except ValueError:
+        try:
+            return float(value)
+        except ValueError:
+            return value

@@ -14,7 +14,6 @@ row, their SR and DR computed anew from the attempt logs, as one run over all th
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 import sys
@@ -69,13 +68,12 @@ def _run_settings(run_dir: Path, payload: dict) -> str:
     return json.dumps(settings, sort_keys=True, default=str)
 
 
-def _read_csv(path: Path) -> list[dict]:
+def _log(path: Path) -> list[dict]:
     if not path.is_file():
         raise FileNotFoundError(
             f"{path} is missing: pooling recomputes the rates from each run's attempt logs"
         )
-    with open(path, newline="") as handle:
-        return list(csv.DictReader(handle))
+    return metrics.read_log(path)
 
 
 def pool_runs(runs: list[tuple[str, Path, dict]]) -> list[tuple[str, Path, dict]]:
@@ -92,7 +90,7 @@ def pool_runs(runs: list[tuple[str, Path, dict]]) -> list[tuple[str, Path, dict]
             continue
         rows, rounds, seen = [], [], {}
         for run_dir, _ in members:
-            for scene_round in _read_csv(run_dir / "rounds.csv"):
+            for scene_round in _log(run_dir / "rounds.csv"):
                 scene = scene_round["scene"]
                 if scene in seen:
                     raise ValueError(
@@ -101,8 +99,8 @@ def pool_runs(runs: list[tuple[str, Path, dict]]) -> list[tuple[str, Path, dict]
                     )
                 seen[scene] = run_dir
                 rounds.append(scene_round)
-            rows += _read_csv(run_dir / "attempts.csv")
-        empty = [int(r["objects"]) for r in rounds if int(r["attempts"]) == 0]
+            rows += _log(run_dir / "attempts.csv")
+        empty = [r["objects"] for r in rounds if r["attempts"] == 0]
         summary = metrics.summarize(rows, empty)
         summary["seconds"] = sum(p["grasp"].get("seconds", float("nan")) for _, p in members)
         payload = {

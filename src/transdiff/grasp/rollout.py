@@ -347,22 +347,3 @@ def _write_csv(path: Path, columns: list[str], rows: list[dict]) -> None:
             writer.writerows(rows)
 
     write_atomic(path, write)
-
-
-def read_attempts(path: str | Path) -> list[dict]:
-    """Rows of an ``attempts.csv`` (numbers as numbers), for :func:`transdiff.grasp.metrics.summarize`."""
-    rows = []
-    with open(path, newline="") as handle:
-        for row in csv.DictReader(handle):
-            rows.append({k: _number(v) for k, v in row.items()})
-    return rows
-
-
-def _number(value: str):
-    try:
-        return int(value)
-    except ValueError:
-        try:
-            return float(value)
-        except ValueError:
-            return value
