@@ -129,7 +129,7 @@ def test_the_methods_table_reads_every_grasp_run(tmp_path):
         grasp_table([tmp_path / "other"])
 
 
-def _grasp_run(folder, scenes: dict[int, list[int]], priors: str = "weights/cpu"):
+def _grasp_run(folder, scenes: dict[int, list[int]], priors: str = "weights/cpu", cache: str = "data/.cache"):
     """A transdiff-grasp run directory over ``scenes`` (scene -> the successes of its attempts, [] = no grasp)."""
     import csv
     import json
@@ -153,7 +153,8 @@ def _grasp_run(folder, scenes: dict[int, list[int]], priors: str = "weights/cpu"
             writer.writerows(table)
     empty = [r["objects"] for r in rounds if r["attempts"] == 0]
     payload = {"task": "grasp", "method": "transdiff", "grasp": summarize(rows, empty) | {"seconds": 10.0}}
-    (folder / "metrics.json").write_text(json.dumps(payload | {"config": {"num_scenes": 120}}))
+    config = {"num_scenes": 120, "cache_dir": cache}
+    (folder / "metrics.json").write_text(json.dumps(payload | {"config": config}))
 
 
 def test_pooled_runs_are_one_row_computed_from_their_attempts(tmp_path):
@@ -161,7 +162,7 @@ def test_pooled_runs_are_one_row_computed_from_their_attempts(tmp_path):
 
     # run a: scene 0 S S (2/2 cleared), scene 1 F F (0/2); run b: scene 2 S F S (2/2), scene 3 no grasp (0/2)
     _grasp_run(tmp_path / "a", {0: [1, 1], 1: [0, 0]})
-    _grasp_run(tmp_path / "b", {2: [1, 0, 1], 3: []})
+    _grasp_run(tmp_path / "b", {2: [1, 0, 1], 3: []}, cache="/elsewhere/.cache")  # another machine
     _grasp_run(tmp_path / "other-priors", {0: [1, 1]}, priors="weights/candidates/priors-462.ckpt")
     separate = grasp_table([tmp_path / "a", tmp_path / "b"])
     assert "| transdiff (a) | 50.0 | 50.0 |" in separate and "| transdiff (b) | 66.7 | 50.0 |" in separate

@@ -57,10 +57,16 @@ def grasp_runs(dirs: list[Path]) -> list[tuple[str, Path, dict]]:
     return sorted(runs, key=lambda r: (order.get(r[0], len(order)), str(r[1])))
 
 
+#: benchmark config keys that say where and how fast a run ran, not what it measured
+MACHINE_KEYS = ("cache_dir", "threads")
+
+
 def _run_settings(run_dir: Path, payload: dict) -> str:
     """What makes two runs of one method the same experiment: the benchmark config (``scenes`` aside, which is
-    what a split varies) and, for a Hydra run, its ``sources`` and ``checkpoints`` (the depth model)."""
-    settings = {"benchmark": payload.get("config", {})}
+    what a split varies, and the machine's :data:`MACHINE_KEYS`) and, for a Hydra run, its ``sources`` and
+    ``checkpoints`` (the depth model)."""
+    config = {k: v for k, v in payload.get("config", {}).items() if k not in MACHINE_KEYS}
+    settings = {"benchmark": config}
     hydra_config = run_dir / ".hydra" / "config.yaml"
     if hydra_config.is_file():
         config = yaml.safe_load(hydra_config.read_text()) or {}
