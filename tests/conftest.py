@@ -191,10 +191,15 @@ def _train_stages(toy_root: Path, base: Path) -> dict:
         f"checkpoints.priors={checkpoints['priors']}",
         f"checkpoints.autoencoder={checkpoints['autoencoder']}",
     ]
+    # the toy priors' probabilities sit near 0.5, where their half-precision copy flips mask and outline pixels
+    # and the round outline's normals follow: off here, so that the weights tests compare weights (the shipped
+    # priors in half and full precision give the same depth to 5 um on the grasp frames with it on)
+    outline_off = "outline_band_px=0"
     run_cli(
         "refine",
         *toy_data_args(toy_root),
         *links,
+        f"model.{outline_off}",
         f"out_dir={base / 'refined'}",
         f"hydra.run.dir={base / 'r'}",
     )
@@ -205,6 +210,7 @@ def _train_stages(toy_root: Path, base: Path) -> dict:
         *links,
         *quick,
         *TINY_TRANSDIFF,
+        f"model.refiner.{outline_off}",
         f"data.refined_cache={base / 'refined'}",
         "trainer.check_val_every_n_epoch=1",
         "model.num_samples=3",

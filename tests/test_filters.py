@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from transdiff.geometry.filters import masked_median
-from transdiff.pipeline import PipelineSettings
+from transdiff.pipeline import PipelineSettings, smooth_glass_correction
 
 
 def test_the_glass_median_removes_speckle_and_keeps_the_silhouette():
@@ -34,3 +34,24 @@ def test_the_pipeline_setting_takes_odd_windows_only():
     assert PipelineSettings(glass_median_px=5).glass_median_px == 5
     with pytest.raises(ValueError, match="odd window"):
         PipelineSettings(glass_median_px=4)
+
+
+def test_the_pipeline_smooths_the_correction_and_keeps_the_refined_outline():
+    # across a glass 7 px wide the refined depth recedes like a cylinder's (r 3 cm) towards the outline;
+    # TransDiff adds 2 mm everywhere and one speckle pixel 3 cm off
+    columns = torch.arange(7.0) - 3.0
+    profile = 0.5 + 0.03 - torch.sqrt(0.03**2 - (0.0099 * columns) ** 2)
+    refined = torch.full((1, 1, 7, 11), 0.9)
+    refined[..., :, 2:9] = profile
+    glass = torch.zeros_like(refined, dtype=torch.bool)
+    glass[..., :, 2:9] = True
+    depth = refined + 0.002
+    depth[0, 0, 3, 5] += 0.03
+    out = {"depth": depth, "refined_depth": refined, "mask_prob": glass.float()}
+    smoothed = smooth_glass_correction(out, 5)["depth"]
+    torch.testing.assert_close(smoothed[glass], refined[glass] + 0.002, atol=1e-6, rtol=0)
+    torch.testing.assert_close(smoothed[~glass], depth[~glass])
+    # the median of the depth itself pulls the outline towards the middle: millimetres nearer than it is
+    flattened = masked_median(depth, glass, 5)
+    outline = glass & ~torch.roll(glass, 1, -1) | glass & ~torch.roll(glass, -1, -1)
+    assert (depth - flattened)[outline].min() > 0.005

@@ -19,7 +19,7 @@ from transdiff.synth.labels import OCCLUSION
 WIDTH, HEIGHT, FOCAL = 160, 120, 140.0
 
 
-def _cylinder_on_table(seed: int = 0, elevation_deg: float = 50.0):
+def cylinder_on_table(seed: int = 0, elevation_deg: float = 50.0):
     """Exact depth and normals of an upright capped cylinder (r 4 cm, h 12 cm) on a plane 0.6 m away, and a raw
     depth with 40% holes, 30% table seen through and 8 mm noisy hits on the glass (patches, seeded)."""
     rng = np.random.default_rng(seed)
@@ -84,7 +84,7 @@ def _glass_error(model: ClearGraspBaseline, batch: dict) -> float:
 
 
 def test_surface_hits_place_a_glass_without_contact_edge():
-    batch, _ = _cylinder_on_table()
+    batch, _ = cylinder_on_table()
     placed = _glass_error(ClearGraspBaseline(oracle=True, surface_hits=SurfaceHitsConfig()), batch)
     floating = _glass_error(ClearGraspBaseline(oracle=True, surface_hits=None), batch)
     assert placed < 0.005, f"median glass error {placed * 100:.2f} cm with the sensor's hits kept"
@@ -92,7 +92,7 @@ def test_surface_hits_place_a_glass_without_contact_edge():
 
 
 def test_hits_are_told_from_the_table_seen_through_the_glass():
-    batch, outcome = _cylinder_on_table(seed=1)
+    batch, outcome = cylinder_on_table(seed=1)
     raw, K = batch["raw_depth"][0, 0].numpy(), batch["K"][0].numpy()
     mask = batch["mask"][0, 0].numpy()
     config = SurfaceHitsConfig()

@@ -25,3 +25,8 @@ surface_hits:
   min_height_m: 0.01
   weight: 0.3
   outlier_m: 0.03
+# the glass pixels nearest a predicted occluding outline take a round body's normals (perpendicular to the line of
+# sight at the outline) and, within this many px of it, no occlusion cut on the glass's side, so the depth
+# recedes where the glass turns away (transdiff.geometry.silhouette); 0: ClearGrasp's normals and cut (the
+# oracle's true normals take none)
+outline_band_px: 4

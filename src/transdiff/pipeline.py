@@ -40,6 +40,14 @@ def keep_sensor_depth(out: dict, raw_depth: torch.Tensor, dilation_px: int) -> d
     return out
 
 
+def smooth_glass_correction(out: dict, size: int) -> dict:
+    """``out`` with ``depth`` = ``refined_depth`` + the masked median (``size`` px) of the correction between them
+    over the predicted glass: the correction's speckle goes, the refined depth's shape at the outline stays."""
+    glass = out["mask_prob"] > 0.5
+    correction = masked_median(out["depth"] - out["refined_depth"], glass, size)
+    return out | {"depth": out["refined_depth"] + correction}
+
+
 @dataclass(frozen=True)
 class PipelineSettings:
     """How :class:`TransDiffPipeline` runs its model; ``None`` is the model's own value (the one owner of those
@@ -53,9 +61,12 @@ class PipelineSettings:
     and tests them (the codec's depth layers stay float32): faster on CPUs with AMX/AVX512-BF16 and on GPUs,
     slower on CPUs without.
 
-    ``glass_median_px`` filters the depth inside the predicted glass mask with a median over its own pixels
-    (:func:`~transdiff.geometry.filters.masked_median`): the decoder's full-resolution RGB guidance carries the
-    render's pixel noise into the glass depth as speckle, which a grasp planner reads as surface normals."""
+    ``glass_median_px`` filters TransDiff's correction of the refined depth inside the predicted glass mask with a
+    median over the glass's own pixels (:func:`smooth_glass_correction`): the decoder's full-resolution RGB
+    guidance carries the render's pixel noise into the glass depth as speckle, which a grasp planner reads as
+    surface normals. The correction, not the depth: a median of the depth flattens the glass where it turns away
+    at its outline (its window there holds only pixels nearer the middle), one of the correction keeps the
+    refined depth's shape."""
 
     #: DDIM steps per chain
     num_inference_steps: int | None = None
@@ -172,8 +183,7 @@ class TransDiffPipeline:
                 "refined depth (a refined-depth cache): pass batches without refined_depth"
             )
         if settings.glass_median_px:
-            glass = out["mask_prob"] > 0.5
-            out["depth"] = masked_median(out["depth"], glass, settings.glass_median_px)
+            out = smooth_glass_correction(out, settings.glass_median_px)
         if settings.keep_raw_outside_mask:
             out = keep_sensor_depth(out, batch["raw_depth"], self.model.refiner.mask_dilation_px)
         return out

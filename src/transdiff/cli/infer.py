@@ -71,7 +71,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--glass-median-px",
         type=int,
         default=0,
-        help="a median (odd window, px) over the predicted glass's own depth: removes its speckle (0: off)",
+        help="a median (odd window, px) of TransDiff's correction of the refined depth over the predicted glass: "
+        "removes its speckle and keeps the outline (0: off)",
     )
     model.add_argument("--device", default="cpu", help="torch device (default cpu)")
     model.add_argument(

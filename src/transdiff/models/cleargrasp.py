@@ -15,6 +15,15 @@ fix its scale along the rays. With ``surface_hits`` (:mod:`transdiff.geometry.su
 depths on the predicted glass that stand in front of the dominant plane of the kept raw depth stay as weak data;
 a second solve drops those far from the first.
 
+With ``outline_band_px > 0`` the glass pixels nearest a predicted occluding outline take the round profile's
+normals (:mod:`transdiff.geometry.silhouette`), and within that many pixels of it, inside the glass's own outline
+ring, the occlusion cut is lifted: those normals turn perpendicular to the line of sight at the outline, so the
+depth recedes there on its own, where the cut would leave it to the smoothness term; the ring keeps its cut, so
+no pair across the outline ties the glass to what lies behind (lifting it there too pulled 11 of 174 glasses of
+the grasp frames centimetres towards the background). On the first frames of grasp scenes 0-59 (174 glasses,
+the shipped priors) the refined depth's median glass error goes from 0.75 to 0.53 cm, glasses worse than 5 cm
+from 9 to 5. The oracle's true normals need no profile: it ignores the setting.
+
 ``model=cleargrasp`` takes the priors from a :class:`~transdiff.models.priors.GeometryPriors` checkpoint;
 ``model=cleargrasp_oracle`` from the ground truth of the batch, which bounds what better priors could give.
 """
@@ -28,9 +37,11 @@ from dataclasses import asdict
 import numpy as np
 import torch
 import torch.nn.functional as F
+from scipy import ndimage
 
 from transdiff.data.refined_cache import CACHE_FORMAT
 from transdiff.geometry.depth2depth import Depth2DepthConfig, Solver, complete_depth
+from transdiff.geometry.silhouette import round_profile_normals
 from transdiff.geometry.support import SurfaceHitsConfig, support_plane, surface_hits
 from transdiff.io import file_sha256
 from transdiff.metrics.priors import OCCLUSION, known_normals
@@ -85,6 +96,7 @@ class ClearGraspBaseline(DepthCompletionModel):
         tangent_weight: float = 1.0,
         solver: Solver = "auto",
         surface_hits: SurfaceHitsConfig | None = DEFAULT_SURFACE_HITS,
+        outline_band_px: int = 4,
     ):
         super().__init__()
         if oracle and priors_checkpoint:
@@ -95,6 +107,8 @@ class ClearGraspBaseline(DepthCompletionModel):
             raise ValueError(f"cleargrasp: mask_dilation_px must be >= 0, got {mask_dilation_px}")
         if not 0.0 <= min_boundary_weight <= 1.0:
             raise ValueError(f"cleargrasp: min_boundary_weight must be in [0, 1], got {min_boundary_weight}")
+        if outline_band_px < 0:
+            raise ValueError(f"cleargrasp: outline_band_px must be >= 0 (0: off), got {outline_band_px}")
         self.priors_checkpoint = priors_checkpoint
         self.oracle = oracle
         self.mask_dilation_px = mask_dilation_px
@@ -106,6 +120,8 @@ class ClearGraspBaseline(DepthCompletionModel):
             solver=solver,
         )
         self.surface_hits = surface_hits
+        # the true normals are the glass's own already: the oracle takes no round profile in their place
+        self.outline_band_px = 0 if oracle else outline_band_px
         self.priors: GeometryPriors | None = None
 
     def _priors_model(self) -> GeometryPriors:
@@ -135,6 +151,7 @@ class ClearGraspBaseline(DepthCompletionModel):
             "min_boundary_weight": self.min_boundary_weight,
             "depth2depth": asdict(self.depth2depth),
             "surface_hits": asdict(self.surface_hits) if self.surface_hits is not None else None,
+            "outline_band_px": self.outline_band_px,
             "image_size": list(image_size) if image_size is not None else None,
         }
 
@@ -159,17 +176,37 @@ class ClearGraspBaseline(DepthCompletionModel):
         # a normal facing away from the camera is never seen, and depth2depth ignores it: zero it, so the
         # solver's frame check still guards against a wrong convention
         normals = priors["normals"] * (priors["normals"][:, 2:3] < 0)
-        raw, normals, weight, K = (
+        raw, normals, weight, occlusion, K = (
             t.detach().to("cpu", torch.float32).numpy()
-            for t in (batch["raw_depth"], normals, weight, batch["K"])
+            for t in (batch["raw_depth"], normals, weight, occlusion, batch["K"])
         )
         delete = delete.cpu().numpy()
         mask = (priors["mask_prob"] > 0.5).cpu().numpy()
-        depth = [
-            self._complete(raw[i, 0], normals[i], weight[i, 0], K[i], delete[i, 0], mask[i, 0])
-            for i in range(len(raw))
-        ]
+        depth = []
+        for i in range(len(raw)):
+            normals_i, weight_i = normals[i], weight[i, 0]
+            if self.outline_band_px:
+                normals_i, weight_i = self._round_outline(
+                    normals_i, weight_i, mask[i, 0], occlusion[i, 0], K[i]
+                )
+            depth.append(self._complete(raw[i, 0], normals_i, weight_i, K[i], delete[i, 0], mask[i, 0]))
         return torch.from_numpy(np.stack(depth))[:, None].to(batch["raw_depth"].device)
+
+    def _round_outline(
+        self, normals: np.ndarray, weight: np.ndarray, mask: np.ndarray, occlusion: np.ndarray, K: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Round-profile normals at the glass's occluding outline (the pixels just outside the mask within 2 px
+        of a predicted occlusion boundary), and no cut within ``outline_band_px`` of it on the glass's side."""
+        occluding = (
+            ndimage.binary_dilation(mask) & ~mask & ndimage.binary_dilation(occlusion > 0.5, iterations=2)
+        )
+        if not occluding.any():
+            return normals, weight
+        normals = round_profile_normals(normals, mask, occluding, K)
+        # the pixels on the outline keep their cut, so that no pair across it ties the glass to what lies behind
+        inner = ndimage.binary_erosion(mask, border_value=1)
+        band = inner & (ndimage.distance_transform_edt(~occluding) <= self.outline_band_px)
+        return normals, np.where(band, 1.0, weight).astype(weight.dtype)
 
     def predict_depth(self, batch: dict) -> torch.Tensor:
         return self.refine(batch)["depth"]
