@@ -8,7 +8,8 @@ than 5 cm. Methods: the raw sensor, the refined depth (ClearGrasp: priors, then 
 TransDiff with the grasp benchmark's settings (``conf/grasp.yaml``'s ``sources.transdiff``).
 
 ``--ablate`` runs the global optimization with the priors network's mask, boundaries or normals replaced by the
-ground truth's, one at a time and all three: which prior a better network has to fix.
+ground truth's, one at a time and all three: which prior a better network has to fix (with the true normals
+without the round outline, as the oracle does).
 
 Run: ``python benchmarks/bench_grasp_glasses.py --scenes 60 [--priors-checkpoint <ckpt>] [--ablate]``. Frames
 are cached in ``--frames`` (one ``.npz`` a scene), so a second run, with other priors, renders nothing.
@@ -17,6 +18,7 @@ are cached in ``--frames`` (one ``.npz`` a scene), so a second run, with other p
 from __future__ import annotations
 
 import argparse
+import copy
 from pathlib import Path
 
 import numpy as np
@@ -103,6 +105,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     pipeline = TransDiffPipeline.from_pretrained(settings=settings, priors_checkpoint=args.priors_checkpoint)
     refiner = pipeline.model.refiner
+    # true normals are the glass's own: like the oracle, the optimization takes no round outline in their place
+    true_normals_refiner = copy.copy(refiner)
+    true_normals_refiner.outline_band_px = 0
     rollout = GraspRollout(benchmark_config({"num_scenes": args.scenes, "cache_dir": args.cache_dir}))
     folder = Path(args.frames)
     folder.mkdir(parents=True, exist_ok=True)
@@ -123,9 +128,8 @@ def main(argv: list[str] | None = None) -> int:
             network, true = refiner.predict_priors(batch), oracle_priors(batch)
             for name, which in ABLATIONS.items():
                 priors = {key: (true if code in which else network)[key] for code, key in PRIOR_KEYS.items()}
-                ablated[f"refined, {name} priors"].append(
-                    glass_errors(refiner.optimize(batch, priors), frame)
-                )
+                solver = true_normals_refiner if "n" in which else refiner
+                ablated[f"refined, {name} priors"].append(glass_errors(solver.optimize(batch, priors), frame))
     priors = args.priors_checkpoint or "the shipped priors (weights/cpu)"
     lines = [
         f"# Per-glass depth error on the first frames of {args.scenes} grasp scenes, {priors}",
