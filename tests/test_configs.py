@@ -181,3 +181,22 @@ def test_the_yaml_states_no_default_of_its_schema_again(app, node):
         if not (isinstance(value, str) and "${" in value) and value == default:
             restated.append(key)
     assert not restated, f"{app}.yaml restates the defaults of {', '.join(restated)}"
+
+
+@pytest.mark.parametrize("experiment", ["transdiff", "autoencoder"])
+def test_mixed_precision_is_bfloat16_only_where_it_is_fast(experiment, monkeypatch):
+    import torch
+
+    import transdiff.cli as cli
+
+    GlobalHydra.instance().clear()
+    for native, expected in ((False, "32-true"), (True, "bf16-mixed")):
+        monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda native=native: native)
+        monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: False)
+        with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+            cpu = compose("train", overrides=[f"experiment={experiment}"])
+            gpu = compose("train", overrides=[f"experiment={experiment}", "trainer=gpu"])
+        GlobalHydra.instance().clear()
+        assert cpu.trainer.precision == expected  # emulated bfloat16 on a CPU ran 12x slower
+        assert gpu.trainer.precision == "bf16-mixed"
+    assert cli.mixed_precision("gpu") == "bf16-mixed"

@@ -10,7 +10,8 @@ task_name: autoencoder
 data:
   augment: null
 trainer:
-  precision: bf16-mixed
+  # bf16-mixed where bfloat16 is fast (GPU, CPU with AVX512-BF16 or AMX), else 32-true (transdiff.cli)
+  precision: ${mixed_precision:${trainer.accelerator}}
   max_epochs: 3
 callbacks:
   depth_panels:

@@ -10,7 +10,8 @@ task_name: transdiff
 data:
   refined_cache: ${data.root}/refined
 trainer:
-  precision: bf16-mixed
+  # bf16-mixed where bfloat16 is fast (GPU, CPU with AVX512-BF16 or AMX), else 32-true (transdiff.cli)
+  precision: ${mixed_precision:${trainer.accelerator}}
   max_epochs: 10
   check_val_every_n_epoch: 2
 callbacks:
