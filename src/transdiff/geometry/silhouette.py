@@ -17,6 +17,8 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
+from transdiff.geometry.camera import pixel_rays
+
 
 def round_profile_normals(
     normals: np.ndarray, mask: np.ndarray, occluding: np.ndarray, K: np.ndarray
@@ -46,17 +48,22 @@ def round_profile_normals(
     half_chord = (edge + 0.5 + _inward_run(mask, v, u, outward)) / 2.0
     sin_phi = np.clip(1.0 - edge / half_chord, 0.0, 1.0)
 
-    K_inv = np.linalg.inv(np.asarray(K, dtype=np.float64))
-    ray = np.stack([u, v, np.ones_like(u)], axis=1).astype(np.float64) @ K_inv.T
-    ray /= np.linalg.norm(ray, axis=1, keepdims=True)
-    # rays are affine in (u, v): a step across the outline turns the ray by K^-1 [du, dv, 0]
-    across = _unit(_perpendicular(outward @ K_inv[:, :2].T, ray))
+    ray = _unit(pixel_rays(K, *mask.shape)[v, u])
+    across = across_outline(outward, ray, K)
     rest = _perpendicular(out[:, v, u].T, across)
     unknown = (np.linalg.norm(rest, axis=1) < 1e-3) | (np.sum(rest * ray, axis=1) >= 0.0)
     rest[unknown] = -_perpendicular(ray[unknown], across[unknown])  # facing the camera, as a middle would
     cos_phi = np.sqrt(1.0 - sin_phi**2)
     out[:, v, u] = (sin_phi[:, None] * across + cos_phi[:, None] * _unit(rest)).T
     return out.astype(normals.dtype)
+
+
+def across_outline(outward: np.ndarray, ray: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Unit camera-frame directions (N, 3) across an outline: the image direction ``outward`` (N, 2; du, dv)
+    turned perpendicular to the pixels' unit rays ``ray`` (N, 3), the normal of an occluding contour."""
+    # rays are affine in (u, v): a step across the outline turns the ray by K^-1 [du, dv, 0]
+    step = outward @ np.linalg.inv(np.asarray(K, dtype=np.float64))[:, :2].T
+    return _unit(_perpendicular(step, ray))
 
 
 def _inward_run(mask: np.ndarray, v: np.ndarray, u: np.ndarray, outward: np.ndarray) -> np.ndarray:

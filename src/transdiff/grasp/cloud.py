@@ -9,6 +9,7 @@ from typing import Protocol
 import numpy as np
 
 from transdiff.geometry.camera import backproject, pixel_rays, project
+from transdiff.geometry.silhouette import across_outline
 
 
 class CloudSettings(Protocol):
@@ -94,11 +95,8 @@ def occluding_contour(depth: np.ndarray, K: np.ndarray, step: int, max_jump: flo
     v, u = np.nonzero(contour)
     ray = pixel_rays(K, h, w)[v, u]
     ray /= np.linalg.norm(ray, axis=1, keepdims=True)
-    # rays are affine in (u, v): a step across the contour in the image turns the ray by K^-1 [du, dv, 0]
-    tangent = outward[v, u] @ np.linalg.inv(np.asarray(K, dtype=np.float64))[:, :2].T
-    tangent -= np.sum(tangent * ray, axis=1, keepdims=True) * ray
     normal = np.zeros((h, w, 3))
-    normal[v, u] = tangent / np.linalg.norm(tangent, axis=1, keepdims=True)
+    normal[v, u] = across_outline(outward[v, u], ray, K)
     return normal, contour
 
 
