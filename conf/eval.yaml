@@ -1,6 +1,7 @@
 # transdiff-eval: test a checkpoint, or a baseline that needs none, on the test split; write <run>/metrics.json.
 # Example: transdiff-eval model=raw data=cleargrasp data.root=/path/to/cleargrasp save_predictions=true
 #          transdiff-eval ckpt_path=outputs/train/runs/<stamp>/checkpoints/last.ckpt data=transcg
+#          transdiff-eval weights=weights/cpu data=synthetic data.root=data/synthetic-cpu   # the shipped TransDiff
 defaults:
   - _self_
   - data: cleargrasp
@@ -18,7 +19,9 @@ task_name: eval
 seed: 42
 # a checkpoint written by transdiff-train; its stored config rebuilds the model (the model group is then unused)
 ckpt_path: null
-# keys merged into the checkpoint's stored model config before it is built (needs ckpt_path; a key the stored
+# or a weights folder (transdiff-export; weights/cpu is the shipped one): its transdiff part with its priors
+weights: null
+# keys merged into the checkpoint's stored model config before it is built (needs ckpt_path or weights; a key the stored
 # config lacks is an error), e.g. ++model_overrides.num_inference_steps=5 evaluates a diffusion model with fewer DDIM
 # steps than it was trained with. metrics.json's model_config holds the config that was evaluated.
 model_overrides: {}

@@ -143,7 +143,7 @@ def test_eval_overrides_of_the_checkpoints_model_config_reach_metrics_json(smoke
         check=False,
     )
     assert bogus.returncode != 0
-    assert "model_overrides key 'max_dpeth' is not in the checkpoint's model config" in bogus.stderr
+    assert "model_overrides key 'max_dpeth' is not in the stored model config" in bogus.stderr
     assert "valid keys there: _target_, loss, max_depth, net, optimizer, scheduler" in bogus.stderr
     assert not (tmp_path / "b" / "metrics.json").exists()
     with pytest.raises(CheckpointError, match=r"'net\.depth' .* valid keys there: .*widths"):

@@ -11,7 +11,7 @@ import torch
 from PIL import Image
 from safetensors.torch import load_file
 
-from conftest import run_cli
+from conftest import run_cli, toy_data_args
 from test_infer import infer, plane_scene
 from transdiff.pipeline import TransDiffPipeline
 from transdiff.weights import (
@@ -58,6 +58,30 @@ def test_from_pretrained_gives_the_checkpoints_depth(exported):
     assert index["data"] == "toy" and index["image_size"] == list(SIZE)
     assert index["parts"]["transdiff"]["model_config"]["refiner"]["priors_checkpoint"] is None
     assert "| transdiff | `transdiff.safetensors` |" in (exported["float16"] / "MODEL_CARD.md").read_text()
+
+
+def test_eval_of_a_weights_folder_matches_its_checkpoint(exported, toy_root, tmp_path):
+    """transdiff-eval weights=<folder> scores the folder's transdiff with its priors, as ckpt_path does the run."""
+    fewer = ["++model_overrides.num_inference_steps=2", "++model_overrides.num_samples=1"]
+    rmse = {}
+    for name, source in {
+        "checkpoint": f"ckpt_path={exported['checkpoints']['transdiff']}",
+        "weights": f"weights={exported['float32']}",
+    }.items():
+        run_cli("evaluate", source, *toy_data_args(toy_root), *fewer, f"hydra.run.dir={tmp_path / name}")
+        metrics = json.loads((tmp_path / name / "metrics.json").read_text())
+        assert metrics["model_config"]["num_inference_steps"] == 2
+        rmse[name] = metrics["test"]["transparent"]["overall"]["rmse"]
+    assert rmse["weights"] == pytest.approx(rmse["checkpoint"], rel=1e-5)
+    both = run_cli(
+        "evaluate",
+        f"ckpt_path={exported['checkpoints']['transdiff']}",
+        f"weights={exported['float32']}",
+        *toy_data_args(toy_root),
+        f"hydra.run.dir={tmp_path / 'both'}",
+        check=False,
+    )
+    assert both.returncode != 0 and "not both" in both.stderr
 
 
 def test_a_changed_missing_or_foreign_weights_file_is_refused_by_name(exported, tmp_path):

@@ -29,6 +29,7 @@ from transdiff.callbacks.predictions import SavePredictions
 from transdiff.io import write_atomic
 from transdiff.metrics.priors import priors_results
 from transdiff.models.checkpoint import CheckpointError, build_model, load_checkpoint, model_from_checkpoint
+from transdiff.pipeline import TransDiffPipeline
 
 log = logging.getLogger(__name__)
 
@@ -194,18 +195,25 @@ def evaluate(cfg: DictConfig) -> dict:
     every prediction."""
     L.seed_everything(cfg.seed, workers=True)
     run_dir = Path(cfg.paths.output_dir)
+    if cfg.get("ckpt_path") and cfg.get("weights"):
+        raise ValueError("give ckpt_path (a run's checkpoint) or weights (a weights folder), not both")
     if cfg.get("ckpt_path"):
         model = model_from_checkpoint(cfg.ckpt_path, overrides=cfg.get("model_overrides"))
+    elif cfg.get("weights"):
+        model = TransDiffPipeline.from_pretrained(
+            cfg.weights, model_overrides=cfg.get("model_overrides")
+        ).model
     elif cfg.get("model_overrides"):
         raise ValueError(
-            "model_overrides edit a checkpoint's stored model config and need ckpt_path; "
-            "without one, override model.<key> directly"
+            "model_overrides edit a checkpoint's or weights folder's stored model config and need ckpt_path or "
+            "weights; without one, override model.<key> directly"
         )
     else:
         model = build_model(cfg.model)
         if model.is_trainable:
             raise CheckpointError(
-                f"model {cfg.model._target_} learns and has no weights here: pass ckpt_path=<run>/checkpoints/<file>.ckpt"
+                f"model {cfg.model._target_} learns and has no weights here: pass ckpt_path=<run>/checkpoints/"
+                "<file>.ckpt, or weights=<folder> (e.g. weights/cpu, the shipped TransDiff)"
             )
     datamodule = instantiate(cfg.data)
     callbacks = build_callbacks(cfg)
@@ -220,7 +228,7 @@ def evaluate(cfg: DictConfig) -> dict:
             {
                 "model": (model.model_config or {}).get("_target_"),
                 "model_config": model.model_config,
-                "checkpoint": cfg.get("ckpt_path"),
+                "checkpoint": cfg.get("ckpt_path") or cfg.get("weights"),
                 "data_root": str(cfg.data.root),
                 "test": nest_results("test", tested),
             }

@@ -11,6 +11,7 @@ same code: :class:`TransDiffPipeline` adds loading, device placement and raw cam
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import ClassVar
@@ -143,12 +144,13 @@ class TransDiffPipeline:
         device: str | torch.device = "cpu",
         settings: PipelineSettings | None = None,
         priors_checkpoint: str | Path | None = None,
+        model_overrides: Mapping | None = None,
         **options,
     ) -> TransDiffPipeline:
         """Load a weights folder (:mod:`transdiff.weights`; default the shipped ``weights/cpu``): its
-        ``transdiff`` part, with the priors of its ``priors`` part, or of ``priors_checkpoint`` (a priors run
-        tried with the published diffusion)."""
-        model = load_part(folder, "transdiff", TransDiff.stage)
+        ``transdiff`` part (``model_overrides`` merged into its config), with the priors of its ``priors`` part,
+        or of ``priors_checkpoint`` (a priors run tried with the published diffusion)."""
+        model = load_part(folder, "transdiff", TransDiff.stage, model_overrides)
         if model.refiner is not None and not model.refiner.oracle:
             priors = (
                 model_from_checkpoint(priors_checkpoint, expected_stage=GeometryPriors.stage)

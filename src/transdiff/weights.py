@@ -25,7 +25,7 @@ from safetensors.torch import load_file, save_file
 from transdiff.configs import upgrade_model_config
 from transdiff.io import file_sha256
 from transdiff.models.base import PlatformModel
-from transdiff.models.checkpoint import CheckpointError, build_model, model_from_checkpoint
+from transdiff.models.checkpoint import CheckpointError, build_model, merge_overrides, model_from_checkpoint
 
 #: bump when the folder's layout changes; a folder of another format is refused
 WEIGHTS_FORMAT = 1
@@ -145,8 +145,11 @@ def read_index(folder: str | Path) -> dict:
     return index
 
 
-def load_part(folder: str | Path, part: str, expected_stage: str | None = None) -> PlatformModel:
-    """The network ``part`` of a weights folder, built from its config, its file checked against its sha256."""
+def load_part(
+    folder: str | Path, part: str, expected_stage: str | None = None, overrides: Mapping | None = None
+) -> PlatformModel:
+    """The network ``part`` of a weights folder, built from its config (``overrides`` merged in, e.g. fewer
+    inference steps), its file checked against its sha256."""
     folder = Path(folder)
     index = read_index(folder)
     entry = index["parts"].get(part)
@@ -168,7 +171,8 @@ def load_part(folder: str | Path, part: str, expected_stage: str | None = None) 
             f"{path}: its sha256 is not the one {INDEX_FILE} records: the file was changed or is corrupt "
             f"(a Git LFS pointer?); restore it (git checkout -- {path}) or export the weights again"
         )
-    model = build_model(OmegaConf.create(upgrade_model_config(entry["model_config"])))
+    stored = OmegaConf.create(upgrade_model_config(entry["model_config"]))
+    model = build_model(merge_overrides(stored, overrides, str(path)) if overrides else stored)
     state = load_file(str(path))
     reference = model.state_dict()
     state = {k: v.to(reference[k].dtype) if k in reference else v for k, v in state.items()}

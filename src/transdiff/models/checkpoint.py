@@ -48,7 +48,7 @@ def load_checkpoint(path: str | Path, map_location: str = "cpu") -> dict:
     return checkpoint
 
 
-def _merge_overrides(stored: DictConfig, overrides: Mapping, source: str) -> DictConfig:
+def merge_overrides(stored: DictConfig, overrides: Mapping, source: str) -> DictConfig:
     """``stored`` with ``overrides`` merged in; a key that ``stored`` lacks is a typo, not a new setting."""
     OmegaConf.set_struct(stored, True)
     try:
@@ -56,7 +56,7 @@ def _merge_overrides(stored: DictConfig, overrides: Mapping, source: str) -> Dic
     except ConfigKeyError as error:
         node = error.parent_node if isinstance(error.parent_node, DictConfig) else stored
         raise CheckpointError(
-            f"{source}: model_overrides key '{error.full_key}' is not in the checkpoint's model config; "
+            f"{source}: model_overrides key '{error.full_key}' is not in the stored model config; "
             f"valid keys there: {', '.join(sorted(str(k) for k in node))}"
         ) from error
 
@@ -79,7 +79,7 @@ def model_from_checkpoint(
             f"{path}: is a '{meta.get('stage')}' checkpoint, expected a '{expected_stage}' one"
         )
     stored = OmegaConf.create(upgrade_model_config(meta["model_config"]))
-    model = build_model(_merge_overrides(stored, overrides, str(path)) if overrides else stored)
+    model = build_model(merge_overrides(stored, overrides, str(path)) if overrides else stored)
     model.load_state_dict(checkpoint["state_dict"])
     model.image_size = tuple(meta["image_size"]) if meta.get("image_size") else None
     return model
