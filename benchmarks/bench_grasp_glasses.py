@@ -11,7 +11,7 @@ TransDiff with the grasp benchmark's settings (``conf/grasp.yaml``'s ``sources.t
 ground truth's, one at a time and all three: which prior a better network has to fix (with the true normals
 without the round outline, as the oracle does).
 
-Run: ``python benchmarks/bench_grasp_glasses.py --scenes 60 [--priors-checkpoint <ckpt>] [--ablate]``. Frames
+Run: ``python benchmarks/bench_grasp_glasses.py --scenes 60 [--weights <folder>] [--priors-checkpoint <ckpt>] [--ablate]``. Frames
 are cached in ``--frames`` (one ``.npz`` a scene), so a second run, with other priors, renders nothing.
 """
 
@@ -35,6 +35,7 @@ from transdiff.io import write_atomic
 from transdiff.metrics.glass import per_glass_errors, summarize_glasses
 from transdiff.models.cleargrasp import oracle_priors
 from transdiff.pipeline import PipelineSettings, TransDiffPipeline
+from transdiff.weights import DEFAULT_WEIGHTS
 
 #: which priors come from the ground truth in each ``--ablate`` row (m: mask, b: boundaries, n: normals)
 ABLATIONS = {"network": "", "true mask": "m", "true boundaries": "b", "true normals": "n", "all true": "mbn"}
@@ -91,7 +92,10 @@ def table(errors: dict[str, list[torch.Tensor]]) -> list[str]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--scenes", type=int, default=30, help="the first this many benchmark scenes")
-    parser.add_argument("--priors-checkpoint", help="geometry priors instead of the shipped ones")
+    parser.add_argument(
+        "--weights", default=str(DEFAULT_WEIGHTS), help="the weights folder (transdiff-export)"
+    )
+    parser.add_argument("--priors-checkpoint", help="geometry priors instead of the weights folder's")
     parser.add_argument("--ablate", action="store_true", help="also the optimization with true priors")
     parser.add_argument("--cache-dir", default="data/synthetic-cpu/.cache", help="V-HACD cache (make data's)")
     parser.add_argument("--frames", default="outputs/bench/grasp_frames", help="the rendered frames' cache")
@@ -103,7 +107,9 @@ def main(argv: list[str] | None = None) -> int:
     settings = to_dataclass(
         PipelineSettings, sources, "conf/grasp.yaml sources.transdiff", ignore=["checkpoint"]
     )
-    pipeline = TransDiffPipeline.from_pretrained(settings=settings, priors_checkpoint=args.priors_checkpoint)
+    pipeline = TransDiffPipeline.from_pretrained(
+        args.weights, settings=settings, priors_checkpoint=args.priors_checkpoint
+    )
     refiner = pipeline.model.refiner
     # true normals are the glass's own: like the oracle, the optimization takes no round outline in their place
     true_normals_refiner = copy.copy(refiner)
@@ -130,11 +136,11 @@ def main(argv: list[str] | None = None) -> int:
                 priors = {key: (true if code in which else network)[key] for code, key in PRIOR_KEYS.items()}
                 solver = true_normals_refiner if "n" in which else refiner
                 ablated[f"refined, {name} priors"].append(glass_errors(solver.optimize(batch, priors), frame))
-    priors = args.priors_checkpoint or "the shipped priors (weights/cpu)"
+    priors = args.priors_checkpoint or f"the priors of {args.weights}"
     lines = [
         f"# Per-glass depth error on the first frames of {args.scenes} grasp scenes, {priors}",
         "",
-        f"TransDiff: shipped diffusion, {settings}.",
+        f"TransDiff: the diffusion of {args.weights}, {settings}.",
         "",
         *table(errors),
     ]

@@ -19,7 +19,8 @@ task_name: eval
 seed: 42
 # a checkpoint written by transdiff-train; its stored config rebuilds the model (the model group is then unused)
 ckpt_path: null
-# or a weights folder (transdiff-export; weights/cpu is the shipped one): its transdiff part with its priors
+# or a weights folder (transdiff-export; weights/cpu is the shipped one): its transdiff part with its priors, or with
+# checkpoints.priors where that is set (a priors run tried with the published diffusion)
 weights: null
 # keys merged into the checkpoint's stored model config before it is built (needs ckpt_path or weights; a key the stored
 # config lacks is an error), e.g. ++model_overrides.num_inference_steps=5 evaluates a diffusion model with fewer DDIM

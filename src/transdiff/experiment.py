@@ -201,7 +201,9 @@ def evaluate(cfg: DictConfig) -> dict:
         model = model_from_checkpoint(cfg.ckpt_path, overrides=cfg.get("model_overrides"))
     elif cfg.get("weights"):
         model = TransDiffPipeline.from_pretrained(
-            cfg.weights, model_overrides=cfg.get("model_overrides")
+            cfg.weights,
+            priors_checkpoint=cfg.checkpoints.get("priors"),
+            model_overrides=cfg.get("model_overrides"),
         ).model
     elif cfg.get("model_overrides"):
         raise ValueError(
