@@ -21,5 +21,8 @@ test: true
 resume: false
 # or start from any checkpoint (weights, optimizer, step)
 ckpt_path: null
+# or fine-tune a published model: the parameters of the part of this weights folder with the model's stage
+# (weights/cpu: transdiff, priors, regression); its config must build the same architecture
+init_weights: null
 # what the run returns to a sweeper (Optuna etc.)
 optimized_metric: val/rmse

@@ -8,10 +8,14 @@ import json
 import numpy as np
 import pytest
 import torch
+from omegaconf import OmegaConf
 from PIL import Image
 from safetensors.torch import load_file
 
 from conftest import run_cli, toy_data_args
+from transdiff.configs import upgrade_model_config
+from transdiff.experiment import warm_start
+from transdiff.models.checkpoint import build_model
 from test_infer import infer, plane_scene
 from transdiff.pipeline import TransDiffPipeline
 from transdiff.weights import (
@@ -82,6 +86,20 @@ def test_eval_of_a_weights_folder_matches_its_checkpoint(exported, toy_root, tmp
         check=False,
     )
     assert both.returncode != 0 and "not both" in both.stderr
+
+
+def test_init_weights_starts_a_training_from_the_published_part_and_refuses_another_architecture(exported):
+    folder = exported["float32"]
+    config = OmegaConf.create(upgrade_model_config(read_index(folder)["parts"]["transdiff"]["model_config"]))
+    model = build_model(config)
+    published = load_part(folder, "transdiff").state_dict()
+    assert not torch.equal(model.state_dict()["denoiser.out.0.weight"], published["denoiser.out.0.weight"])
+    warm_start(model, folder)
+    model.setup("fit")  # no autoencoder checkpoint: the published codec, which its denoiser knows, stays
+    assert all(torch.equal(model.state_dict()[k], v) for k, v in published.items())
+    config.denoiser.channels *= 2
+    with pytest.raises(WeightsError, match=f"{folder}: its 'transdiff' part has another architecture"):
+        warm_start(build_model(config), folder)
 
 
 def test_a_changed_missing_or_foreign_weights_file_is_refused_by_name(exported, tmp_path):

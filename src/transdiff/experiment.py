@@ -29,7 +29,9 @@ from transdiff.callbacks.predictions import SavePredictions
 from transdiff.io import write_atomic
 from transdiff.metrics.priors import priors_results
 from transdiff.models.checkpoint import CheckpointError, build_model, load_checkpoint, model_from_checkpoint
+from transdiff.models.base import PlatformModel
 from transdiff.pipeline import TransDiffPipeline
+from transdiff.weights import WeightsError, load_part
 
 log = logging.getLogger(__name__)
 
@@ -104,6 +106,21 @@ def resume_checkpoint(cfg: DictConfig, run_dir: Path) -> str | None:
     return str(path)
 
 
+def warm_start(model: PlatformModel, folder: str | Path) -> None:
+    """``model`` with the parameters of the part of the weights folder that has its stage (fine-tuning a
+    published model on other data or another refined depth); a resumed run then continues from its own
+    checkpoint."""
+    source = load_part(folder, model.stage, model.stage)
+    try:
+        model.load_published(source)
+    except RuntimeError as error:
+        raise WeightsError(
+            f"{folder}: its '{model.stage}' part has another architecture than model ({error}); set the model "
+            "config to the one the part was trained with (its weights.json model_config)"
+        ) from error
+    log.info("init_weights: the parameters of %s's %s part", folder, model.stage)
+
+
 def _require_metrics_callback(callbacks: list[L.Callback]) -> None:
     if not any(isinstance(callback, DepthMetricsLogger) for callback in callbacks):
         raise ValueError("the callbacks config must include transdiff.callbacks.metrics.DepthMetricsLogger")
@@ -144,6 +161,8 @@ def train(cfg: DictConfig) -> float | None:
     run_dir = Path(cfg.paths.output_dir)
     datamodule = instantiate(cfg.data)
     model = build_model(cfg.model)
+    if cfg.get("init_weights"):
+        warm_start(model, cfg.init_weights)
     callbacks = build_callbacks(cfg)
     _require_metrics_callback(callbacks)
     loggers = build_loggers(cfg, run_dir)

@@ -51,6 +51,11 @@ class PlatformModel(L.LightningModule):
     def is_trainable(self) -> bool:
         return any(p.requires_grad for p in self.parameters())
 
+    def load_published(self, source: PlatformModel) -> None:
+        """Take every parameter of ``source``, a published model of this architecture: the start of a
+        fine-tuning (``transdiff-train init_weights=<folder>``)."""
+        self.load_state_dict(source.state_dict())
+
     def configure_optimizers(self):
         if self.optimizer_factory is None:
             raise ValueError(f"{type(self).__name__} has no optimizer in its config (model.optimizer)")

@@ -34,7 +34,7 @@ import torch.nn.functional as F
 
 from transdiff.data.refined_cache import check_key
 from transdiff.models.autoencoder import DepthAutoencoderModel, DepthCodec, SmallDepthAutoencoder
-from transdiff.models.base import DepthCompletionModel
+from transdiff.models.base import DepthCompletionModel, PlatformModel
 from transdiff.models.checkpoint import model_from_checkpoint
 from transdiff.models.cleargrasp import ClearGraspBaseline
 from transdiff.models.diffusion import (
@@ -140,6 +140,7 @@ class TransDiff(DepthCompletionModel):
         self.sampling_seed = sampling_seed
         self._latents: dict[tuple[str, bool], torch.Tensor] = {}
         self._warned_no_cache = False
+        self._codec_published = False
 
     # -- set-up ------------------------------------------------------------------------------------------------
 
@@ -156,9 +157,13 @@ class TransDiff(DepthCompletionModel):
                 )
             check_key(Path(directory), self.refiner.cache_key(datamodule.image_size))
 
+    def load_published(self, source: PlatformModel) -> None:
+        super().load_published(source)
+        self._codec_published = True  # the published codec is the one its denoiser was trained with
+
     def _load_autoencoder(self) -> None:
-        if not isinstance(self.codec, SmallDepthAutoencoder):
-            return  # a pretrained codec (DiffusersVAE) brought its weights
+        if not isinstance(self.codec, SmallDepthAutoencoder) or self._codec_published:
+            return  # a pretrained codec (DiffusersVAE) or a published model brought its weights
         if not self.autoencoder_checkpoint:
             raise ValueError(
                 "transdiff needs a trained depth autoencoder: checkpoints.autoencoder=<run>/checkpoints/"
