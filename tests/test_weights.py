@@ -13,10 +13,10 @@ from PIL import Image
 from safetensors.torch import load_file
 
 from conftest import run_cli, toy_data_args
+from test_infer import infer, plane_scene
 from transdiff.configs import upgrade_model_config
 from transdiff.experiment import warm_start
 from transdiff.models.checkpoint import build_model
-from test_infer import infer, plane_scene
 from transdiff.pipeline import TransDiffPipeline
 from transdiff.weights import (
     DEFAULT_WEIGHTS,

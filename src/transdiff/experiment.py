@@ -28,8 +28,8 @@ from transdiff.callbacks.metrics import (
 from transdiff.callbacks.predictions import SavePredictions
 from transdiff.io import write_atomic
 from transdiff.metrics.priors import priors_results
-from transdiff.models.checkpoint import CheckpointError, build_model, load_checkpoint, model_from_checkpoint
 from transdiff.models.base import PlatformModel
+from transdiff.models.checkpoint import CheckpointError, build_model, load_checkpoint, model_from_checkpoint
 from transdiff.pipeline import TransDiffPipeline
 from transdiff.weights import WeightsError, load_part
 
