@@ -16,6 +16,7 @@ from conftest import run_cli, toy_data_args
 from test_infer import infer, plane_scene
 from transdiff.configs import upgrade_model_config
 from transdiff.experiment import warm_start
+from transdiff.io import file_sha256
 from transdiff.models.checkpoint import build_model
 from transdiff.pipeline import TransDiffPipeline
 from transdiff.weights import (
@@ -86,6 +87,16 @@ def test_eval_of_a_weights_folder_matches_its_checkpoint(exported, toy_root, tmp
         check=False,
     )
     assert both.returncode != 0 and "not both" in both.stderr
+
+
+def test_the_refined_depth_of_published_priors_is_keyed_by_their_file(exported):
+    """A refined-depth cache is checked against its priors by content: a weights folder's priors by their file's
+    sha256, a priors checkpoint given in their place by its own."""
+    folder, checkpoint = exported["float16"], exported["checkpoints"]["priors"]
+    published = TransDiffPipeline.from_pretrained(folder).model.refiner.cache_key(SIZE)["priors"]
+    assert published == {"sha256": read_index(folder)["parts"]["priors"]["sha256"]}
+    replaced = TransDiffPipeline.from_pretrained(folder, priors_checkpoint=checkpoint).model.refiner
+    assert replaced.cache_key(SIZE)["priors"] == {"sha256": file_sha256(checkpoint)}
 
 
 def test_init_weights_starts_a_training_from_the_published_part_and_refuses_another_architecture(exported):

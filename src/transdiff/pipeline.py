@@ -158,6 +158,7 @@ class TransDiffPipeline:
                 else load_part(folder, "priors", GeometryPriors.stage)
             )
             model.refiner.priors = priors.eval().requires_grad_(False)
+            model.refiner.priors_checkpoint = str(priors_checkpoint) if priors_checkpoint else None
         return cls(model, device, settings, **options)
 
     def with_settings(self, **options) -> TransDiffPipeline:

@@ -143,10 +143,9 @@ class ClearGraspBaseline(DepthCompletionModel):
     def cache_key(self, image_size: tuple[int, int] | None) -> dict:
         """What decides the refined depth it gives, for a refined-depth cache's ``key.json``: the priors (by
         content, not path) and the solver settings."""
-        priors = "oracle" if self.oracle else {"sha256": file_sha256(self.priors_checkpoint)}
         return {
             "format": CACHE_FORMAT,
-            "priors": priors,
+            "priors": self._priors_identity(),
             "mask_dilation_px": self.mask_dilation_px,
             "min_boundary_weight": self.min_boundary_weight,
             "depth2depth": asdict(self.depth2depth),
@@ -154,6 +153,20 @@ class ClearGraspBaseline(DepthCompletionModel):
             "outline_band_px": self.outline_band_px,
             "image_size": list(image_size) if image_size is not None else None,
         }
+
+    def _priors_identity(self) -> str | dict:
+        """The priors by content: their checkpoint's sha256, or that of the published file they came from."""
+        if self.oracle:
+            return "oracle"
+        if self.priors_checkpoint:
+            return {"sha256": file_sha256(self.priors_checkpoint)}
+        published = getattr(self.priors, "published", None)
+        if published is None:
+            raise ValueError(
+                "cleargrasp: its priors come from neither a checkpoint nor a weights folder, so nothing says "
+                "which refined depth they give; set priors_checkpoint"
+            )
+        return {"sha256": published["sha256"]}
 
     def predict_priors(self, batch: Mapping) -> dict[str, torch.Tensor]:
         """Mask, boundary and normal priors of a batch, in :meth:`GeometryPriors.predict_priors`' format."""
