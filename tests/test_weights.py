@@ -174,6 +174,16 @@ def test_export_replaces_one_part_of_a_published_set_and_keeps_the_others_files(
     card = (out / "MODEL_CARD.md").read_text()
     assert card.startswith("# toy") and f"- `priors`: `{priors}`" in card and card.count("## Files") == 1
     assert "Trained longer: mask IoU 0.95." in card
+    # a second replacement joins the list of the first, and its note follows the first one's
+    note.write_text("Fine-tuned.\n")
+    again = export.main(
+        ["--transdiff", str(exported["checkpoints"]["transdiff"]), "--base", str(out), "--note", str(note),
+         "--out", str(tmp_path / "again")]
+    )  # fmt: skip
+    card = (again / "MODEL_CARD.md").read_text()
+    assert card.count("## Parts replaced since") == 1 and card.count("## Files") == 1
+    listed = f"- `priors`: `{priors}`\n- `transdiff`: `{exported['checkpoints']['transdiff']}`\n"
+    assert listed in card and card.index("Trained longer") < card.index("Fine-tuned.")
     # the reference is the published diffusion with the new full-precision priors; the folder reproduces it
     reference = np.load(out / REFERENCE_FILE)
     pipeline = TransDiffPipeline.from_pretrained(

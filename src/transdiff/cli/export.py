@@ -29,6 +29,7 @@ from transdiff.stages import DONE_FILE, best_checkpoint
 from transdiff.weights import CARD_FILE, DEFAULT_WEIGHTS, DTYPES, export_weights, load_part, read_index
 
 PARTS = ("transdiff", "priors", "regression")
+REPLACED_HEADING = "## Parts replaced since (the figures above are of the parts they replaced)"
 #: DDIM steps and chains of the reference depth (one chain: the comparison needs no sampling spread)
 REFERENCE_STEPS = 5
 
@@ -132,10 +133,11 @@ def _base_card(base: Path, checkpoints: dict[str, Path], note: str) -> str:
     of its parts, and ``note`` (how the new parts were trained and what they measure)."""
     card = (base / CARD_FILE).read_text().split("\n## Files\n")[0].rstrip()
     replaced = "\n".join(f"- `{part}`: `{checkpoint}`" for part, checkpoint in checkpoints.items())
-    return (
-        f"{card}\n\n## Parts replaced since (the figures above are of the parts they replaced)\n\n{replaced}\n"
-        f"\n{note.strip()}\n"
-    )
+    head, _, earlier = card.partition(f"\n{REPLACED_HEADING}\n")
+    if earlier:  # replaced before: the list grows, the notes follow in order
+        listing, _, notes = earlier.strip("\n").partition("\n\n")
+        return f"{head}\n{REPLACED_HEADING}\n\n{listing}\n{replaced}\n\n{notes}\n\n{note.strip()}\n"
+    return f"{card}\n\n{REPLACED_HEADING}\n\n{replaced}\n\n{note.strip()}\n"
 
 
 def main(argv: list[str] | None = None) -> Path:
