@@ -367,7 +367,7 @@ def test_bad_input_reaches_the_user_as_a_clear_error(tmp_path):
         check=False,
     )
     assert overridden.returncode != 0
-    assert "model_overrides edit a checkpoint's stored model config" in overridden.stderr
+    assert "model_overrides edit a checkpoint's or weights folder's stored model config" in overridden.stderr
     assert not any((tmp_path / run / "metrics.json").exists() for run in "abc")
 
 
