@@ -11,8 +11,9 @@ TransDiff with the grasp benchmark's settings (``conf/grasp.yaml``'s ``sources.t
 ground truth's, one at a time and all three: which prior a better network has to fix (with the true normals
 without the round outline, as the oracle does).
 
-Run: ``python benchmarks/bench_grasp_glasses.py --scenes 60 [--weights <folder>] [--priors-checkpoint <ckpt>] [--ablate]``. Frames
-are cached in ``--frames`` (one ``.npz`` a scene), so a second run, with other priors, renders nothing.
+Run: ``python benchmarks/bench_grasp_glasses.py --scenes 60 [--weights <folder>] [--priors-checkpoint <ckpt>]
+[--ablate]``. Frames are cached in ``--frames`` (one ``.npz`` a scene), so a second run, with other priors,
+renders nothing.
 """
 
 from __future__ import annotations

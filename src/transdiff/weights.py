@@ -19,13 +19,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from omegaconf import OmegaConf
 from safetensors.torch import load_file, save_file
 
-from transdiff.configs import upgrade_model_config
 from transdiff.io import file_sha256
 from transdiff.models.base import PlatformModel
-from transdiff.models.checkpoint import CheckpointError, build_model, merge_overrides, model_from_checkpoint
+from transdiff.models.checkpoint import CheckpointError, build_stored_model, model_from_checkpoint
 
 #: bump when the folder's layout changes; a folder of another format is refused
 WEIGHTS_FORMAT = 1
@@ -171,8 +169,7 @@ def load_part(
             f"{path}: its sha256 is not the one {INDEX_FILE} records: the file was changed or is corrupt "
             f"(a Git LFS pointer?); restore it (git checkout -- {path}) or export the weights again"
         )
-    stored = OmegaConf.create(upgrade_model_config(entry["model_config"]))
-    model = build_model(merge_overrides(stored, overrides, str(path)) if overrides else stored)
+    model = build_stored_model(entry["model_config"], overrides, str(path))
     state = load_file(str(path))
     reference = model.state_dict()
     state = {k: v.to(reference[k].dtype) if k in reference else v for k, v in state.items()}

@@ -48,7 +48,14 @@ def load_checkpoint(path: str | Path, map_location: str = "cpu") -> dict:
     return checkpoint
 
 
-def merge_overrides(stored: DictConfig, overrides: Mapping, source: str) -> DictConfig:
+def build_stored_model(config: Mapping, overrides: Mapping | None, source: str) -> PlatformModel:
+    """The model of a stored config (a checkpoint's or a weights folder's), upgraded to this version, with
+    ``overrides`` merged in; ``source`` names where it was stored in errors."""
+    stored = OmegaConf.create(upgrade_model_config(config))
+    return build_model(_merge_overrides(stored, overrides, source) if overrides else stored)
+
+
+def _merge_overrides(stored: DictConfig, overrides: Mapping, source: str) -> DictConfig:
     """``stored`` with ``overrides`` merged in; a key that ``stored`` lacks is a typo, not a new setting."""
     OmegaConf.set_struct(stored, True)
     try:
@@ -78,8 +85,7 @@ def model_from_checkpoint(
         raise CheckpointError(
             f"{path}: is a '{meta.get('stage')}' checkpoint, expected a '{expected_stage}' one"
         )
-    stored = OmegaConf.create(upgrade_model_config(meta["model_config"]))
-    model = build_model(merge_overrides(stored, overrides, str(path)) if overrides else stored)
+    model = build_stored_model(meta["model_config"], overrides, str(path))
     model.load_state_dict(checkpoint["state_dict"])
     model.image_size = tuple(meta["image_size"]) if meta.get("image_size") else None
     return model
