@@ -17,7 +17,13 @@ from scipy import ndimage
 
 from conftest import FIXTURES, REPO
 from transdiff.cli.depth2depth import main
-from transdiff.geometry.depth2depth import complete_depth, complete_depth_with_info, sphere_scene
+from transdiff.geometry.depth2depth import (
+    _assemble_system,
+    complete_depth,
+    complete_depth_with_info,
+    posterior_std,
+    sphere_scene,
+)
 
 SAMPLE = FIXTURES / "depth2depth"
 # The arguments ClearGrasp documents for its sample.
@@ -120,6 +126,59 @@ def test_analytic_scene_without_boundary_cut_smooths_over_the_occlusion() -> Non
     depth = complete_depth(scene.depth, scene.normals, np.ones(delete.shape), scene.K, delete)
     band = holes["plane beside sphere"]
     assert np.mean(scene.depth[band] - depth[band]) > 0.05
+
+
+# ------------------------------------------------------------------------------------------------ posterior spread
+
+
+def _floating_sphere():
+    """A sphere in front of a plane, its silhouette deleted and ringed by B = 0.01: nothing fixes its scale."""
+    scene = sphere_scene(60, 80)
+    weight = np.where(scene.occlusion_boundary, 0.0, 1.0).clip(0.01)
+    return scene, weight
+
+
+def test_posterior_spread_is_large_where_nothing_holds_the_surface() -> None:
+    scene, weight = _floating_sphere()
+    glass = scene.sphere_mask
+    free = posterior_std(scene.depth, scene.normals, weight, scene.K, glass, residual_std=1.0)
+    # ten of its pixels kept as weak data (the sensor's hits on a glass) fix its scale
+    v, u = np.nonzero(glass)
+    pick = np.random.default_rng(0).choice(len(v), 10, replace=False)
+    hits = np.zeros_like(glass)
+    hits[v[pick], u[pick]] = True
+    held = posterior_std(
+        scene.depth, scene.normals, weight, scene.K, glass & ~hits, np.where(hits, 0.3, 1.0), residual_std=1.0
+    )
+    assert free.dtype == np.float32 and free.shape == glass.shape
+    assert np.median(free[glass]) > 10 * np.median(held[glass])  # measured 20x
+    ring = ndimage.binary_dilation(glass, iterations=2)
+    assert not free[~ring].any()  # beyond the ring the data term pins the depth: no spread reported
+    scaled = posterior_std(scene.depth, scene.normals, weight, scene.K, glass, residual_std=1000.0)
+    np.testing.assert_allclose(scaled, 1000.0 * free, rtol=1e-4)
+
+
+def test_posterior_spread_from_few_modes_matches_the_exact_inverse() -> None:
+    """The 40 lowest modes carry the variance of a floating surface: within 1% of diag(M^-1) (388 unknowns)."""
+    scene, weight = _floating_sphere()
+    glass = scene.sphere_mask
+    spread = posterior_std(scene.depth, scene.normals, weight, scene.K, glass, residual_std=1.0, modes=40)
+    observed = np.where(glass, 0.0, scene.depth)
+    system = _assemble_system(
+        observed, np.ones_like(observed), scene.normals, weight, scene.K, 1000.0, 0.001, 1.0
+    )
+    block = ndimage.binary_dilation(glass, structure=ndimage.generate_binary_structure(2, 1), iterations=2)
+    exact = np.sqrt(np.diag(np.linalg.inv(system.matrix(block).toarray())))
+    assert block.sum() > 2 * 40 + 1  # the Lanczos path, not the small-block exact one
+    ratio = spread[block] / exact
+    assert ratio.max() < 1.0 + 1e-4  # a truncated sum of positive terms never exceeds the exact variance
+    assert np.median(ratio[glass[block]]) > 0.99
+
+
+def test_posterior_spread_rejects_bad_settings() -> None:
+    scene, weight = _floating_sphere()
+    with pytest.raises(ValueError, match="residual_std must be > 0"):
+        posterior_std(scene.depth, scene.normals, weight, scene.K, scene.sphere_mask, residual_std=0.0)
 
 
 # ------------------------------------------------------------------------------------------ ring solve == full solve

@@ -149,7 +149,8 @@ def test_folder_mode_reads_either_layout(layout, request, tmp_path, capsys):
     assert {p.name for p in out.iterdir()} == expected
     for name in expected:
         files = {p.name for p in (out / name).iterdir()}
-        assert files == {"depth.npy", "frame.json"}  # one sample: no uncertainty
+        # one sample: the refined depth's uncertainty alone
+        assert files == {"depth.npy", "uncertainty.npy", "frame.json"}
         summary = json.loads((out / name / "frame.json").read_text())
         assert np.load(out / name / "depth.npy").shape == tuple(summary["size"])
     if layout == "transcg":

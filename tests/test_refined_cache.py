@@ -33,6 +33,13 @@ def test_cache_holds_the_refined_depth_and_priors_and_resumes(toy_root, tmp_path
         stored = cache[sample_id]
         np.testing.assert_allclose(stored["depth"], expected["depth"][i, 0].numpy(), atol=1e-6)
         assert stored["boundary_prob"].shape == (3, 64, 80) and stored["normals"].shape == (3, 64, 80)
+        # the uncertainty in half precision, and what a loader adds to a sample
+        np.testing.assert_allclose(
+            stored["uncertainty"], expected["uncertainty"][i, 0].numpy(), rtol=1e-3, atol=1e-6
+        )
+        conditioning = cache.conditioning(sample_id)
+        assert set(conditioning) == {"refined_depth", "refined_uncertainty"}
+        np.testing.assert_array_equal(conditioning["refined_depth"], stored["depth"])
         # the glass got depth back: the raw holes on the mask are filled
         glass = batch["mask"][i, 0].numpy() & (batch["gt_depth"][i, 0].numpy() > 0)
         assert (stored["depth"][glass] > 0).all()

@@ -13,7 +13,7 @@ from scipy import ndimage
 from transdiff.data.sample import build_sample
 from transdiff.geometry.camera import pixel_rays
 from transdiff.geometry.support import SurfaceHitsConfig, fit_plane, support_plane, surface_hits
-from transdiff.models.cleargrasp import ClearGraspBaseline
+from transdiff.models.cleargrasp import ClearGraspBaseline, refined_uncertainty
 from transdiff.synth.labels import OCCLUSION
 
 WIDTH, HEIGHT, FOCAL = 160, 120, 140.0
@@ -114,3 +114,26 @@ def test_plane_fit_recovers_a_known_plane_with_outliers():
     assert plane.offset == pytest.approx(0.5, abs=1e-6)
     assert np.allclose(plane.normal, normal, atol=1e-6)
     assert plane.share == pytest.approx(0.8, abs=0.02)
+
+
+def test_the_refined_uncertainty_adds_the_mask_doubt_and_the_energy_spread():
+    depth = np.array([[0.50, 0.50, 0.60]])
+    # the table seen through the glass, a hole (filled from its left), the table
+    raw = np.array([[0.70, 0.0, 0.60]])
+    spread = np.array([[0.03, 0.0, 5.0]])  # the last: looser than its depth, capped there
+    mask_prob = np.array([[0.5, 0.75, 1.0]])
+    got = refined_uncertainty(depth, spread, raw, mask_prob)
+    # doubt 1, 0.5, 0 of the mask times the gap to the raw depth 0.2, 0.2, 0
+    np.testing.assert_allclose(got, [[np.hypot(0.03, 0.2), 0.1, 0.60]], rtol=1e-6)
+    assert got.dtype == np.float32
+
+
+def test_the_refined_depth_comes_with_an_uncertainty_on_the_glass_only():
+    batch, _ = cylinder_on_table()
+    glass = batch["mask"]
+    out = ClearGraspBaseline(oracle=True).refine(batch)
+    assert out["uncertainty"].shape == out["depth"].shape
+    assert bool((out["uncertainty"][glass] > 0).all())
+    far = ~torch.from_numpy(ndimage.binary_dilation(glass[0, 0].numpy(), iterations=6))
+    assert not out["uncertainty"][0, 0][far].any()  # the table's depth is observed: held by its data term
+    assert "uncertainty" not in ClearGraspBaseline(oracle=True, uncertainty_modes=0).refine(batch)

@@ -328,6 +328,14 @@ def test_sampling_is_reproducible_and_gives_uncertainty_with_several_chains():
     assert first["uncertainty"].shape == (2, 1, 32, 32) and float(first["uncertainty"].min()) >= 0
     assert torch.equal(first["refined_depth"], batch["refined_depth"])
     assert "uncertainty" not in model.predict(batch, num_samples=1)
+    # a refined depth that comes with its uncertainty (the cache's): added to the chains' spread as a variance
+    refined_uncertainty = torch.full_like(batch["refined_depth"], 0.02)
+    with_refined = model.predict(batch | {"refined_uncertainty": refined_uncertainty})
+    torch.testing.assert_close(
+        with_refined["uncertainty"], torch.sqrt(first["uncertainty"] ** 2 + refined_uncertainty**2)
+    )
+    one_chain = model.predict(batch | {"refined_uncertainty": refined_uncertainty}, num_samples=1)
+    assert torch.equal(one_chain["uncertainty"], refined_uncertainty)
     # the depth is the per-pixel median of the 3 decoded chains, the uncertainty their median absolute deviation:
     # of the distances {0, |a - m|, |c - m|} to the median m, the smaller nonzero one
     torch.manual_seed(0)

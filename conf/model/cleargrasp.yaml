@@ -30,3 +30,8 @@ surface_hits:
 # recedes where the glass turns away (transdiff.geometry.silhouette); 0: ClearGrasp's normals and cut (the
 # oracle's true normals take none)
 outline_band_px: 4
+# the refined depth's uncertainty (transdiff.models.cleargrasp.refined_uncertainty): the energy's looseness from the
+# lowest `uncertainty_modes` eigenmodes of its system (0: no uncertainty), in metres at `uncertainty_residual_std`
+# (chosen on the cpu set's val split, where it ranked errors best against the mask's doubt), plus that doubt
+uncertainty_modes: 40
+uncertainty_residual_std: 1000.0

@@ -182,7 +182,7 @@ RGB, raw sensor depth, ground truth, transparent mask, normals and boundaries (r
 
 ## Predictions of TransDiff
 
-Its uncertainty (median absolute deviation of 5 chains) ranks its errors: AUSE of RMSE
+Its uncertainty (the spread of 5 chains and the refined depth's own) ranks its errors: AUSE of RMSE
 {uncertainty["ause_rmse"]:.4f} m against {uncertainty["ause_rmse_random"]:.4f} m for a random ranking
 ({uncertainty["num_images"]} images).
 

@@ -58,6 +58,8 @@ def build_cache(
                     "boundary_prob": refined["boundary_prob"][i].cpu().numpy().astype(np.float16),
                     "normals": refined["normals"][i].cpu().numpy().astype(np.float16),
                 }
+                if "uncertainty" in refined:
+                    arrays["uncertainty"] = refined["uncertainty"][i, 0].cpu().numpy().astype(np.float16)
                 write_atomic(
                     directory / f"{safe_name(sample_id)}.npz", lambda tmp, a=arrays: np.savez(tmp, **a)
                 )

@@ -39,6 +39,7 @@ class BatchAugmentation(nn.Module):
             "normals",
             "glass_ids",
             "refined_depth",
+            "refined_uncertainty",
         )
         spatial = [key for key in images if key in batch]
         stacked = torch.cat([out[key].to(torch.float32) for key in spatial], dim=1)

@@ -75,5 +75,6 @@ class FrameDataset(Dataset):
         sample["index"] = index
         sample["subset_index"] = self._subset_index[frame.subset]
         if self.refined is not None:
-            sample["refined_depth"] = torch.from_numpy(self.refined.depth(frame.sample_id))[None]
+            for key, value in self.refined.conditioning(frame.sample_id).items():
+                sample[key] = torch.from_numpy(value)[None]
         return sample

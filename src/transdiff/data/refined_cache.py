@@ -16,7 +16,7 @@ import numpy as np
 
 from transdiff.io import safe_name
 
-CACHE_FORMAT = 1
+CACHE_FORMAT = 2
 KEY_FILE = "key.json"
 
 
@@ -76,7 +76,11 @@ class RefinedDepthCache:
         with np.load(self._path(sample_id)) as data:
             return {name: data[name].astype(np.float32) for name in data.files}
 
-    def depth(self, sample_id: str) -> np.ndarray:
-        """Only the refined depth (H, W) of a sample: what a data loader needs, without decoding the priors."""
+    def conditioning(self, sample_id: str) -> dict[str, np.ndarray]:
+        """What a data loader adds to a sample, without decoding the priors: ``refined_depth`` (H, W) and, where
+        the cache holds it, ``refined_uncertainty`` (H, W), both float32 metres."""
         with np.load(self._path(sample_id)) as data:
-            return data["depth"].astype(np.float32)
+            out = {"refined_depth": data["depth"].astype(np.float32)}
+            if "uncertainty" in data.files:
+                out["refined_uncertainty"] = data["uncertainty"].astype(np.float32)
+            return out

@@ -347,27 +347,22 @@ def _validate(
         raise ValueError(f"tol must be > 0 (metres), got {tol}")
 
 
-def complete_depth_with_info(
-    raw_depth: np.ndarray,
-    normals: np.ndarray,
-    boundary_weight: np.ndarray,
-    K: np.ndarray,
-    delete_mask: np.ndarray | None = None,
-    data_weight: np.ndarray | None = None,
-    *,
-    inertia_weight: float = 1000.0,
-    smoothness_weight: float = 0.001,
-    tangent_weight: float = 1.0,
-    solver: Solver = "auto",
-    ring_width: int = 2,
-    tol: float = 1e-8,
-) -> tuple[np.ndarray, SolveInfo]:
-    """:func:`complete_depth` in float64, also returning a :class:`SolveInfo` (for the CLI, benchmarks and tests).
-
-    The CLI needs float64: it truncates ``depth * 4000`` to uint16 like the C++ program, and a float32 round trip
-    would move observed pixels that sit within 1e-7 of an integer step across it.
-    """
-    start = time.perf_counter()
+def _prepare(
+    raw_depth,
+    normals,
+    boundary_weight,
+    K,
+    delete_mask,
+    data_weight,
+    inertia_weight,
+    smoothness_weight,
+    tangent_weight,
+    solver,
+    ring_width,
+    tol,
+) -> tuple[np.ndarray, _System, np.ndarray]:
+    """Checked inputs as the solvers take them: the observed depth (float64, 0 = unknown), the normal equations
+    and the block (the pixels without a full data term, plus ``ring_width`` of the observed ones around them)."""
     raw_depth = np.asarray(raw_depth)
     normals = np.asarray(normals)
     boundary_weight = np.asarray(boundary_weight)
@@ -397,7 +392,6 @@ def complete_depth_with_info(
         depth, data_weight, normals, boundary_weight, np.asarray(K, dtype=np.float64),
         inertia_weight, smoothness_weight, tangent_weight,
     )  # fmt: skip
-
     # pixels without a full data term are solved directly: relaxation converges fast only where it dominates
     missing = ~observed | (data_weight < 1.0)
     block = (
@@ -405,6 +399,35 @@ def complete_depth_with_info(
         if missing.any()
         else missing
     )
+    return depth, system, block
+
+
+def complete_depth_with_info(
+    raw_depth: np.ndarray,
+    normals: np.ndarray,
+    boundary_weight: np.ndarray,
+    K: np.ndarray,
+    delete_mask: np.ndarray | None = None,
+    data_weight: np.ndarray | None = None,
+    *,
+    inertia_weight: float = 1000.0,
+    smoothness_weight: float = 0.001,
+    tangent_weight: float = 1.0,
+    solver: Solver = "auto",
+    ring_width: int = 2,
+    tol: float = 1e-8,
+) -> tuple[np.ndarray, SolveInfo]:
+    """:func:`complete_depth` in float64, also returning a :class:`SolveInfo` (for the CLI, benchmarks and tests).
+
+    The CLI needs float64: it truncates ``depth * 4000`` to uint16 like the C++ program, and a float32 round trip
+    would move observed pixels that sit within 1e-7 of an integer step across it.
+    """
+    start = time.perf_counter()
+    depth, system, block = _prepare(
+        raw_depth, normals, boundary_weight, K, delete_mask, data_weight, inertia_weight, smoothness_weight,
+        tangent_weight, solver, ring_width, tol,
+    )  # fmt: skip
+    observed = depth > 0
     n_block = int(np.count_nonzero(block))
     chosen: Literal["ring", "full"] = "full" if solver == "full" else "ring"
     if solver == "auto":
@@ -479,6 +502,58 @@ def complete_depth(
         solver=solver, ring_width=ring_width, tol=tol,
     )  # fmt: skip
     return depth.astype(np.float32)
+
+
+def posterior_std(
+    raw_depth: np.ndarray,
+    normals: np.ndarray,
+    boundary_weight: np.ndarray,
+    K: np.ndarray,
+    delete_mask: np.ndarray | None = None,
+    data_weight: np.ndarray | None = None,
+    *,
+    residual_std: float,
+    modes: int = 40,
+    inertia_weight: float = 1000.0,
+    smoothness_weight: float = 0.001,
+    tangent_weight: float = 1.0,
+    ring_width: int = 2,
+) -> np.ndarray:
+    """How loosely the energy holds each completed pixel: (H, W) float32 metres; 0 beyond ``ring_width`` of the
+    pixels without a full data term, where the data term pins the depth.
+
+    Read as a Gaussian, ``exp(-E / (2 residual_std^2))``, the energy gives the depth the covariance
+    ``residual_std^2 M^-1`` (``M``: its normal equations). The unknown pixels' variances are taken given the rest
+    (the observed pixels, which the data term pins to ~1e-3 of a residual), from the ``modes`` lowest
+    eigenmodes of the block (shift-invert Lanczos on its factorisation): those carry the variance of the
+    weakly held surfaces. A glass that touches the scene through no contact edge has such a mode of its own,
+    its scale along the rays, held only by the boundary floor and any weak data; it comes out centimetres off
+    when it does, and these variances are where an uncertainty can know it. ``residual_std`` is not a sensor
+    noise: it sets this spread against other sources of error (the caller's calibration).
+    """
+    from scipy.sparse.linalg import LinearOperator, eigsh
+
+    if not residual_std > 0 or modes < 1:
+        raise ValueError(
+            f"posterior_std: residual_std must be > 0 and modes >= 1, got {residual_std}, {modes}"
+        )
+    depth, system, block = _prepare(
+        raw_depth, normals, boundary_weight, K, delete_mask, data_weight, inertia_weight, smoothness_weight,
+        tangent_weight, "auto", ring_width, 1e-8,
+    )  # fmt: skip
+    variance = np.zeros(depth.shape)
+    n = int(np.count_nonzero(block))
+    if n == 0:
+        return variance.astype(np.float32)
+    matrix = system.matrix(block)
+    if n <= 2 * modes + 1:  # too few pixels for Lanczos: the exact inverse
+        variance[block] = np.diag(np.linalg.inv(matrix.toarray()))
+    else:
+        factor = _factorise(matrix)
+        inverse = LinearOperator(matrix.shape, matvec=factor.solve, dtype=np.float64)
+        values, vectors = eigsh(matrix, k=modes, sigma=0.0, which="LM", OPinv=inverse)
+        variance[block] = (vectors**2 / values).sum(axis=1)
+    return (residual_std * np.sqrt(np.clip(variance, 0.0, None))).astype(np.float32)
 
 
 @dataclass(frozen=True)

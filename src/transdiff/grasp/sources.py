@@ -8,7 +8,7 @@ Without a checkpoint, the learned methods load the shipped weights (:data:`trans
   ``predict_depth``), e.g. the regression baseline's;
 - ``cleargrasp``: ClearGrasp's pipeline (priors from a GeometryPriors checkpoint, then global optimization);
 - ``transdiff``: a TransDiff checkpoint through :class:`transdiff.pipeline.TransDiffPipeline`, which also gives the
-  uncertainty (the spread of several DDIM chains) when it draws more than one sample.
+  uncertainty (the refined depth's, with the spread of the DDIM chains when it draws several).
 
 :func:`as_source` also wraps live objects: a :class:`TransDiffPipeline`, any
 :class:`~transdiff.models.base.DepthCompletionModel` (a model being trained, for the rollout callback), or a
@@ -36,7 +36,7 @@ METHODS = ("raw", "ground_truth", "regression", "cleargrasp", "transdiff")
 class DepthEstimate:
     depth: np.ndarray  # (H, W) metres, 0 = missing
     uncertainty: np.ndarray | None = (
-        None  # (H, W) metres (TransDiff: median absolute deviation of the chains)
+        None  # (H, W) metres (TransDiff: the refined depth's and the chains' spread)
     )
     seconds: float = 0.0
 

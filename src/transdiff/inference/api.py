@@ -31,7 +31,7 @@ log = logging.getLogger(__name__)
 @dataclass
 class FrameResult:
     """TransDiff on one frame, at the input's size: ``depth`` (H, W) metres, ``uncertainty`` (H, W) metres (the
-    samples' median absolute deviation; None with one sample), ``priors`` (``refined_depth``, ``mask_prob``,
+    samples' spread and the refined depth's own; None when neither is computed), ``priors`` (``refined_depth``, ``mask_prob``,
     ``boundary_prob`` (H, W, C), ``normals`` (H, W, 3), as the pipeline returns them), ``K`` the input K;
     with grasps, ``grasps`` (N, 17) in the camera frame and the ``world_from_camera`` the planner assumed."""
 

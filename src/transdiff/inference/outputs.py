@@ -1,7 +1,7 @@
 """The files of one completed frame, written all or nothing.
 
-Per frame: ``depth.png`` (uint16 millimetres, 0 = missing), ``depth.exr`` and ``depth.npy`` (float32 metres; with
-several samples also ``uncertainty.exr``/``.npy``), ``cloud.ply`` (the completed depth's valid pixels in the
+Per frame: ``depth.png`` (uint16 millimetres, 0 = missing), ``depth.exr`` and ``depth.npy`` (float32 metres; with an
+uncertainty also ``uncertainty.exr``/``.npy``), ``cloud.ply`` (the completed depth's valid pixels in the
 camera frame, metres, coloured by the RGB image), ``uncertainty.png`` (magma over a fixed range, written into the
 PNG's Description and ``frame.json``), ``panel.png`` (RGB | raw depth | completed depth | uncertainty, the depths
 on one colour scale), ``grasps.json`` when grasps were planned, and ``frame.json`` (what was run, K, the files).
@@ -92,7 +92,7 @@ def write_ply(path: str | Path, points: np.ndarray, colours: np.ndarray) -> Path
 
 
 def uncertainty_description(maximum: float) -> str:
-    return f"TransDiff uncertainty (median absolute deviation of the samples), magma colour map, 0 to {maximum:g} m"
+    return f"TransDiff uncertainty (the samples' spread and the refined depth's own), magma colour map, 0 to {maximum:g} m"
 
 
 def write_uncertainty_png(
@@ -135,7 +135,7 @@ def panel_figure(
         handle = axes[3].imshow(uncertainty, cmap="magma", vmin=0.0, vmax=maximum)
         figure.colorbar(handle, ax=axes[3], fraction=0.046, pad=0.02, label="m")
     else:
-        axes[3].text(0.5, 0.5, "one sample:\nno uncertainty", ha="center", va="center")
+        axes[3].text(0.5, 0.5, "no uncertainty", ha="center", va="center")
     for axis, name in zip(axes, ("RGB", "raw depth", "completed depth", "uncertainty"), strict=True):
         axis.set_title(name)
         axis.set_xticks([])

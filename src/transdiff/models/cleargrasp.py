@@ -40,7 +40,7 @@ import torch.nn.functional as F
 from scipy import ndimage
 
 from transdiff.data.refined_cache import CACHE_FORMAT
-from transdiff.geometry.depth2depth import Depth2DepthConfig, Solver, complete_depth
+from transdiff.geometry.depth2depth import Depth2DepthConfig, Solver, complete_depth, posterior_std
 from transdiff.geometry.silhouette import round_profile_normals
 from transdiff.geometry.support import SurfaceHitsConfig, support_plane, surface_hits
 from transdiff.io import file_sha256
@@ -75,6 +75,28 @@ def dilated_mask(mask_prob: torch.Tensor, radius: int) -> torch.Tensor:
     return F.max_pool2d(mask_prob, 2 * radius + 1, stride=1, padding=radius) > 0.5
 
 
+def refined_uncertainty(
+    depth: np.ndarray, spread: np.ndarray, raw: np.ndarray, mask_prob: np.ndarray
+) -> np.ndarray:
+    """(H, W) float32 metres: how far off the refined depth may be, from its two measured sources of error.
+
+    - The energy's looseness (:func:`~transdiff.geometry.depth2depth.posterior_std`, capped at the depth itself:
+      beyond that it says only that nothing holds the surface): a glass held by no contact edge floats.
+    - The mask's doubt, ``1 - |2 P(transparent) - 1|``, times the depth gap a wrong mask costs there: the
+      completed depth against the raw depth (holes filled from the nearest reading), which on glass is mostly
+      the surface seen through it. Errors at the outline come from pixels given to the wrong layer.
+
+    Added as variances. On the ``cpu`` set's val split the two ranked the refined depth's glass errors at an
+    AUSE of 0.53 of a random ranking (0.64 and 0.67 alone; the mask's doubt alone 0.91).
+    """
+    filled = raw
+    if (raw <= 0).any() and (raw > 0).any():
+        nearest = ndimage.distance_transform_edt(raw <= 0, return_distances=False, return_indices=True)
+        filled = raw[tuple(nearest)]
+    doubt = (1.0 - np.abs(2.0 * mask_prob - 1.0)) * np.abs(depth - filled)
+    return np.sqrt(np.minimum(spread, depth) ** 2 + doubt**2).astype(np.float32)
+
+
 class ClearGraspBaseline(DepthCompletionModel):
     """Priors -> delete the raw depth on glass -> global optimisation; nothing of its own to train.
 
@@ -97,6 +119,8 @@ class ClearGraspBaseline(DepthCompletionModel):
         solver: Solver = "auto",
         surface_hits: SurfaceHitsConfig | None = DEFAULT_SURFACE_HITS,
         outline_band_px: int = 4,
+        uncertainty_modes: int = 40,
+        uncertainty_residual_std: float = 1000.0,
     ):
         super().__init__()
         if oracle and priors_checkpoint:
@@ -107,6 +131,11 @@ class ClearGraspBaseline(DepthCompletionModel):
             raise ValueError(f"cleargrasp: mask_dilation_px must be >= 0, got {mask_dilation_px}")
         if not 0.0 <= min_boundary_weight <= 1.0:
             raise ValueError(f"cleargrasp: min_boundary_weight must be in [0, 1], got {min_boundary_weight}")
+        if uncertainty_modes < 0 or not uncertainty_residual_std > 0:
+            raise ValueError(
+                "cleargrasp: uncertainty_modes must be >= 0 (0: off) and uncertainty_residual_std > 0, got "
+                f"{uncertainty_modes}, {uncertainty_residual_std}"
+            )
         if outline_band_px < 0:
             raise ValueError(f"cleargrasp: outline_band_px must be >= 0 (0: off), got {outline_band_px}")
         self.priors_checkpoint = priors_checkpoint
@@ -122,6 +151,8 @@ class ClearGraspBaseline(DepthCompletionModel):
         self.surface_hits = surface_hits
         # the true normals are the glass's own already: the oracle takes no round profile in their place
         self.outline_band_px = 0 if oracle else outline_band_px
+        self.uncertainty_modes = uncertainty_modes
+        self.uncertainty_residual_std = uncertainty_residual_std
         self.priors: GeometryPriors | None = None
 
     def _priors_model(self) -> GeometryPriors:
@@ -151,6 +182,7 @@ class ClearGraspBaseline(DepthCompletionModel):
             "depth2depth": asdict(self.depth2depth),
             "surface_hits": asdict(self.surface_hits) if self.surface_hits is not None else None,
             "outline_band_px": self.outline_band_px,
+            "uncertainty": [self.uncertainty_modes, self.uncertainty_residual_std],
             "image_size": list(image_size) if image_size is not None else None,
         }
 
@@ -174,15 +206,21 @@ class ClearGraspBaseline(DepthCompletionModel):
 
     def refine(self, batch: dict) -> dict[str, torch.Tensor]:
         """The priors of a batch and the depth the global optimization completes from them: ``depth``
-        (B, 1, H, W) metres, ``mask_prob``, ``boundary_prob``, ``normals`` (what the refined-depth cache stores)."""
+        (B, 1, H, W) metres, ``mask_prob``, ``boundary_prob``, ``normals`` and, with ``uncertainty_modes``,
+        ``uncertainty`` (what the refined-depth cache stores)."""
         with stage("priors"):
             priors = self.predict_priors(batch)
         with stage("global optimization"):
-            return priors | {"depth": self.optimize(batch, priors)}
+            return priors | self._optimize(batch, priors, with_uncertainty=self.uncertainty_modes > 0)
 
     def optimize(self, batch: dict, priors: Mapping[str, torch.Tensor]) -> torch.Tensor:
         """The depth (B, 1, H, W) the global optimization completes from given priors (``predict_priors``'
         format): the priors of the network, of the ground truth, or a mix of both (what a better prior buys)."""
+        return self._optimize(batch, priors, with_uncertainty=False)["depth"]
+
+    def _optimize(
+        self, batch: dict, priors: Mapping[str, torch.Tensor], with_uncertainty: bool
+    ) -> dict[str, torch.Tensor]:
         delete = dilated_mask(priors["mask_prob"], self.mask_dilation_px)
         occlusion = priors["boundary_prob"][:, OCCLUSION : OCCLUSION + 1]
         weight = ((1.0 - occlusion) ** 3).clamp(min=self.min_boundary_weight)
@@ -194,16 +232,23 @@ class ClearGraspBaseline(DepthCompletionModel):
             for t in (batch["raw_depth"], normals, weight, occlusion, batch["K"])
         )
         delete = delete.cpu().numpy()
-        mask = (priors["mask_prob"] > 0.5).cpu().numpy()
-        depth = []
+        mask_prob = priors["mask_prob"].detach().to("cpu", torch.float32).numpy()
+        mask = mask_prob > 0.5
+        out: dict[str, list[np.ndarray]] = {"depth": [], "uncertainty": []}
         for i in range(len(raw)):
             normals_i, weight_i = normals[i], weight[i, 0]
             if self.outline_band_px:
                 normals_i, weight_i = self._round_outline(
                     normals_i, weight_i, mask[i, 0], occlusion[i, 0], K[i]
                 )
-            depth.append(self._complete(raw[i, 0], normals_i, weight_i, K[i], delete[i, 0], mask[i, 0]))
-        return torch.from_numpy(np.stack(depth))[:, None].to(batch["raw_depth"].device)
+            depth, spread = self._complete(
+                raw[i, 0], normals_i, weight_i, K[i], delete[i, 0], mask[i, 0], with_uncertainty
+            )
+            out["depth"].append(depth)
+            if with_uncertainty:
+                out["uncertainty"].append(refined_uncertainty(depth, spread, raw[i, 0], mask_prob[i, 0]))
+        device = batch["raw_depth"].device
+        return {k: torch.from_numpy(np.stack(v))[:, None].to(device) for k, v in out.items() if v}
 
     def _round_outline(
         self, normals: np.ndarray, weight: np.ndarray, mask: np.ndarray, occlusion: np.ndarray, K: np.ndarray
@@ -222,7 +267,11 @@ class ClearGraspBaseline(DepthCompletionModel):
         return normals, np.where(band, 1.0, weight).astype(weight.dtype)
 
     def predict_depth(self, batch: dict) -> torch.Tensor:
-        return self.refine(batch)["depth"]
+        return self.optimize(batch, self.predict_priors(batch))
+
+    def test_step(self, batch: dict, batch_idx: int) -> dict:
+        out = self.refine(batch)
+        return {k: out[k] for k in ("depth", "uncertainty") if k in out}
 
     def _complete(
         self,
@@ -232,25 +281,36 @@ class ClearGraspBaseline(DepthCompletionModel):
         K: np.ndarray,
         delete: np.ndarray,
         mask: np.ndarray,
-    ) -> np.ndarray:
+        with_uncertainty: bool,
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """The completed depth of one frame and, when asked, :func:`posterior_std` of its last solve."""
         if not (raw[~delete] > 0).any():
             # nothing left to anchor the surface to: the frame keeps its raw depth (and is scored as such)
             log.warning(
                 "cleargrasp: the predicted mask covers all raw depth of a frame; keeping its raw depth"
             )
-            return raw
+            return raw, np.zeros_like(raw) if with_uncertainty else None
         settings = asdict(self.depth2depth)
         hits = self._surface_hits(raw, K, delete, mask)
-        if hits is None:
-            return complete_depth(raw, normals, weight, K, delete, **settings)
-        config = self.surface_hits
-        depth = complete_depth(
-            raw, normals, weight, K, delete & ~hits, np.where(hits, config.weight, 1.0), **settings
-        )
-        hits &= np.abs(depth - raw) <= config.outlier_m
-        return complete_depth(
-            raw, normals, weight, K, delete & ~hits, np.where(hits, config.weight, 1.0), **settings
-        )
+        data_weight = None
+        if hits is not None:
+            config = self.surface_hits
+            depth = complete_depth(
+                raw, normals, weight, K, delete & ~hits, np.where(hits, config.weight, 1.0), **settings
+            )
+            hits &= np.abs(depth - raw) <= config.outlier_m
+            delete, data_weight = delete & ~hits, np.where(hits, config.weight, 1.0)
+        depth = complete_depth(raw, normals, weight, K, delete, data_weight, **settings)
+        if not with_uncertainty:
+            return depth, None
+        weights = {
+            k: settings[k] for k in ("inertia_weight", "smoothness_weight", "tangent_weight", "ring_width")
+        }
+        spread = posterior_std(
+            raw, normals, weight, K, delete, data_weight, residual_std=self.uncertainty_residual_std,
+            modes=self.uncertainty_modes, **weights,
+        )  # fmt: skip
+        return depth, spread
 
     def _surface_hits(self, raw: np.ndarray, K: np.ndarray, delete: np.ndarray, mask: np.ndarray):
         """The raw depths on the predicted glass kept as weak data, or None (off, no support plane, no hit)."""

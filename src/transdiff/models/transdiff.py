@@ -19,7 +19,8 @@ the K-step DDIM chain from pure noise run inside the training step with gradient
 (``training_mode=target_steps``, DiffusionDepth's "training with the target inference steps").
 
 Inference: DDIM (eta = 0) in ``num_inference_steps`` steps; with ``num_samples`` > 1, the per-pixel median of that
-many chains from different noise is the depth and their median absolute deviation its uncertainty.
+many chains from different noise is the depth; their median absolute deviation and the refined depth's own
+uncertainty (:func:`~transdiff.models.cleargrasp.refined_uncertainty`), added as variances, are its uncertainty.
 """
 
 from __future__ import annotations
@@ -210,7 +211,8 @@ class TransDiff(DepthCompletionModel):
         if self.conditioning == "only_rgb":
             return {}
         if "refined_depth" in batch:
-            return {"depth": batch["refined_depth"]}
+            cached = {"depth": batch["refined_depth"], "uncertainty": batch.get("refined_uncertainty")}
+            return {k: v for k, v in cached.items() if v is not None}
         if self.refiner is None:
             raise ValueError(
                 "transdiff: refined conditioning needs model.refiner (priors + global optimization) or batches "
@@ -341,15 +343,22 @@ class TransDiff(DepthCompletionModel):
     ) -> dict[str, torch.Tensor]:
         """The whole method on a batch: refined depth (priors + global optimization, or the cache), then
         ``num_inference_steps`` DDIM steps in ``num_samples`` chains (defaults: the model's).
-        Returns ``depth``, ``uncertainty`` (several samples), ``refined_depth`` and, when computed here, the
-        priors ``mask_prob``, ``boundary_prob``, ``normals``."""
+        Returns ``depth``, ``uncertainty``, ``refined_depth`` and, when computed here, the priors ``mask_prob``,
+        ``boundary_prob``, ``normals``. The uncertainty adds, as variances, the chains' spread (several samples)
+        and the refined depth's own (:func:`~transdiff.models.cleargrasp.refined_uncertainty`): the chains
+        correct the refined depth by a millimetre or so, and where it is wrong they do not know it."""
         with stage("total"):
             intermediate = self.refine(batch)
-            refined = intermediate.get("depth")
+            refined = intermediate.pop("depth", None)
             out = self.sample(batch, refined, num_inference_steps, num_samples, generator)
+        spreads = [
+            u for u in (out.get("uncertainty"), intermediate.pop("uncertainty", None)) if u is not None
+        ]
+        if spreads:
+            out["uncertainty"] = torch.sqrt(sum(u.square() for u in spreads))
         if refined is not None:
             out["refined_depth"] = refined
-        return out | {k: v for k, v in intermediate.items() if k != "depth"}
+        return out | intermediate
 
     def predict_depth(self, batch: dict) -> torch.Tensor:
         return self.predict(batch, num_samples=1)["depth"]
