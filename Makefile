@@ -85,7 +85,7 @@ cpu: install ## the whole cpu profile (conf/stages/cpu.yaml): data, every model,
 cpu-grasp: install ## make cpu, then the 120-scene grasp table of its models (2-3 hours more on 2 cores)
 	$(BIN)/python -m transdiff.stages cpu --with grasp $(ARGS)
 
-weights: install ## publish make cpu's transdiff, priors and regression into weights/cpu (half precision, model card)
+weights: install ## publish make cpu's models into weights/cpu (half precision, model card); ARGS=--replace overwrites the published set
 	$(BIN)/transdiff-export outputs/cpu --out weights/cpu $(ARGS)
 
 grasp: install ## grasp evaluation in PyBullet: make grasp ARGS='method=ground_truth num_scenes=20' (-m method=a,b,...: a table)

@@ -139,7 +139,7 @@ def test_a_changed_missing_or_foreign_weights_file_is_refused_by_name(exported, 
 
 
 def test_export_replaces_one_part_of_a_published_set_and_keeps_the_others_files(
-    exported, tmp_path, monkeypatch
+    exported, tmp_path, monkeypatch, capsys
 ):
     """``transdiff-export --priors <ckpt> --base <folder>``: new priors with the published diffusion."""
     from transdiff.cli import export
@@ -184,6 +184,12 @@ def test_export_replaces_one_part_of_a_published_set_and_keeps_the_others_files(
     assert card.count("## Parts replaced since") == 1 and card.count("## Files") == 1
     listed = f"- `priors`: `{priors}`\n- `transdiff`: `{exported['checkpoints']['transdiff']}`\n"
     assert listed in card and card.index("Trained longer") < card.index("Fine-tuned.")
+    # a published set is not overwritten by another export unless asked
+    with pytest.raises(SystemExit):
+        export.main(["--priors", str(priors), "--base", str(base), "--out", str(out)])
+    assert "already holds a published set" in capsys.readouterr().err
+    replaced = export.main(["--priors", str(priors), "--base", str(base), "--out", str(out), "--replace"])
+    assert read_index(replaced)["parts"]["priors"]["source_checkpoint"] == str(priors)
     # the reference is the published diffusion with the new full-precision priors; the folder reproduces it
     reference = np.load(out / REFERENCE_FILE)
     pipeline = TransDiffPipeline.from_pretrained(

@@ -4,6 +4,9 @@
     transdiff-export --transdiff <ckpt> --priors <ckpt> --out weights/mine
     transdiff-export --priors <ckpt> --base weights/cpu --out weights/cpu  # one part of the set replaced
 
+A folder that already holds a published set is only overwritten with ``--replace`` (or as its own ``--base``):
+one set is published, and it is replaced when a better one is measured, not by the next run's export.
+
 Writes ``weights.json``, ``<part>.safetensors`` (half precision unless ``--dtype``), ``MODEL_CARD.md`` (data,
 commands, metrics of each run, the half-precision check) and ``reference.npz``: the full-precision checkpoint's
 depth on one test frame, which the tests compare the shipped weights against.
@@ -26,7 +29,15 @@ from transdiff.models.transdiff import TransDiff
 from transdiff.pipeline import TransDiffPipeline
 from transdiff.report import read_metrics
 from transdiff.stages import DONE_FILE, best_checkpoint
-from transdiff.weights import CARD_FILE, DEFAULT_WEIGHTS, DTYPES, export_weights, load_part, read_index
+from transdiff.weights import (
+    CARD_FILE,
+    DEFAULT_WEIGHTS,
+    DTYPES,
+    INDEX_FILE,
+    export_weights,
+    load_part,
+    read_index,
+)
 
 PARTS = ("transdiff", "priors", "regression")
 REPLACED_HEADING = "## Parts replaced since (the figures above are of the parts they replaced)"
@@ -158,7 +169,17 @@ def main(argv: list[str] | None = None) -> Path:
     )
     parser.add_argument("--out", type=Path, default=DEFAULT_WEIGHTS, help="default: %(default)s")
     parser.add_argument("--dtype", default="float16", choices=sorted(DTYPES))
+    parser.add_argument(
+        "--replace", action="store_true", help="overwrite the published set in --out (compare its card first)"
+    )
     args = parser.parse_args(argv)
+    published = (args.out / INDEX_FILE).is_file()
+    if published and not args.replace and (args.base is None or args.base.resolve() != args.out.resolve()):
+        parser.error(
+            f"{args.out} already holds a published set (its figures: {args.out / CARD_FILE}); a new one replaces "
+            "it only when it measures better: compare, then pass --replace (make weights ARGS=--replace), or "
+            "write elsewhere with --out"
+        )
     checkpoints = {p: getattr(args, p) for p in PARTS if getattr(args, p)}
     if args.plan_dir is not None:
         for part in PARTS:
