@@ -3,6 +3,7 @@
 import math
 
 import lightning as L
+import numpy as np
 import pytest
 import torch
 
@@ -207,3 +208,25 @@ def test_the_callback_logs_uncertainty_metrics_apart_from_the_depth_metrics():
     assert section["per_subset"]["test-known"]["num_images"] == 3
     assert set(group_sections({"test": without})) == {"test_glass"}
     assert group_sections({"test": without})["test_glass"]["overall"]["num_glasses"] == 6
+
+
+def test_the_depth_panel_shows_the_uncertainty_beside_the_error():
+    from transdiff.visualize import depth_panel, plt
+
+    b, h, w = 2, 12, 16
+    gt = torch.full((b, 1, h, w), 0.6)
+    batch = {
+        "rgb": torch.rand(b, 3, h, w),
+        "raw_depth": gt.clone(),
+        "gt_depth": gt,
+        "mask": torch.zeros(b, 1, h, w, dtype=torch.bool),
+        "sample_id": ["a", "b"],
+    }
+    with_uncertainty = depth_panel(batch, gt + 0.01, uncertainty=torch.full_like(gt, 0.02))
+    without = depth_panel(batch, gt + 0.01)
+    titles = [axis.get_title() for axis in with_uncertainty.axes if axis.get_title()]
+    assert titles[-1] == "uncertainty (m)" and len(titles) == 6
+    assert "uncertainty (m)" not in [axis.get_title() for axis in without.axes]
+    shown = with_uncertainty.axes[5].images[0].get_array()
+    np.testing.assert_allclose(np.asarray(shown), 0.02)
+    plt.close("all")

@@ -24,13 +24,22 @@ def depth_range(*depths: np.ndarray) -> tuple[float, float]:
     return float(low), float(max(high, low + 1e-3))
 
 
-def depth_panel(batch: dict, pred: torch.Tensor, max_rows: int = 4, title: str = "") -> plt.Figure:
-    """One row per sample: RGB, raw depth, prediction, ground truth, |error| on pixels with ground truth.
+def depth_panel(
+    batch: dict,
+    pred: torch.Tensor,
+    max_rows: int = 4,
+    title: str = "",
+    uncertainty: torch.Tensor | None = None,
+) -> plt.Figure:
+    """One row per sample: RGB, raw depth, prediction, ground truth, |error| on pixels with ground truth and,
+    when given, the method's uncertainty on the error's colour scale (where it should light up: the same places).
 
     Depths of a row share one colour scale; missing depth is black; the transparent mask is outlined in white.
     """
     rows = min(max_rows, pred.shape[0])
     columns = ("RGB", "raw depth", "prediction", "ground truth", "|error| (m)")
+    if uncertainty is not None:
+        columns += ("uncertainty (m)",)
     figure, axes = plt.subplots(rows, len(columns), figsize=(3.2 * len(columns), 2.6 * rows), squeeze=False)
     for r in range(rows):
         rgb = batch["rgb"][r].detach().float().permute(1, 2, 0).cpu().numpy()
@@ -40,6 +49,8 @@ def depth_panel(batch: dict, pred: torch.Tensor, max_rows: int = 4, title: str =
         low, high = depth_range(gt, raw)
         error = np.where(gt > 0, np.abs(prediction - gt), np.nan)
         images = (rgb, raw, prediction, gt, error)
+        if uncertainty is not None:
+            images += (uncertainty[r, 0].detach().float().cpu().numpy(),)
         for c, (axis, image) in enumerate(zip(axes[r], images, strict=True)):
             if c == 0:
                 axis.imshow(np.clip(image, 0, 1))
@@ -53,7 +64,7 @@ def depth_panel(batch: dict, pred: torch.Tensor, max_rows: int = 4, title: str =
                 )
             if c and mask.any():
                 axis.contour(mask, levels=[0.5], colors="white", linewidths=0.6)
-            if c in (3, 4):
+            if c >= 3:
                 figure.colorbar(handle, ax=axis, fraction=0.046, pad=0.02)
             axis.set_xticks([])
             axis.set_yticks([])

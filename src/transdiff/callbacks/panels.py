@@ -1,4 +1,5 @@
-"""An image panel (rgb, raw, prediction, ground truth, error) of the first evaluation batch, every N epochs."""
+"""An image panel (rgb, raw, prediction, ground truth, error, uncertainty) of the first evaluation batch, every N
+epochs."""
 
 from __future__ import annotations
 
@@ -36,7 +37,9 @@ class DepthPanelLogger(L.Callback):
     @rank_zero_only
     def _panel(self, stage: str, trainer: L.Trainer, outputs: dict, batch: dict) -> None:
         epoch = trainer.current_epoch
-        figure = depth_panel(batch, outputs["depth"], self.max_rows, title=f"{stage}, epoch {epoch}")
+        figure = depth_panel(
+            batch, outputs["depth"], self.max_rows, f"{stage}, epoch {epoch}", outputs.get("uncertainty")
+        )
         path = save_figure(
             figure, Path(trainer.default_root_dir) / "panels" / f"{stage}_epoch{epoch:03d}.png"
         )
