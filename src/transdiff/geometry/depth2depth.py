@@ -523,13 +523,14 @@ def posterior_std(
     pixels without a full data term, where the data term pins the depth.
 
     Read as a Gaussian, ``exp(-E / (2 residual_std^2))``, the energy gives the depth the covariance
-    ``residual_std^2 M^-1`` (``M``: its normal equations). The unknown pixels' variances are taken given the rest
-    (the observed pixels, which the data term pins to ~1e-3 of a residual), from the ``modes`` lowest
-    eigenmodes of the block (shift-invert Lanczos on its factorisation): those carry the variance of the
-    weakly held surfaces. A glass that touches the scene through no contact edge has such a mode of its own,
-    its scale along the rays, held only by the boundary floor and any weak data; it comes out centimetres off
-    when it does, and these variances are where an uncertainty can know it. ``residual_std`` is not a sensor
-    noise: it sets this spread against other sources of error (the caller's calibration).
+    ``residual_std^2 M^-1`` (``M``: its normal equations), taken here for the unknown pixels given the rest (the
+    block: holes plus ring). Only its low-rank part is kept: the ``modes`` loosest eigenmodes of the block
+    (shift-invert Lanczos on its factorisation), the deformations the energy barely resists, such as the scale
+    along the rays of a glass that touches the scene through no contact edge (held only by the boundary floor and
+    any weak data: such glasses come out centimetres off). The rest of ``M^-1``, each pixel's own stiffness
+    against its neighbours, is alike wherever normals tie the surface and says nothing about where it is wrong.
+    ``residual_std`` is not a sensor noise: it sets this spread against other sources of error (the caller's
+    calibration). A surface that is held firmly but wrongly (a depth jump left uncut) does not show here.
     """
     from scipy.sparse.linalg import LinearOperator, eigsh
 
