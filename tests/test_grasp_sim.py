@@ -209,7 +209,7 @@ def test_the_grasp_config_composes():
         cfg = compose("grasp", overrides=["method=raw", "num_scenes=7", "paths.data_dir=/tmp/d"])
     config = benchmark_config(cfg.benchmark)
     assert config.num_scenes == 7 and config.cache_dir == "/tmp/d/synthetic-cpu/.cache"
-    assert config.scene.shapes[0] == "tumbler" and config.planner.uncertainty_weight > 0
+    assert config.scene.shapes[0] == "tumbler" and config.planner.uncertainty_weight == 0
     GlobalHydra.instance().clear()
 
 

@@ -25,7 +25,8 @@
    hold no point of the cloud and stay above the table (the collision checks).
 5. **Score**: friction-cone margin, contact length along the fingers, approach from above, points between the
    fingers; minus ``uncertainty_weight`` times the mean uncertainty (m) at the contacts when the depth method
-   gives one (TransDiff's), so that grasps avoid contacts on surfaces the method is unsure of.
+   gives one (TransDiff's) and the weight is set (off by default), so that grasps avoid contacts on surfaces the
+   method is unsure of.
 6. **Fallback** (``fallback``, on by default): when no candidate passes every check, the planner still commits to
    its best guesses, those that pass the hard checks (points between the fingers, width, table, collisions) and
    fail the fewest others, each failed check costing ``fallback_penalty`` of score (so a fallback grasp scores
@@ -121,8 +122,11 @@ class PlannerConfig:
     #: planner then commits to its best guess, as GraspNet does in the paper; false: no grasp (the round ends)
     fallback: bool = True
     #: score penalty per metre of mean uncertainty at the contacts (0: ignore the uncertainty); a method without
-    #: uncertainty is unaffected
-    uncertainty_weight: float = 20.0
+    #: uncertainty is unaffected. 0 by default: TransDiff's uncertainty ranks its depth errors (AUSE 0.57 of a
+    #: random ranking) but not grasp failures (AUROC 0.46 at the contacts, 394 attempts), and at 20 /m it cost
+    #: 2.4 points of SR on the 120 grasp scenes (88.3% against 90.7%): its mask doubt lies on the outline, where
+    #: antipodal contacts must go
+    uncertainty_weight: float = 0.0
     #: reject grasps whose contacts' mean uncertainty exceeds this (m); None: no limit
     max_contact_uncertainty: float | None = None
     #: score weights: friction-cone margin, contact length along the fingers (full at ``full_contact_length``),
