@@ -156,6 +156,8 @@ def test_posterior_spread_is_large_where_nothing_holds_the_surface() -> None:
     assert not free[~ring].any()  # beyond the ring the data term pins the depth: no spread reported
     scaled = posterior_std(scene.depth, scene.normals, weight, scene.K, glass, residual_std=1000.0)
     np.testing.assert_allclose(scaled, 1000.0 * free, rtol=1e-4)
+    again = posterior_std(scene.depth, scene.normals, weight, scene.K, glass, residual_std=1.0)
+    np.testing.assert_array_equal(again, free)  # Lanczos from a seeded start: the same frame, the same spread
 
 
 def test_posterior_spread_from_few_modes_matches_the_exact_inverse() -> None:

@@ -51,7 +51,8 @@ def test_eval_reproduces_the_training_test_and_takes_fewer_steps(stage_runs, toy
     )
     two = json.loads((tmp_path / "two" / "metrics.json").read_text())
     assert two["model_config"]["num_inference_steps"] == 2
-    assert "test_uncertainty" not in two  # one chain: no spread to report
+    # one chain: no spread between chains, but the refined depth's own uncertainty is still ranked
+    assert two["test_uncertainty"]["overall"]["num_images"] > 0
     # what it saved is the 2-step, 1-chain depth of the checkpoint: the same first batch, predicted here
     model = model_from_checkpoint(checkpoint).eval()
     reader = ClearGrasp(toy_root, "test", (64, 80))
