@@ -3,8 +3,9 @@ its reader. :func:`transdiff.refine.build_cache` (``transdiff-refine``) writes i
 
 The diffusion stage is conditioned on it every epoch; recomputing the global optimization each time would cost
 more than the training. A cache folder holds ``key.json`` (what made it: the priors checkpoint's content hash or
-"oracle", the global-optimization settings, the image size) and one ``<sample>.npz`` per sample. A cache made by
-other priors or settings is refused, never silently reused.
+"oracle", the global-optimization settings, the image size) and one ``<sample>.npz`` per sample (``depth``, the
+priors ``mask_prob``, ``boundary_prob``, ``normals`` and, since format 2, the refined depth's ``uncertainty``). A
+cache made by other priors or settings, or in format 1, is refused, never silently reused.
 """
 
 from __future__ import annotations
