@@ -137,3 +137,5 @@ def test_the_refined_depth_comes_with_an_uncertainty_on_the_glass_only():
     far = ~torch.from_numpy(ndimage.binary_dilation(glass[0, 0].numpy(), iterations=6))
     assert not out["uncertainty"][0, 0][far].any()  # the table's depth is observed: held by its data term
     assert "uncertainty" not in ClearGraspBaseline(oracle=True, uncertainty_modes=0).refine(batch)
+    plain = ClearGraspBaseline(oracle=True).refine(batch, uncertainty=False)  # a training step's: depth alone
+    assert "uncertainty" not in plain and torch.equal(plain["depth"], out["depth"])

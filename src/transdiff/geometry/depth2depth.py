@@ -552,9 +552,8 @@ def posterior_std(
     else:
         factor = _factorise(matrix)
         inverse = LinearOperator(matrix.shape, matvec=factor.solve, dtype=np.float64)
-        start = np.random.default_rng(0).standard_normal(
-            n
-        )  # ARPACK's own start is random: same frame, same answer
+        # ARPACK's own start is random: a seeded one gives the same frame the same answer
+        start = np.random.default_rng(0).standard_normal(n)
         values, vectors = eigsh(matrix, k=modes, sigma=0.0, which="LM", OPinv=inverse, v0=start)
         variance[block] = (vectors**2 / values).sum(axis=1)
     return (residual_std * np.sqrt(np.clip(variance, 0.0, None))).astype(np.float32)

@@ -204,14 +204,16 @@ class ClearGraspBaseline(DepthCompletionModel):
         """Mask, boundary and normal priors of a batch, in :meth:`GeometryPriors.predict_priors`' format."""
         return oracle_priors(batch) if self.oracle else self._priors_model().predict_priors(batch)
 
-    def refine(self, batch: dict) -> dict[str, torch.Tensor]:
+    def refine(self, batch: dict, uncertainty: bool = True) -> dict[str, torch.Tensor]:
         """The priors of a batch and the depth the global optimization completes from them: ``depth``
-        (B, 1, H, W) metres, ``mask_prob``, ``boundary_prob``, ``normals`` and, with ``uncertainty_modes``,
-        ``uncertainty`` (what the refined-depth cache stores)."""
+        (B, 1, H, W) metres, ``mask_prob``, ``boundary_prob``, ``normals`` and, with ``uncertainty_modes`` and
+        ``uncertainty`` (false where no one reads it: a training step, a depth alone), ``uncertainty`` (what
+        the refined-depth cache stores)."""
         with stage("priors"):
             priors = self.predict_priors(batch)
         with stage("global optimization"):
-            return priors | self._optimize(batch, priors, with_uncertainty=self.uncertainty_modes > 0)
+            wanted = uncertainty and self.uncertainty_modes > 0
+            return priors | self._optimize(batch, priors, with_uncertainty=wanted)
 
     def optimize(self, batch: dict, priors: Mapping[str, torch.Tensor]) -> torch.Tensor:
         """The depth (B, 1, H, W) the global optimization completes from given priors (``predict_priors``'
@@ -267,7 +269,7 @@ class ClearGraspBaseline(DepthCompletionModel):
         return normals, np.where(band, 1.0, weight).astype(weight.dtype)
 
     def predict_depth(self, batch: dict) -> torch.Tensor:
-        return self.optimize(batch, self.predict_priors(batch))
+        return self.refine(batch, uncertainty=False)["depth"]
 
     def test_step(self, batch: dict, batch_idx: int) -> dict:
         out = self.refine(batch)

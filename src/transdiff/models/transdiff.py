@@ -224,7 +224,7 @@ class TransDiff(DepthCompletionModel):
                 "build one with transdiff-refine and set data.refined_cache"
             )
             self._warned_no_cache = True
-        return self.refiner.refine(batch)
+        return self.refiner.refine(batch, uncertainty=not self.training)  # training reads only the depth
 
     def gt_latents(self, batch: dict) -> torch.Tensor:
         """Latents of the ground truth; in training, cached per (sample, mirrored) since the codec is frozen."""
