@@ -16,3 +16,5 @@ augment:
 prepare: null
 # a transdiff-refine folder: adds each sample's initially refined depth (the diffusion stage reads it)
 refined_cache: null
+# the first N frames of the train split only (a learning curve against the amount of data); null: all
+train_frames: null

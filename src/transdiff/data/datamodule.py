@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import lightning as L
-from torch.utils.data import DataLoader
+from torch.utils.data import DataLoader, Dataset, Subset
 
 from transdiff.data.augment import BatchAugmentation
 from transdiff.data.dataset import FrameDataset
@@ -15,7 +15,9 @@ from transdiff.data.refined_cache import RefinedDepthCache
 class DepthDataModule(L.LightningDataModule):
     """``dataset(root=..., split=..., image_size=...)`` builds the reader of one split; ``prepare(root)``, when
     given, makes the data first (once, on rank 0), e.g. the toy set of the smoke experiment. ``refined_cache``, a
-    folder written by ``transdiff-refine``, adds each sample's initially refined depth (``refined_depth``)."""
+    folder written by ``transdiff-refine``, adds each sample's initially refined depth (``refined_depth``).
+    ``train_frames`` trains on the first N frames of the train split only (in the reader's order), for a learning
+    curve against the amount of data; validation and test keep their whole splits."""
 
     def __init__(
         self,
@@ -29,6 +31,7 @@ class DepthDataModule(L.LightningDataModule):
         augment: BatchAugmentation | None = None,
         prepare: Callable[[str], None] | None = None,
         refined_cache: str | None = None,
+        train_frames: int | None = None,
     ):
         super().__init__()
         self.dataset_factory = dataset
@@ -41,6 +44,11 @@ class DepthDataModule(L.LightningDataModule):
         self.augment = augment
         self.prepare = prepare
         self.refined_cache = refined_cache
+        if train_frames is not None and train_frames < 1:
+            raise ValueError(
+                f"data.train_frames must be a positive number of frames or null, got {train_frames}"
+            )
+        self.train_frames = train_frames
         self.datasets: dict[str, FrameDataset] = {}
 
     def split(self, name: str) -> FrameDataset:
@@ -61,28 +69,40 @@ class DepthDataModule(L.LightningDataModule):
         for name in needed.get(stage, ("train", "val", "test")):
             self.split(name)
 
-    def _loader(self, name: str, train: bool) -> DataLoader:
+    def training_frames(self) -> Dataset:
+        """The train split, or its first ``train_frames`` frames."""
+        train = self.split("train")
+        if self.train_frames is None:
+            return train
+        if self.train_frames > len(train):
+            raise ValueError(
+                f"data.train_frames={self.train_frames} but the train split of {self.root} has {len(train)} frames: "
+                "ask for fewer, or null for all of them"
+            )
+        return Subset(train, range(self.train_frames))
+
+    def _loader(self, dataset: Dataset, train: bool) -> DataLoader:
         return DataLoader(
-            self.split(name),
+            dataset,
             batch_size=self.batch_size if train else self.eval_batch_size,
             shuffle=train,
-            drop_last=train and len(self.split(name)) > self.batch_size,
+            drop_last=train and len(dataset) > self.batch_size,
             num_workers=self.num_workers,
             pin_memory=self.pin_memory,
             persistent_workers=self.num_workers > 0,
         )
 
     def train_dataloader(self) -> DataLoader:
-        return self._loader("train", train=True)
+        return self._loader(self.training_frames(), train=True)
 
     def val_dataloader(self) -> DataLoader:
-        return self._loader("val", train=False)
+        return self._loader(self.split("val"), train=False)
 
     def test_dataloader(self) -> DataLoader:
-        return self._loader("test", train=False)
+        return self._loader(self.split("test"), train=False)
 
     def predict_dataloader(self) -> DataLoader:
-        return self._loader("test", train=False)
+        return self._loader(self.split("test"), train=False)
 
     def on_after_batch_transfer(self, batch: dict, dataloader_idx: int) -> dict:
         if self.augment is not None and self.trainer is not None and self.trainer.training:
