@@ -15,7 +15,8 @@ export WANDB_MODE ?= offline
 export WANDB_SILENT ?= true
 
 .DEFAULT_GOAL := help
-.PHONY: help install llvm test train eval sweep resume tables data demo cpu cpu-grasp weights grasp bench bench-globalopt \
+.PHONY: help install llvm test train eval sweep resume tables data demo cpu cpu-grasp results results-grasp weights grasp \
+	bench bench-globalopt \
 	lint clean-outputs
 
 help: ## list the targets
@@ -84,6 +85,12 @@ cpu: install ## the whole cpu profile (conf/stages/cpu.yaml): data, every model,
 
 cpu-grasp: install ## make cpu, then the 120-scene grasp table of its models (2-3 hours more on 2 cores)
 	$(BIN)/python -m transdiff.stages cpu --with grasp $(ARGS)
+
+results: install ## the published weights (weights/cpu) on the cpu set's test splits: the README's tables -> outputs/results/REPORT.md
+	$(BIN)/python -m transdiff.stages results $(ARGS)
+
+results-grasp: install ## make results, then the 120-scene grasp table of the published weights (4-5 hours on 2 cores)
+	$(BIN)/python -m transdiff.stages results --with grasp $(ARGS)
 
 weights: install ## publish make cpu's models into weights/cpu (half precision, model card); ARGS=--replace overwrites the published set
 	$(BIN)/transdiff-export outputs/cpu --out weights/cpu $(ARGS)

@@ -6,6 +6,7 @@ import json
 
 import pytest
 
+from conftest import REPO
 from transdiff.report import read_metrics
 from transdiff.stages import DONE_FILE, PlanError, command_line, load_plan, order, run_plan
 
@@ -29,6 +30,26 @@ def test_the_cpu_plan_orders_every_stage_after_what_it_reads():
         plan.stages["transdiff-k2"].args[: len(plan.stages["transdiff"].args)]
         == plan.stages["transdiff"].args
     )
+
+
+def test_the_results_plan_measures_the_published_weights_and_trains_nothing():
+    plan = load_plan("results")
+    assert {stage.command for stage in plan.stages.values()} == {"generate", "refine", "eval", "bench"}
+    assert plan.stages["eval-transdiff"].needs == {"refine"}
+    assert plan.stages["bench"].needs == {
+        "eval-raw",
+        "eval-cleargrasp",
+        "eval-cleargrasp_oracle",
+        "eval-transdiff",
+    }
+    line = " ".join(command_line(plan, plan.stages["eval-transdiff"]))
+    assert "weights=weights/cpu" in line and f"data.refined_cache={plan.folder('refine')}/cache" in line
+    for path in (
+        REPO / "weights" / "cpu" / "weights.json",
+        REPO / "weights" / "candidates" / "priors-462.ckpt",
+    ):
+        assert path.is_file(), f"the results plan reads {path}"
+    assert load_plan("results", include=["grasp"]).stages["grasp"].optional
 
 
 def test_a_plan_that_cannot_run_is_refused_with_its_reason(tmp_path):

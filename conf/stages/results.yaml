@@ -1,0 +1,52 @@
+# make results (python -m transdiff.stages results): the published weights (weights/cpu) measured on the cpu set's
+# test splits, every method on the same frames: the README's result tables, in outputs/results/REPORT.md with the
+# commit that made them. 20-25 min on 2 cores once the set exists (the data stage: make data, 40 min here).
+# make cpu trains models of its own; this plan trains nothing. The bench's steps sweep and grasp table are left out
+# (no such stages here) unless `--with grasp` adds the grasp table.
+out_dir: outputs/results
+data_root: data/synthetic-cpu
+weights: weights/cpu
+# the full-precision checkpoint the published priors were exported from (weights/candidates/README.md): ClearGrasp
+# and the refined-depth cache load priors from a checkpoint
+priors: weights/candidates/priors-462.ckpt
+cores: 2
+train_args: []
+stages:
+  data:
+    command: generate
+    args: [profile=cpu, "out_dir=${data_root}"]
+    cores: 2
+  refine:
+    command: refine
+    args: [data=synthetic, "data.root=${data_root}", "checkpoints.priors=${priors}", "out_dir={refine.dir}/cache",
+           "splits=[test]"]
+    after: [data]
+  eval-raw:
+    command: eval
+    args: [model=raw, data=synthetic, "data.root=${data_root}"]
+    after: [data]
+  eval-cleargrasp:
+    command: eval
+    args: [model=cleargrasp, data=synthetic, "data.root=${data_root}", "checkpoints.priors=${priors}"]
+    after: [data]
+  eval-cleargrasp_oracle:
+    command: eval
+    args: [model=cleargrasp_oracle, data=synthetic, "data.root=${data_root}"]
+    after: [data]
+  eval-transdiff:
+    command: eval
+    args: ["weights=${weights}", "checkpoints.priors=${priors}", data=synthetic, "data.root=${data_root}",
+           "data.refined_cache={refine.dir}/cache"]
+  bench:
+    command: bench
+    cores: 2
+    args: ["--weights=${weights}", "--data=${data_root}", --repeats=3, --threads=2, --sizes=320x240,
+           "--runs", "{eval-raw.dir}", "{eval-cleargrasp.dir}", "{eval-cleargrasp_oracle.dir}", "{eval-transdiff.dir}",
+           "--sweep=${out_dir}/steps", "--grasp=${out_dir}/grasp"]
+  grasp:
+    # the 120-scene grasp table of the published weights, 4-5 hours on 2 cores: make results-grasp
+    command: grasp
+    optional: true
+    cores: 2
+    multirun: true
+    args: ["method=ground_truth,raw,cleargrasp,transdiff", "checkpoints.priors=${priors}", benchmark.render_rgb=true]
