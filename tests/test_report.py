@@ -40,12 +40,16 @@ def _write(run: Path, config: dict, v: float, data_root: str = SYNTHETIC, subset
     """A metrics.json with test value ``v`` overall, ``v`` on test-known and ``v + 0.1`` on test-novel."""
     per_subset = {"test-known": _entry(v, 4), "test-novel": _entry(v + 0.1, 4)} if subsets else {}
     transparent = {"overall": _entry(v, 8), "per_subset": per_subset}
+    every_pixel = {
+        "overall": _entry(v / 2, 8),
+        "per_subset": {k: _entry(e["rmse"] / 2, 4) for k, e in per_subset.items()},
+    }
     run.mkdir(parents=True)
     payload = {
         "model": config["_target_"],
         "model_config": config,
         "data_root": data_root,
-        "test": {"transparent": transparent, "all": transparent},
+        "test": {"transparent": transparent, "all": every_pixel},
     }
     (run / "metrics.json").write_text(json.dumps(payload))
 
@@ -123,8 +127,15 @@ def test_methods_tables_one_per_dataset_baselines_first_and_shared_names_told_ap
     synthetic = tables["Methods (paper tables I, II): synthetic-cpu"]
     assert list(synthetic) == [
         "all test images, transparent pixels",
+        "all test images, every pixel with ground truth",
         "test-known, transparent pixels",
+        "test-known, every pixel with ground truth",
         "test-novel, transparent pixels",
+        "test-novel, every pixel with ground truth",
+    ]
+    assert synthetic["all test images, every pixel with ground truth"][2:4] == [
+        _row("raw", 0.25),
+        _row("cleargrasp_oracle", 0.15),
     ]
     assert synthetic["all test images, transparent pixels"] == [
         HEADER,
@@ -143,8 +154,35 @@ def test_methods_tables_one_per_dataset_baselines_first_and_shared_names_told_ap
     ]
     transcg = tables["Methods (paper tables I, II): TransCG"]
     assert transcg == {
-        "all test images, transparent pixels": [HEADER, RULE, _row("raw", 0.6), _row("transdiff", 0.05)]
+        "all test images, transparent pixels": [HEADER, RULE, _row("raw", 0.6), _row("transdiff", 0.05)],
+        "all test images, every pixel with ground truth": [
+            HEADER,
+            RULE,
+            _row("raw", 0.3),
+            _row("transdiff", 0.025),
+        ],
     }
+
+
+def test_methods_table_without_a_headline_transdiff_names_its_setting_and_ranks_its_uncertainty(tmp_path):
+    _write(tmp_path / "raw", {"_target_": "transdiff.models.raw.RawDepth"}, 0.5, subsets=False)
+    _write(tmp_path / "k2", _transdiff("target_steps", steps=2, target=2), 0.1, subsets=False)
+    _write(tmp_path / "k2-t5", _transdiff("target_steps", steps=5, target=2), 0.12, subsets=False)
+    metrics = json.loads((tmp_path / "k2" / "metrics.json").read_text())
+    overall = {"ause_rmse": 0.006, "ause_rmse_random": 0.012, "ause_ratio": 0.5, "num_images": 8}
+    metrics["test_uncertainty"] = {"overall": overall, "per_subset": {}}
+    (tmp_path / "k2" / "metrics.json").write_text(json.dumps(metrics))
+    report = paper_tables([tmp_path])
+    table = _tables(report)["Methods (paper tables I, II): synthetic-cpu"][
+        "all test images, transparent pixels"
+    ]
+    assert table[2:] == [
+        _row("raw", 0.5),
+        _row("transdiff (K = 2, 2 steps)", 0.1),
+        _row("transdiff (K = 2, 5 steps)", 0.12),
+    ]
+    assert "| transdiff (K = 2, 2 steps) | 0.0060 | 0.0120 | 0.500 | 8 |" in report
+    assert "| raw | 0.0" not in report.split("uncertainty's ranking")[1]  # the raw depth reports none
 
 
 def test_inference_steps_table_in_the_papers_sections_and_columns(runs):

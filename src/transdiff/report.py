@@ -4,7 +4,8 @@
 test split's transparent pixels, over all test images and per dataset subset:
 
 - methods (tables I, II), one per dataset: a row per method (:func:`method_name`), baselines first; of the
-  TransDiff runs only those at the headline setting (standard training, ``HEADLINE_STEPS`` inference steps);
+  TransDiff runs only those at the headline setting (standard training, ``HEADLINE_STEPS`` inference steps), or
+  every one, named by its setting, where a dataset has none at it;
 - inference steps (table III), one per dataset: the TransDiff runs with a ``training_mode`` and refined
   conditioning. ``t=20`` (standard training, the headline), then the standard runs evaluated with fewer steps, then
   the runs trained for their ``target_steps``, each section with the most steps first;
@@ -21,7 +22,7 @@ from __future__ import annotations
 import json
 import os
 import statistics
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -87,6 +88,20 @@ def metrics_table(
     return "\n".join(lines) + "\n"
 
 
+def _section_rows(
+    runs: Mapping[str, dict | None] | Rows, section: str, subset: str | None
+) -> Iterator[tuple[str, dict | None]]:
+    """``(name, results)`` of every run with that ``metrics.json`` section, overall or on one subset; ``(name,
+    None)`` for a section row."""
+    for name, metrics in runs.items() if isinstance(runs, Mapping) else runs:
+        if metrics is None:
+            yield name, None
+            continue
+        results = metrics.get(section)
+        if results and (subset is None or subset in results["per_subset"]):
+            yield name, results["overall"] if subset is None else results["per_subset"][subset]
+
+
 def glass_table(
     runs: Mapping[str, dict | None] | Rows,
     stage: str = "test",
@@ -100,16 +115,36 @@ def glass_table(
         f"| {label} | median glass error (cm) | ≤ 1 cm (%) | ≤ 2 cm (%) | ≤ 5 cm (%) | > 5 cm (%) | glasses |",
         "|---|---:|---:|---:|---:|---:|---:|",
     ]
-    for name, metrics in runs.items() if isinstance(runs, Mapping) else runs:
-        if metrics is None:
+    for name, row in _section_rows(runs, f"{stage}_glass", subset):
+        if row is None:
             lines.append(f"| *{name}* |" + " |" * 6)
             continue
-        results = metrics.get(f"{stage}_glass")
-        if not results or (subset is not None and subset not in results["per_subset"]):
-            continue
-        row = results["overall"] if subset is None else results["per_subset"][subset]
         shares = " | ".join(f"{row[k]:.0f}" for k in ("under_1cm", "under_2cm", "under_5cm", "over_5cm"))
         lines.append(f"| {name} | {100 * row['median_error']:.2f} | {shares} | {int(row['num_glasses'])} |")
+    return "\n".join(lines) + "\n"
+
+
+def uncertainty_table(
+    runs: Mapping[str, dict | None] | Rows,
+    stage: str = "test",
+    subset: str | None = None,
+    label: str = "method",
+) -> str:
+    """One row per method that reports an uncertainty: the AUSE of RMSE on the transparent pixels (the area
+    between the RMSE as pixels are dropped by that uncertainty and by the error itself), that of a random
+    ranking, and their ratio (1: no better than chance)."""
+    lines = [
+        f"| {label} | AUSE (m) | random ranking (m) | AUSE / random | images |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for name, row in _section_rows(runs, f"{stage}_uncertainty", subset):
+        if row is None:
+            lines.append(f"| *{name}* |" + " |" * 4)
+            continue
+        lines.append(
+            f"| {name} | {row['ause_rmse']:.4f} | {row['ause_rmse_random']:.4f} | {row['ause_ratio']:.3f} "
+            f"| {int(row['num_images'])} |"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -213,9 +248,12 @@ def _unique(rows: list[tuple[str, Run]]) -> list[tuple[str, dict]]:
     ]
 
 
-def _table(title: str, sections: Sections, columns: Sequence[str], label: str) -> str:
+def _table(
+    title: str, sections: Sections, columns: Sequence[str], label: str, all_pixels: bool = False
+) -> str:
     """``## title``, then the table over all test images and one per subset that any of its runs has (of the
-    runs that have it); a section without rows is left out."""
+    runs that have it), on the transparent pixels (and, with ``all_pixels``, on every pixel with ground truth
+    too); a section without rows is left out."""
 
     def rows(subset: str | None) -> list[tuple[str, dict | None]]:
         table: list[tuple[str, dict | None]] = []
@@ -232,11 +270,20 @@ def _table(title: str, sections: Sections, columns: Sequence[str], label: str) -
             f"### {subset or 'all test images'}, transparent pixels\n",
             metrics_table(rows(subset), subset=subset, columns=columns, label=label),
         ]
-        if any(run.metrics.get("test_glass") for _, entries in sections for _, run in entries):
+        if all_pixels:
             parts += [
-                f"{subset or 'All test images'}, per glass object:\n",
-                glass_table(rows(subset), subset=subset, label=label),
+                f"### {subset or 'all test images'}, every pixel with ground truth\n",
+                metrics_table(rows(subset), region="all", subset=subset, columns=columns, label=label),
             ]
+        for key, what, table in (
+            ("test_glass", "per glass object", glass_table),
+            ("test_uncertainty", "the uncertainty's ranking of the errors", uncertainty_table),
+        ):
+            if any(run.metrics.get(key) for _, entries in sections for _, run in entries):
+                parts += [
+                    f"{subset or 'All test images'}, {what}:\n",
+                    table(rows(subset), subset=subset, label=label),
+                ]
     return "\n".join(parts)
 
 
@@ -247,14 +294,35 @@ def _by_dataset(runs: Iterable[Run]) -> dict[str, list[Run]]:
     return dict(sorted(grouped.items()))
 
 
+def _methods_row(run: Run, headline: bool) -> tuple[str, Run]:
+    """A methods table's row: the method's name, with its training and sampling setting when not the headline."""
+    name, config = method_name(run.config), run.config
+    if headline or not _is_transdiff(run):
+        return name, run
+    trained = f"K = {config['target_steps']}" if config.get("training_mode") == "target_steps" else "standard"
+    return f"{name} ({trained}, {config.get('num_inference_steps', HEADLINE_STEPS)} steps)", run
+
+
 def methods_tables(runs: Sequence[Run]) -> list[str]:
-    """Paper tables I, II: one per dataset, a row per method."""
+    """Paper tables I, II: one per dataset, a row per method; TransDiff at its headline setting, or, where a
+    dataset has no run at it (the shipped K = 2 model), every TransDiff run, named by its setting."""
     tables = []
-    for dataset, members in _by_dataset(r for r in runs if not _is_transdiff(r) or _is_headline(r)).items():
-        rows = [(method_name(r.config), r) for r in members]
-        rows.sort(key=lambda row: _order(row[0], METHOD_ORDER))
+    for dataset, members in _by_dataset(runs).items():
+        headline = any(_is_transdiff(r) and _is_headline(r) for r in members)
+        rows = [
+            _methods_row(r, headline)
+            for r in members
+            if not (headline and _is_transdiff(r)) or _is_headline(r)
+        ]
+        rows.sort(key=lambda row: _order(row[0].split(" (")[0], METHOD_ORDER))
         tables.append(
-            _table(f"Methods (paper tables I, II): {dataset}", [(None, rows)], METRIC_NAMES, "method")
+            _table(
+                f"Methods (paper tables I, II): {dataset}",
+                [(None, rows)],
+                METRIC_NAMES,
+                "method",
+                all_pixels=True,
+            )
         )
     return tables
 
