@@ -22,7 +22,7 @@ from __future__ import annotations
 import json
 import os
 import statistics
-from collections.abc import Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -88,18 +88,22 @@ def metrics_table(
     return "\n".join(lines) + "\n"
 
 
-def _section_rows(
-    runs: Mapping[str, dict | None] | Rows, section: str, subset: str | None
-) -> Iterator[tuple[str, dict | None]]:
-    """``(name, results)`` of every run with that ``metrics.json`` section, overall or on one subset; ``(name,
-    None)`` for a section row."""
+def _section_table(
+    header: str, runs: Mapping[str, dict | None] | Rows, section: str, subset: str | None, cells: Callable
+) -> str:
+    """A table of one ``metrics.json`` section, overall or on one subset: a row per run that has it, its cells
+    ``cells(results)``; a run of ``None`` is a section row."""
+    columns = header.count("|") - 2
+    lines = [header, "|---|" + "---:|" * columns]
     for name, metrics in runs.items() if isinstance(runs, Mapping) else runs:
         if metrics is None:
-            yield name, None
+            lines.append(f"| *{name}* |" + " |" * columns)
             continue
         results = metrics.get(section)
         if results and (subset is None or subset in results["per_subset"]):
-            yield name, results["overall"] if subset is None else results["per_subset"][subset]
+            row = results["overall"] if subset is None else results["per_subset"][subset]
+            lines.append(f"| {name} | " + " | ".join(cells(row)) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def glass_table(
@@ -111,17 +115,21 @@ def glass_table(
     """One row per method: the median over glasses of each glass's median |error| (cm) and the share of glasses
     within 1, 2, 5 cm and worse than 5 cm (:mod:`transdiff.metrics.glass`); runs without per-glass metrics are
     left out, a run of ``None`` is a section row."""
-    lines = [
-        f"| {label} | median glass error (cm) | ≤ 1 cm (%) | ≤ 2 cm (%) | ≤ 5 cm (%) | > 5 cm (%) | glasses |",
-        "|---|---:|---:|---:|---:|---:|---:|",
-    ]
-    for name, row in _section_rows(runs, f"{stage}_glass", subset):
-        if row is None:
-            lines.append(f"| *{name}* |" + " |" * 6)
-            continue
-        shares = " | ".join(f"{row[k]:.0f}" for k in ("under_1cm", "under_2cm", "under_5cm", "over_5cm"))
-        lines.append(f"| {name} | {100 * row['median_error']:.2f} | {shares} | {int(row['num_glasses'])} |")
-    return "\n".join(lines) + "\n"
+    header = (
+        f"| {label} | median glass error (cm) | ≤ 1 cm (%) | ≤ 2 cm (%) | ≤ 5 cm (%) | > 5 cm (%) | glasses |"
+    )
+    shares = ("under_1cm", "under_2cm", "under_5cm", "over_5cm")
+    return _section_table(
+        header,
+        runs,
+        f"{stage}_glass",
+        subset,
+        lambda row: [
+            f"{100 * row['median_error']:.2f}",
+            *(f"{row[k]:.0f}" for k in shares),
+            str(int(row["num_glasses"])),
+        ],
+    )
 
 
 def uncertainty_table(
@@ -133,19 +141,19 @@ def uncertainty_table(
     """One row per method that reports an uncertainty: the AUSE of RMSE on the transparent pixels (the area
     between the RMSE as pixels are dropped by that uncertainty and by the error itself), that of a random
     ranking, and their ratio (1: no better than chance)."""
-    lines = [
-        f"| {label} | AUSE (m) | random ranking (m) | AUSE / random | images |",
-        "|---|---:|---:|---:|---:|",
-    ]
-    for name, row in _section_rows(runs, f"{stage}_uncertainty", subset):
-        if row is None:
-            lines.append(f"| *{name}* |" + " |" * 4)
-            continue
-        lines.append(
-            f"| {name} | {row['ause_rmse']:.4f} | {row['ause_rmse_random']:.4f} | {row['ause_ratio']:.3f} "
-            f"| {int(row['num_images'])} |"
-        )
-    return "\n".join(lines) + "\n"
+    header = f"| {label} | AUSE (m) | random ranking (m) | AUSE / random | images |"
+    return _section_table(
+        header,
+        runs,
+        f"{stage}_uncertainty",
+        subset,
+        lambda row: [
+            f"{row['ause_rmse']:.4f}",
+            f"{row['ause_rmse_random']:.4f}",
+            f"{row['ause_ratio']:.3f}",
+            str(int(row["num_images"])),
+        ],
+    )
 
 
 @dataclass(frozen=True)
