@@ -61,10 +61,10 @@ def evaluate(checkpoint: Path, data: Path, folder: Path, threads: int) -> dict:
             "transdiff.cli.evaluate",
             "model=cleargrasp",
             "data=synthetic",
-            f"data.root={data.resolve()}",
-            f"checkpoints.priors={checkpoint.resolve()}",
+            f"data.root='{data.resolve()}'",
+            f"checkpoints.priors='{checkpoint.resolve()}'",
             "model.uncertainty_modes=0",
-            f"hydra.run.dir={folder.resolve()}",
+            f"hydra.run.dir='{folder.resolve()}'",
         ]
         threads_env = {"OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
         subprocess.run(command, check=True, cwd=REPO, env={**os.environ, **threads_env})
@@ -86,8 +86,8 @@ def plot(points: dict[int, list[tuple[int, tuple[float, ...]]]], path: Path) -> 
     figure, axes = plt.subplots(1, 2, figsize=(10, 4))
     for frames, curve in sorted(points.items()):
         steps = [s for s, _ in curve]
-        axes[0].plot(steps, [r[0] for r in curve], "o-", label=f"{frames} frames")
-        axes[1].plot(steps, [r[2] for r in curve], "o-", label=f"{frames} frames")
+        axes[0].plot(steps, [values[0] for _, values in curve], "o-", label=f"{frames} frames")
+        axes[1].plot(steps, [values[2] for _, values in curve], "o-", label=f"{frames} frames")
     for axis, column in zip(axes, (COLUMNS[0], COLUMNS[2]), strict=True):
         axis.set_xlabel("priors training steps (batch 8)")
         axis.set_ylabel(column)

@@ -165,3 +165,59 @@ def test_the_tolerance_bench_outline_errors_trim_and_grow_the_glass_by_pixels(mo
     np.testing.assert_array_equal(grown[~spill], gt[~spill])
     with pytest.raises(ValueError, match="unknown error kind"):
         PerturbedSource("shrink", 1)
+
+
+def test_the_learning_curve_reads_each_checkpoints_steps_and_tabulates_its_evaluation(tmp_path, monkeypatch):
+    """Checkpoints of two trainings (their steps read from the files), each evaluated once: a row each, by frames
+    then steps, and the figure; a curve with no checkpoint is refused by name."""
+    import argparse
+
+    monkeypatch.syspath_prepend(str(REPO / "benchmarks"))
+    import bench_learning_curve as bench
+
+    evaluated = []
+
+    def fake_evaluate(checkpoint, data, folder, threads):
+        steps = torch.load(checkpoint, weights_only=False)["global_step"]
+        evaluated.append(folder.name)
+        glass = {"median_error": 0.01 / steps, "under_1cm": steps / 10, "over_5cm": 10 / steps}
+        return {
+            "test_glass": {"overall": glass},
+            "test": {"transparent": {"overall": {"rmse": 0.1 / steps, "delta1.05": 50.0}}},
+        }
+
+    for frames, steps in ((100, (10, 20)), (400, (20,))):
+        for step in steps:
+            (tmp_path / f"run{frames}").mkdir(exist_ok=True)
+            torch.save({"global_step": step}, tmp_path / f"run{frames}" / f"step{step}.ckpt")
+    monkeypatch.setattr(bench, "evaluate", fake_evaluate)
+    monkeypatch.setattr(
+        sys,
+        "argv",
+        [
+            "bench",
+            "--curve",
+            f"100={tmp_path / 'run100'}",
+            "--curve",
+            f"400={tmp_path / 'run400'}",
+            "--out",
+            str(tmp_path / "out"),
+        ],
+    )
+    bench.main()
+    assert sorted(evaluated) == ["100-10", "100-20", "400-20"]
+    rows = [
+        line
+        for line in (tmp_path / "out" / "learning_curve.md").read_text().splitlines()
+        if line.startswith("| 1") or line.startswith("| 4")
+    ]
+    assert rows == [
+        "| 100 | 10 | 0.10 | 1.00 | 1.00 | 0.0100 | 50.00 |",
+        "| 100 | 20 | 0.05 | 2.00 | 0.50 | 0.0050 | 50.00 |",
+        "| 400 | 20 | 0.05 | 2.00 | 0.50 | 0.0050 | 50.00 |",
+    ]
+    assert (tmp_path / "out" / "learning_curve.png").stat().st_size > 0
+    with pytest.raises(argparse.ArgumentTypeError, match="no checkpoint at"):
+        bench.parse_curve(f"50={tmp_path / 'empty'}")
+    with pytest.raises(argparse.ArgumentTypeError, match="FRAMES="):
+        bench.parse_curve("lots=somewhere")
