@@ -84,13 +84,13 @@ cpu: install ## the whole cpu profile (conf/stages/cpu.yaml): data, every model,
 	$(BIN)/python -m transdiff.stages cpu $(ARGS)
 
 cpu-grasp: install ## make cpu, then the 120-scene grasp table of its models (2-3 hours more on 2 cores)
-	$(BIN)/python -m transdiff.stages cpu --with grasp $(ARGS)
+	$(BIN)/python -m transdiff.stages cpu $(ARGS) --with grasp
 
 results: install ## the published weights (weights/cpu) on the cpu set's test splits: the README's tables -> outputs/results/REPORT.md
 	$(BIN)/python -m transdiff.stages results $(ARGS)
 
 results-grasp: install ## make results, then the 120-scene grasp table of the published weights (4-5 hours on 2 cores)
-	$(BIN)/python -m transdiff.stages results --with grasp $(ARGS)
+	$(BIN)/python -m transdiff.stages results $(ARGS) --with grasp
 
 weights: install ## publish make cpu's models into weights/cpu (half precision, model card); ARGS=--replace overwrites the published set
 	$(BIN)/transdiff-export outputs/cpu --out weights/cpu $(ARGS)

@@ -6,6 +6,12 @@ Each curve is one priors training (``transdiff-train experiment=priors data.trai
 saved along the way (a ``ModelCheckpoint`` with ``every_n_train_steps``); each checkpoint is evaluated as ClearGrasp
 (its priors, then the global optimization) on the test split of ``--data``, per glass.
 
+A training with checkpoints every 77 steps: ``transdiff-train experiment=priors data=synthetic data.train_frames=175
+trainer.max_steps=462 +callbacks.step_checkpoints._target_=lightning.pytorch.callbacks.ModelCheckpoint
++callbacks.step_checkpoints.dirpath=outputs/lc/priors-175/steps +callbacks.step_checkpoints.every_n_train_steps=77
++callbacks.step_checkpoints.save_top_k=-1`` (with the profile's ``model.net.widths=[16,32,64,128]
+model.use_raw_depth=true``, as ``conf/stages/cpu.yaml`` trains the priors).
+
 Run: ``python benchmarks/bench_learning_curve.py --curve 175=outputs/lc/priors-175/steps --curve
 700=outputs/lc/priors-700/steps [--curve 336=weights/candidates/priors-462.ckpt] --data data/synthetic-cpu --out
 outputs/lc/curve``. A curve is ``FRAMES=<folder of .ckpt or one .ckpt>``; a checkpoint's steps are read from the
@@ -51,24 +57,32 @@ def parse_curve(text: str) -> tuple[int, list[Path]]:
     return int(frames), checkpoints
 
 
+def eval_overrides(checkpoint: Path, data: Path, folder: Path) -> list[str]:
+    """``transdiff-eval``'s overrides for these priors: ClearGrasp without the uncertainty (not wanted here, and
+    0.1-0.5 s a frame), paths quoted (a checkpoint's name may hold ``=``)."""
+    return [
+        "model=cleargrasp",
+        "data=synthetic",
+        f"data.root='{data.resolve()}'",
+        f"checkpoints.priors='{checkpoint.resolve()}'",
+        "model.uncertainty_modes=0",
+        f"hydra.run.dir='{folder.resolve()}'",
+    ]
+
+
 def evaluate(checkpoint: Path, data: Path, folder: Path, threads: int) -> dict:
-    """The ClearGrasp evaluation of these priors (``transdiff-eval``), run once: its ``metrics.json``."""
+    """The ClearGrasp evaluation of these priors (``transdiff-eval``), run once: its ``metrics.json``. A folder
+    that holds the evaluation of other priors or data is refused, not reused."""
     metrics = folder / "metrics.json"
     if not metrics.is_file():
-        command = [
-            sys.executable,
-            "-m",
-            "transdiff.cli.evaluate",
-            "model=cleargrasp",
-            "data=synthetic",
-            f"data.root='{data.resolve()}'",
-            f"checkpoints.priors='{checkpoint.resolve()}'",
-            "model.uncertainty_modes=0",
-            f"hydra.run.dir='{folder.resolve()}'",
-        ]
+        command = [sys.executable, "-m", "transdiff.cli.evaluate", *eval_overrides(checkpoint, data, folder)]
         threads_env = {"OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
         subprocess.run(command, check=True, cwd=REPO, env={**os.environ, **threads_env})
-    return json.loads(metrics.read_text())
+    result = json.loads(metrics.read_text())
+    held = (result["model_config"].get("priors_checkpoint"), result["data_root"])
+    if held != (str(checkpoint.resolve()), str(data.resolve())):
+        raise SystemExit(f"{folder} holds the evaluation of {held[0]} on {held[1]}: pass another --out")
+    return result
 
 
 def row(metrics: dict) -> tuple[float, ...]:

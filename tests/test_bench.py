@@ -221,3 +221,19 @@ def test_the_learning_curve_reads_each_checkpoints_steps_and_tabulates_its_evalu
         bench.parse_curve(f"50={tmp_path / 'empty'}")
     with pytest.raises(argparse.ArgumentTypeError, match="FRAMES="):
         bench.parse_curve("lots=somewhere")
+
+
+def test_the_learning_curves_evaluation_overrides_compose_with_a_checkpoint_named_by_lightning(
+    tmp_path, monkeypatch
+):
+    monkeypatch.syspath_prepend(str(REPO / "benchmarks"))
+    import bench_learning_curve as bench
+
+    from test_configs import _compose
+
+    checkpoint = tmp_path / "stepstep=0077.ckpt"  # what ModelCheckpoint's filename='step{step:04d}' writes
+    overrides = bench.eval_overrides(checkpoint, tmp_path / "data", tmp_path / "out")
+    assert overrides[-1] == f"hydra.run.dir='{tmp_path / 'out'}'"
+    cfg = _compose("eval", overrides[:-1])
+    assert cfg.model.priors_checkpoint == str(checkpoint) and cfg.data.root == str(tmp_path / "data")
+    assert cfg.model.uncertainty_modes == 0 and not cfg.model.oracle

@@ -49,7 +49,10 @@ def test_the_results_plan_measures_the_published_weights_and_trains_nothing():
         REPO / "weights" / "candidates" / "priors-462.ckpt",
     ):
         assert path.is_file(), f"the results plan reads {path}"
-    assert load_plan("results", include=["grasp"]).stages["grasp"].optional
+    assert "grasp" not in plan.stages["bench"].needs  # an optional stage left out is not waited for
+    with_grasp = load_plan("results", include=["grasp"])
+    assert with_grasp.stages["grasp"].optional and "grasp" in with_grasp.stages["bench"].needs
+    assert order(with_grasp)[-1] == "bench"
 
 
 def test_a_plan_that_cannot_run_is_refused_with_its_reason(tmp_path):

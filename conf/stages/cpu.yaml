@@ -76,6 +76,7 @@ stages:
            "--runs", "{eval-raw.dir}", "{eval-cleargrasp.dir}", "{eval-cleargrasp_oracle.dir}", "{regression.dir}",
            "{transdiff.dir}", "{transdiff-k2.dir}", "{transdiff-only_rgb.dir}", "--sweep={steps.dir}",
            "--grasp=${out_dir}/grasp"]
+    after: [grasp]   # when it runs (--with grasp), so that the bench's grasp section has the whole table
   grasp:
     # the 120-scene grasp table, 2-3 hours on 2 cores (25-50 core-seconds a scene and method): make cpu-grasp (python -m transdiff.stages cpu --with grasp)
     command: grasp

@@ -1,6 +1,6 @@
 # make results (python -m transdiff.stages results): the published weights (weights/cpu) measured on the cpu set's
 # test splits, every method on the same frames: the README's result tables, in outputs/results/REPORT.md with the
-# commit that made them. 20-25 min on 2 cores once the set exists (the data stage: make data, 40 min here).
+# commit that made them. 14 min on 2 cores once the set exists (the data stage: make data, 40 min here).
 # make cpu trains models of its own; this plan trains nothing. The bench's steps sweep and grasp table are left out
 # (no such stages here) unless `--with grasp` adds the grasp table.
 out_dir: outputs/results
@@ -43,6 +43,7 @@ stages:
     args: ["--weights=${weights}", "--data=${data_root}", --repeats=3, --threads=2, --sizes=320x240,
            "--runs", "{eval-raw.dir}", "{eval-cleargrasp.dir}", "{eval-cleargrasp_oracle.dir}", "{eval-transdiff.dir}",
            "--sweep=${out_dir}/steps", "--grasp=${out_dir}/grasp"]
+    after: [grasp]   # when it runs (--with grasp), so that the bench's grasp section has the whole table
   grasp:
     # the 120-scene grasp table of the published weights, 4-5 hours on 2 cores: make results-grasp
     command: grasp

@@ -1,7 +1,8 @@
 """Markdown tables from the ``metrics.json`` files of runs: the demo's report, sweep summaries, benchmarks.
 
 :func:`paper_tables` lays the runs under some directories out as the TransDiff paper does, each table on the
-test split's transparent pixels, over all test images and per dataset subset:
+test split's transparent pixels, over all test images and per dataset subset, followed by the per-glass table and,
+for runs with an uncertainty, its AUSE; the methods tables add every pixel with ground truth:
 
 - methods (tables I, II), one per dataset: a row per method (:func:`method_name`), baselines first; of the
   TransDiff runs only those at the headline setting (standard training, ``HEADLINE_STEPS`` inference steps), or

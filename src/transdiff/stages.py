@@ -87,7 +87,7 @@ class Plan:
 
 def load_plan(name_or_path: str, overrides: list[str] = (), include: list[str] = ()) -> Plan:
     """The plan ``conf/stages/<name>.yaml`` (or a path) with dotted overrides (``stages.priors.cores=2``);
-    its optional stages only when ``include`` names them."""
+    its optional stages only when ``include`` names them (``after`` one that is left out is dropped)."""
     path = Path(name_or_path)
     if not path.suffix:
         path = PLANS_DIR / f"{name_or_path}.yaml"
@@ -96,7 +96,7 @@ def load_plan(name_or_path: str, overrides: list[str] = (), include: list[str] =
         raise PlanError(f"{path}: no such plan; the plans are {known}")
     cfg = OmegaConf.merge(OmegaConf.load(path), OmegaConf.from_dotlist(list(overrides)))
     cfg = OmegaConf.to_container(cfg, resolve=True)
-    stages = {}
+    stages, left_out = {}, set()
     for name, node in (cfg.get("stages") or {}).items():
         if node is None:
             continue  # a stage taken out by an override (stages.bench=null)
@@ -110,6 +110,11 @@ def load_plan(name_or_path: str, overrides: list[str] = (), include: list[str] =
         stage = Stage(name=name, args=args, **node)
         if not stage.optional or name in include:
             stages[name] = stage
+        else:
+            left_out.add(name)
+    # a stage waits for an optional one only when it runs (the bench after the grasps)
+    for stage in stages.values():
+        stage.after = [name for name in stage.after if name not in left_out]
     plan = Plan(
         name=path.stem,
         out_dir=Path(cfg["out_dir"]).resolve(),
@@ -310,7 +315,7 @@ def write_report(plan: Plan) -> Path:
 
 def main(argv: list[str] | None = None) -> Path:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("plan", help="a plan of conf/stages (cpu, toy) or a YAML path")
+    parser.add_argument("plan", help="a plan of conf/stages (cpu, results, toy) or a YAML path")
     parser.add_argument("overrides", nargs="*", help="dotted overrides, e.g. 'train_args=[trainer=gpu]'")
     parser.add_argument("--with", dest="include", nargs="*", default=[], help="optional stages to run too")
     parser.add_argument("--dry-run", action="store_true", help="print the plan and stop")
