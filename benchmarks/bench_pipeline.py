@@ -319,9 +319,9 @@ def main(argv: list[str] | None = None) -> Path:
     frame = (sample["rgb"].permute(1, 2, 0).numpy(), sample["raw_depth"][0].numpy(), sample["K"].numpy())
     configs = [(size, steps, args.num_samples) for size in args.sizes for steps in args.num_inference_steps]
     if (chains := pipeline.model.num_samples) != args.num_samples:
-        configs += [
-            (size, s, chains) for size in args.sizes for s in (5, 20) if s in args.num_inference_steps
-        ]
+        # the model's chains at 5 and 20 steps (the paper's targets) and at its own steps (what it ships with)
+        chained = sorted({5, 20, pipeline.model.num_inference_steps} & set(args.num_inference_steps))
+        configs += [(size, s, chains) for size in args.sizes for s in chained]
     measurements = [
         measure(pipeline, frame, *config, args.repeats)
         for config in tqdm(configs, desc="bench", unit="config")
