@@ -6,11 +6,10 @@ Each curve is one priors training (``transdiff-train experiment=priors data.trai
 saved along the way (a ``ModelCheckpoint`` with ``every_n_train_steps``); each checkpoint is evaluated as ClearGrasp
 (its priors, then the global optimization) on the test split of ``--data``, per glass.
 
-A training with checkpoints every 77 steps: ``transdiff-train experiment=priors data=synthetic data.train_frames=175
-trainer.max_steps=462 +callbacks.step_checkpoints._target_=lightning.pytorch.callbacks.ModelCheckpoint
-+callbacks.step_checkpoints.dirpath=outputs/lc/priors-175/steps +callbacks.step_checkpoints.every_n_train_steps=77
-+callbacks.step_checkpoints.save_top_k=-1`` (with the profile's ``model.net.widths=[16,32,64,128]
-model.use_raw_depth=true``, as ``conf/stages/cpu.yaml`` trains the priors).
+A training with a kept checkpoint every 77 steps (``conf/callbacks/learning_curve.yaml``): ``transdiff-train
+experiment=priors callbacks=learning_curve data=synthetic data.train_frames=175 trainer.max_steps=462
+"model.net.widths=[16,32,64,128]" model.use_raw_depth=true hydra.run.dir=outputs/lc/priors-175`` (the network of
+``conf/stages/cpu.yaml``'s priors stage).
 
 Run: ``python benchmarks/bench_learning_curve.py --curve 175=outputs/lc/priors-175/steps --curve
 700=outputs/lc/priors-700/steps [--curve 336=weights/candidates/priors-462.ckpt] --data data/synthetic-cpu --out

@@ -12,7 +12,7 @@ import pytest
 import torch
 from torch.utils.data import default_collate
 
-from conftest import REPO
+from conftest import REPO, run_cli, toy_data_args
 from test_grasp_sim import ONE_TUMBLER, _benchmark
 from transdiff.data.cleargrasp import ClearGrasp
 from transdiff.grasp.rollout import GraspRollout
@@ -237,3 +237,38 @@ def test_the_learning_curves_evaluation_overrides_compose_with_a_checkpoint_name
     cfg = _compose("eval", overrides[:-1])
     assert cfg.model.priors_checkpoint == str(checkpoint) and cfg.data.root == str(tmp_path / "data")
     assert cfg.model.uncertainty_modes == 0 and not cfg.model.oracle
+
+
+def test_a_learning_curve_training_keeps_a_checkpoint_every_n_steps_on_its_first_frames(
+    toy_root, tmp_path, monkeypatch
+):
+    """``callbacks=learning_curve`` with ``data.train_frames``: 4 of the 12 toy frames in batches of 2, a kept
+    checkpoint every 2 steps, which the learning curve reads with their steps."""
+    monkeypatch.syspath_prepend(str(REPO / "benchmarks"))
+    import bench_learning_curve as bench
+
+    run = tmp_path / "priors"
+    run_cli(
+        "train",
+        "experiment=priors",
+        "callbacks=learning_curve",
+        "callbacks.step_checkpoints.every_n_train_steps=2",
+        "model.net.widths=[8,16]",
+        *toy_data_args(toy_root, batch_size=2),
+        "data.train_frames=4",
+        "trainer.max_steps=6",
+        "trainer.max_epochs=10",
+        "logger=csv",
+        "test=false",
+        f"hydra.run.dir={run}",
+    )
+    frames, checkpoints = bench.parse_curve(f"4={run / 'steps'}")
+    assert frames == 4 and [c.name for c in checkpoints] == [
+        "step000002.ckpt",
+        "step000004.ckpt",
+        "step000006.ckpt",
+    ]
+    assert [torch.load(c, weights_only=False)["global_step"] for c in checkpoints] == [2, 4, 6]
+    metrics = (run / "csv" / "version_0" / "metrics.csv").read_text().splitlines()
+    epochs = {line.split(",")[0] for line in metrics[1:] if line.split(",")[0].isdigit()}
+    assert epochs == {"0", "1", "2"}  # 6 steps of 2 frames a step: 3 epochs of the 4 frames, not of all 12
