@@ -21,6 +21,7 @@ import argparse
 import json
 import os
 import platform
+import re
 import shutil
 import tempfile
 import time
@@ -258,6 +259,7 @@ black is missing depth, white outlines the glass.
 def ablation_section(runs: list, sweep: list, reason: str | None, work: Path) -> str:
     """Tables III and IV and, from the steps sweep, ``rmse_vs_steps.png``."""
     tables = "\n".join([*steps_tables([*runs, *sweep]), *conditioning_tables(runs)])
+    tables = re.sub(r"^(#+) ", r"#\1 ", tables, flags=re.M)  # under the section's heading
     figure = steps_figure(sweep, runs)
     if figure is None:
         plot = f"No RMSE against steps: no steps sweep ({reason})."
