@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import subprocess
 
 import pytest
 
@@ -97,6 +98,11 @@ def test_the_toy_plan_resumes_a_killed_stage_and_then_skips_every_stage(toy_root
     assert "| regression | train |" in text and "| eval-regression | eval |" in text
 
     records = {name: json.loads((plan.folder(name) / DONE_FILE).read_text()) for name in plan.stages}
+    head = subprocess.run(
+        ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=REPO
+    ).stdout
+    assert {r["commit"].rstrip("+") for r in records.values()} == {head.strip()}  # the code each stage ran
+    assert f"| {records['regression']['commit']} |" in text
     capsys.readouterr()
     run_plan(load_plan("toy", overrides), poll_s=0.2)
     printed = capsys.readouterr().out

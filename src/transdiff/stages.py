@@ -185,6 +185,18 @@ class _Running:
     process: subprocess.Popen
     started: float
     log: object
+    #: the commit of the code the stage runs
+    commit: str
+
+
+def _commit() -> str:
+    """The repository's commit (short), with ``+`` when the work tree differs from it; ``unknown`` outside git."""
+
+    def git(*args: str) -> str:
+        return subprocess.run(["git", *args], capture_output=True, text=True, cwd=PLANS_DIR.parents[1]).stdout
+
+    commit = git("rev-parse", "--short", "HEAD").strip()
+    return (commit + "+" * bool(git("status", "--porcelain", "--untracked-files=no").strip())) or "unknown"
 
 
 def _start(plan: Plan, stage: Stage) -> _Running:
@@ -205,7 +217,7 @@ def _start(plan: Plan, stage: Stage) -> _Running:
     print(
         f"[{time.strftime('%H:%M:%S')}] start {stage.name} ({stage.cores} cores): log {log_path}", flush=True
     )
-    return _Running(stage, process, time.monotonic(), log)
+    return _Running(stage, process, time.monotonic(), log, _commit())
 
 
 def _finish(plan: Plan, running: _Running, code: int) -> float:
@@ -218,6 +230,7 @@ def _finish(plan: Plan, running: _Running, code: int) -> float:
             "command": " ".join(running.process.args),
             "wall_s": round(wall, 1),
             "finished": time.strftime("%Y-%m-%d %H:%M:%S"),
+            "commit": running.commit,
         }
         folder = plan.folder(stage.name)
         folder.mkdir(parents=True, exist_ok=True)
@@ -272,27 +285,26 @@ def run_plan(plan: Plan, poll_s: float = 1.0) -> Path:
 
 
 def stage_times(plan: Plan) -> str:
-    rows = ["| stage | command | wall time | finished |", "|---|---|---:|---|"]
+    rows = ["| stage | command | wall time | finished | commit |", "|---|---|---:|---|---|"]
     total = 0.0
     for name in order(plan):
         record = plan.record(name)
         total += record["wall_s"]
         rows.append(
-            f"| {name} | {plan.stages[name].command} | {_elapsed(record['wall_s'])} | {record['finished']} |"
+            f"| {name} | {plan.stages[name].command} | {_elapsed(record['wall_s'])} | {record['finished']} "
+            f"| {record.get('commit', '-')} |"
         )
-    rows.append(f"| sum | | {_elapsed(total)} | |")
+    rows.append(f"| sum | | {_elapsed(total)} | | |")
     return "\n".join(rows) + "\n"
 
 
 def write_report(plan: Plan) -> Path:
     """``REPORT.md``: the commit, the stage times and every stage's command, then the grasp table and the bench
     report."""
-    commit = subprocess.run(
-        ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=PLANS_DIR.parents[1]
-    ).stdout.strip()
     sections = [
         f"# Profile `{plan.name}`\n",
-        f"- commit `{commit or 'unknown'}`, written {time.strftime('%Y-%m-%d %H:%M:%S')}, {plan.cores} cores",
+        f"- written at commit `{_commit()}`, {time.strftime('%Y-%m-%d %H:%M:%S')}, {plan.cores} cores; each stage's "
+        "commit is in its row",
         f"- stages in `{plan.out_dir}`; rerun `make {plan.name}` to redo only what is missing\n",
         "## Stages\n",
         stage_times(plan),
