@@ -318,12 +318,9 @@ def methods_tables(runs: Sequence[Run]) -> list[str]:
     tables = []
     for dataset, members in _by_dataset(runs).items():
         headline = any(_is_transdiff(r) and _is_headline(r) for r in members)
-        rows = [
-            _methods_row(r, headline)
-            for r in members
-            if not (headline and _is_transdiff(r)) or _is_headline(r)
-        ]
-        rows.sort(key=lambda row: _order(row[0].split(" (")[0], METHOD_ORDER))
+        kept = [r for r in members if not headline or not _is_transdiff(r) or _is_headline(r)]
+        kept.sort(key=lambda r: _order(method_name(r.config), METHOD_ORDER))
+        rows = [_methods_row(r, headline) for r in kept]
         tables.append(
             _table(
                 f"Methods (paper tables I, II): {dataset}",
