@@ -26,11 +26,15 @@ def test_the_cpu_plan_orders_every_stage_after_what_it_reads():
         assert all(ranks[need] < ranks[name] for need in stage.needs), name
     assert "grasp" not in plan.stages  # the hour-long grasp table runs only when asked for
     assert load_plan("cpu", include=["grasp"]).stages["grasp"].needs == {"priors", "regression", "transdiff"}
-    # the ablations are the main training with their change last (Hydra's last value wins)
-    assert (
-        plan.stages["transdiff-k2"].args[: len(plan.stages["transdiff"].args)]
-        == plan.stages["transdiff"].args
-    )
+    # each variant is the published K = 2 training with its change last (Hydra's last value wins), and the
+    # only-RGB ablation is the main training with the conditioning changed
+    k2, main, only_rgb = (plan.stages[n].args for n in ("transdiff-k2", "transdiff", "transdiff-only_rgb"))
+    assert main[: len(k2) - 1] == k2[:-1] and only_rgb[: len(main) - 1] == main[:-1]
+    assert "model.conditioning=only_rgb" in only_rgb[len(main) - 1 :]
+    # the trainings read the train frames the data stage makes, and the critical path's priors get every core
+    cap = next(a for a in plan.stages["data"].args if a.startswith("train_scenes="))
+    assert f"data.train_frames={cap.split('=')[1]}" in plan.train_args
+    assert plan.stages["priors"].cores == plan.cores and order(plan)[1] == "priors"
 
 
 def test_the_results_plan_measures_the_published_weights_and_trains_nothing():

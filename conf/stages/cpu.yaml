@@ -1,4 +1,4 @@
-# make cpu: the whole cpu profile (python -m transdiff.stages cpu), each stage a folder of out_dir; a rerun skips
+# make cpu: the whole cpu profile in about 90 minutes on 2 cores (python -m transdiff.stages cpu), each stage a folder of out_dir; a rerun skips
 # what is done (<stage>/stage.json) and continues an interrupted stage. {stage.best}: that stage's best checkpoint;
 # {stage.dir}: its folder. Overrides: make cpu ARGS='train_args=[trainer=gpu] stages.priors.args=[...]'.
 out_dir: outputs/cpu
@@ -7,67 +7,80 @@ data_root: data/synthetic-cpu
 cores: 2
 # added to every training stage (e.g. [trainer=gpu] or [trainer.max_time=null]); min_epochs=0 lets max_time stop
 # a training inside its first epoch (Lightning trains min_epochs whatever the time)
-train_args: [logger=csv, data.num_workers=1, trainer.min_epochs=0]
+# data.train_frames: every training uses the first 175 train frames, so a set made in full trains as one made with
+# the data stage's cap (train_scenes). 175 frames because the priors' learning curve (README) is flat in frames:
+# at 462 steps 175 and 700 frames both give 0.50 cm median glass error; the 90-minute budget goes to steps instead.
+train_args: [logger=csv, data.num_workers=1, trainer.min_epochs=0, data.train_frames=175]
 stages:
   data:
     command: generate
-    args: [profile=cpu, "out_dir=${data_root}"]
+    # the whole set's val and test scenes, and only the train scenes the trainings use (a later make data adds the
+    # rest): 475 of the 1000 scenes, ~20 min
+    args: [profile=cpu, "out_dir=${data_root}", train_scenes=175]
     cores: 2
   priors:
+    # first: the critical path (priors -> refined-depth cache -> TransDiff), on both cores (2.5 s a step against
+    # 5 on one). [16..128]: 4x cheaper than the default [32..256]; the raw depth as input too: its holes and
+    # see-through depth on glass tell the mask. 462 steps: the learning curve's 154 / 308 / 462 steps gave 0.84 /
+    # 0.56 / 0.50 cm median glass error (refined depth); the shipped priors are such a run
     command: train
-    # [16..128]: 4x cheaper than the default [32..256], which learnt no mask in one 22-min epoch on one core;
-    # the raw depth as input too: its holes and see-through depth on glass tell the mask. 70 min on one core
-    # (456 steps): the priors are what the refined depth's glass error depends on most; after 18 min (129 steps)
-    # ClearGrasp's median glass error was 1.05 cm (mask IoU 0.69), after 70 min 0.77 cm (mask IoU 0.95)
+    cores: 2
     args: [experiment=priors, data=synthetic, "data.root=${data_root}", "model.net.widths=[16,32,64,128]",
-           model.use_raw_depth=true,
-           trainer.max_epochs=40, "trainer.max_time=00:01:10:00"]
-    after: [data]
-  autoencoder:
-    command: train
-    args: [experiment=autoencoder, data=synthetic, "data.root=${data_root}", trainer.max_epochs=3,
-           "trainer.max_time=00:00:05:00"]
+           model.use_raw_depth=true, trainer.max_steps=462, trainer.max_epochs=100,
+           trainer.check_val_every_n_epoch=3, "trainer.max_time=00:00:35:00"]
     after: [data]
   refine:
     command: refine
     args: [data=synthetic, "data.root=${data_root}", "checkpoints.priors={priors.best}", "out_dir={refine.dir}/cache"]
-  transdiff:
+  autoencoder:
+    command: train
+    args: [experiment=autoencoder, data=synthetic, "data.root=${data_root}", trainer.max_epochs=3,
+           "trainer.max_time=00:00:05:00"]
+    after: [priors]   # not before: it would hold a core the priors need
+  # TransDiff's trainings: short wall-time budgets (one core each; a step takes 15-30 s on one core). Their test
+  # is most of their time: 200 frames x steps x chains
+  transdiff-k2:
+    # the published setting: K = 2 target steps, 2 DDIM steps x 5 chains (the uncertainty is their spread)
     command: train
     args: &transdiff [experiment=transdiff, data=synthetic, "data.root=${data_root}",
            "checkpoints.priors={priors.best}", "checkpoints.autoencoder={autoencoder.best}",
-           "data.refined_cache={refine.dir}/cache", model.num_inference_steps=5, trainer.max_epochs=40,
-           "trainer.max_time=00:00:20:00"]
+           "data.refined_cache={refine.dir}/cache", model.training_mode=target_steps, model.target_steps=2,
+           model.num_inference_steps=2, trainer.max_epochs=40, "trainer.max_time=00:00:12:00"]
   # the ablations: the same, with the change named last (the last value of a Hydra override wins)
-  transdiff-k2:
+  transdiff:
+    # full DDPM training, 5 DDIM steps, one chain at test (the steps sweep below runs its checkpoint at 20..2)
     command: train
-    args: [*transdiff, model.training_mode=target_steps, model.target_steps=2, model.num_inference_steps=2,
-           "trainer.max_time=00:00:10:00"]
+    args: [*transdiff, model.training_mode=standard, model.target_steps=null, model.num_inference_steps=5,
+           model.num_samples=1, "trainer.max_time=00:00:10:00"]
   transdiff-only_rgb:
+    # against transdiff: the same training and test, conditioned on RGB alone
     command: train
-    args: [*transdiff, model.conditioning=only_rgb, "trainer.max_time=00:00:10:00"]
+    args: [*transdiff, model.training_mode=standard, model.target_steps=null, model.num_inference_steps=5,
+           model.num_samples=1, model.conditioning=only_rgb, "trainer.max_time=00:00:06:00"]
   regression:
     command: train
     args: [model=regression, data=synthetic, "data.root=${data_root}", trainer.max_epochs=40,
-           "trainer.max_time=00:00:08:00"]
-    after: [data]
+           "trainer.max_time=00:00:04:00"]
+    after: [priors]
   eval-raw:
     command: eval
     args: [model=raw, data=synthetic, "data.root=${data_root}"]
-    after: [data]
+    after: [priors]
   eval-cleargrasp:
     command: eval
     args: [model=cleargrasp, data=synthetic, "data.root=${data_root}", "checkpoints.priors={priors.best}"]
   eval-cleargrasp_oracle:
     command: eval
     args: [model=cleargrasp_oracle, data=synthetic, "data.root=${data_root}"]
-    after: [data]
+    after: [priors]
   steps:
-    # paper table III, upper half: the transdiff checkpoint with 20..2 DDIM steps, one chain
+    # paper table III, upper half: the transdiff checkpoint with 20..2 DDIM steps, one chain, on the first 48 test
+    # frames (test-known; 37 DDIM steps a frame in all, 200 frames would take 25 min on one core)
     command: eval
     multirun: true
     args: ["ckpt_path={transdiff.best}", data=synthetic, "data.root=${data_root}",
            "data.refined_cache={refine.dir}/cache", "++model_overrides.num_inference_steps=20,10,5,2",
-           ++model_overrides.num_samples=1]
+           ++model_overrides.num_samples=1, ++trainer.limit_test_batches=6]
   bench:
     command: bench
     cores: 2

@@ -1,6 +1,6 @@
 # make results (python -m transdiff.stages results): the published weights (weights/cpu) measured on the cpu set's
 # test splits, every method on the same frames: the README's result tables, in outputs/results/REPORT.md with the
-# commit that made them. 14 min on 2 cores once the set exists (the data stage: make data, 40 min here).
+# commit that made them. 14 min on 2 cores once the set exists (its data stage, from nothing: ~12 min more).
 # make cpu trains models of its own; this plan trains nothing. The bench's steps sweep and grasp table are left out
 # (no such stages here) unless `--with grasp` adds the grasp table.
 out_dir: outputs/results
@@ -14,7 +14,8 @@ train_args: []
 stages:
   data:
     command: generate
-    args: [profile=cpu, "out_dir=${data_root}"]
+    # the set's val and test scenes only (this plan trains nothing): 300 of its 1000 scenes; make data adds the rest
+    args: [profile=cpu, "out_dir=${data_root}", train_scenes=0]
     cores: 2
   refine:
     command: refine

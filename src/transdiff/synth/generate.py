@@ -107,6 +107,9 @@ class GeneratorConfig:
     profile: str = "custom"
     #: where convex decompositions are cached (None: <out_dir>/.cache); sets may share one
     cache_dir: str | None = None
+    #: generate only the first N scenes of the train split (None: all of them). The scenes made are those of the
+    #: whole set, so val and test are the same, and a later run without the cap adds the rest.
+    train_scenes: int | None = None
 
     @property
     def cache(self) -> Path:
@@ -133,6 +136,18 @@ def plan(config: GeneratorConfig) -> list[tuple[str, str, int]]:
     return [
         (f"{i:06d}", str(split_of[i]), int(seeds[i].generate_state(1)[0])) for i in range(config.num_scenes)
     ]
+
+
+def wanted(config: GeneratorConfig) -> list[tuple[str, str, int]]:
+    """The scenes of :func:`plan` that this run is to have: every scene, or the first ``train_scenes`` of train."""
+    scenes = plan(config)
+    if config.train_scenes is None:
+        return scenes
+    if config.train_scenes < 0:
+        raise ValueError(f"train_scenes must be a number of scenes >= 0 or null, got {config.train_scenes}")
+    kept = {sample_id for sample_id, split, _ in scenes if split == "train"}
+    kept = set(sorted(kept)[: config.train_scenes])
+    return [scene for scene in scenes if scene[1] != "train" or scene[0] in kept]
 
 
 def glass_variant(name: str, variant: int) -> trimesh.Trimesh:
@@ -330,11 +345,10 @@ def generate_sample(config: GeneratorConfig, sample_id: str, split: str, seed: i
 def write_manifest(config: GeneratorConfig) -> dict:
     """``manifest.json`` from the samples on disk: splits, seeds, intrinsics, generator version, completeness."""
     root = Path(config.out_dir)
-    planned = plan(config)
     present = {p.name for p in (root / "samples").glob("[0-9]*") if (p / "meta.json").is_file()}
     splits: dict[str, list[str]] = {s: [] for s in SPLITS}
     seeds = {}
-    for sample_id, split, seed in planned:
+    for sample_id, split, seed in plan(config):
         if sample_id in present:
             splits[split].append(sample_id)
             seeds[sample_id] = seed
@@ -343,7 +357,8 @@ def write_manifest(config: GeneratorConfig) -> dict:
         "profile": config.profile,
         "seed": config.seed,
         "num_scenes": config.num_scenes,
-        "complete": len(seeds) == len(planned),
+        # every scene this run was to make is there (with train_scenes: the capped set)
+        "complete": {sample_id for sample_id, _, _ in wanted(config)} <= present,
         "width": config.width,
         "height": config.height,
         "K": intrinsics(config).tolist(),
@@ -360,7 +375,7 @@ def write_manifest(config: GeneratorConfig) -> dict:
 
 def _content_config(config: GeneratorConfig) -> dict:
     """The settings that decide the data (not where it goes or how many processes make it)."""
-    where = ("out_dir", "shard_index", "num_shards", "workers", "cache_dir")
+    where = ("out_dir", "shard_index", "num_shards", "workers", "cache_dir", "train_scenes")
     return {k: v for k, v in asdict(config).items() if k not in where}
 
 
@@ -389,7 +404,7 @@ def generate(config: GeneratorConfig) -> dict:
         shutil.rmtree(stale, ignore_errors=True)  # left by a killed run: never listed, safe to drop
     todo = [
         (sample_id, split, seed)
-        for i, (sample_id, split, seed) in enumerate(plan(config))
+        for i, (sample_id, split, seed) in enumerate(wanted(config))
         if i % config.num_shards == config.shard_index and not (root / "samples" / sample_id).is_dir()
     ]
     workers = max(1, min(config.workers or os.cpu_count() or 1, len(todo) or 1))
