@@ -220,7 +220,9 @@ def test_a_killed_run_resumes_to_the_same_set_with_one_worker(generated, cache_d
             np.testing.assert_array_equal(ours, reference)
 
 
-def test_a_capped_train_split_is_the_whole_sets_first_scenes_and_fills_in_later(generated, cache_dir, tmp_path):
+def test_a_capped_train_split_is_the_whole_sets_first_scenes_and_fills_in_later(
+    generated, cache_dir, tmp_path
+):
     out = tmp_path / "set"
     result = run_generate(out, cache_dir, "workers=1", "train_scenes=1", "contact_sheet=false")
     assert result.returncode == 0, result.stderr[-4000:]
@@ -230,7 +232,8 @@ def test_a_capped_train_split_is_the_whole_sets_first_scenes_and_fills_in_later(
     assert len(whole["splits"]["train"]) > 1
     for split in ("val", "test-known", "test-novel"):
         assert capped["splits"][split] == whole["splits"][split]
-    for sample_id in (s for ids in capped["splits"].values() for s in ids):  # the same scenes as the whole set's
+    # the same scenes as the whole set's
+    for sample_id in (s for ids in capped["splits"].values() for s in ids):
         for ours, reference in zip(_arrays(out, sample_id), _arrays(generated, sample_id), strict=True):
             np.testing.assert_array_equal(ours, reference)
     result = run_generate(out, cache_dir, "workers=1", "contact_sheet=false")  # without the cap: the rest
