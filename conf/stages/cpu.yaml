@@ -1,5 +1,5 @@
-# make cpu: the whole cpu profile in about 90 minutes on 2 cores (python -m transdiff.stages cpu), each stage a folder of out_dir; a rerun skips
-# what is done (<stage>/stage.json) and continues an interrupted stage. {stage.best}: that stage's best checkpoint;
+# make cpu: the whole cpu profile (python -m transdiff.stages cpu), 78 min on 2 cores from a fresh clone (README);
+# each stage a folder of out_dir; a rerun skips what is done (<stage>/stage.json) and continues an interrupted stage. {stage.best}: that stage's best checkpoint;
 # {stage.dir}: its folder. Overrides: make cpu ARGS='train_args=[trainer=gpu] stages.priors.args=[...]'.
 out_dir: outputs/cpu
 data_root: data/synthetic-cpu
@@ -15,12 +15,12 @@ stages:
   data:
     command: generate
     # the whole set's val and test scenes, and only the train scenes the trainings use (a later make data adds the
-    # rest): 475 of the 1000 scenes, ~20 min
+    # rest): 475 of the 1000 scenes, 17 min
     args: [profile=cpu, "out_dir=${data_root}", train_scenes=175]
     cores: 2
   priors:
-    # first: the critical path (priors -> refined-depth cache -> TransDiff), on both cores (2.5 s a step against
-    # 5 on one). [16..128]: 4x cheaper than the default [32..256]; the raw depth as input too: its holes and
+    # first: the critical path (priors -> refined-depth cache -> TransDiff), on both cores (3.4 s a step, 26 min;
+    # about 5 s on one; max_time: a guard on a slower machine). [16..128]: 4x cheaper than the default [32..256]; the raw depth as input too: its holes and
     # see-through depth on glass tell the mask. 462 steps: the learning curve's 154 / 308 / 462 steps gave 0.84 /
     # 0.56 / 0.50 cm median glass error (refined depth); the shipped priors are such a run
     command: train
@@ -53,7 +53,7 @@ stages:
     args: [*transdiff, model.training_mode=standard, model.target_steps=null, model.num_inference_steps=5,
            model.num_samples=1, "trainer.max_time=00:00:10:00"]
   transdiff-only_rgb:
-    # against transdiff: the same training and test, conditioned on RGB alone
+    # against transdiff: the same training (a shorter budget) and test, conditioned on RGB alone
     command: train
     args: [*transdiff, model.training_mode=standard, model.target_steps=null, model.num_inference_steps=5,
            model.num_samples=1, model.conditioning=only_rgb, "trainer.max_time=00:00:06:00"]
