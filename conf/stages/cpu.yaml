@@ -1,6 +1,6 @@
 # make cpu: the whole cpu profile (python -m transdiff.stages cpu), 78 min on 2 cores from a fresh clone (README);
-# each stage a folder of out_dir; a rerun skips what is done (<stage>/stage.json) and continues an interrupted stage. {stage.best}: that stage's best checkpoint;
-# {stage.dir}: its folder. Overrides: make cpu ARGS='train_args=[trainer=gpu] stages.priors.args=[...]'.
+# each stage a folder of out_dir; a rerun skips what is done (<stage>/stage.json) and continues an interrupted
+# stage. {stage.best}: that stage's best checkpoint; {stage.dir}: its folder. Overrides: make cpu ARGS='train_args=[trainer=gpu] stages.priors.args=[...]'.
 out_dir: outputs/cpu
 data_root: data/synthetic-cpu
 # cores of this machine the stages share; a stage with `cores: N` gets N torch threads
