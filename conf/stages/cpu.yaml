@@ -1,6 +1,7 @@
 # make cpu: the whole cpu profile (python -m transdiff.stages cpu), 78 min on 2 cores from a fresh clone (README);
 # each stage a folder of out_dir; a rerun skips what is done (<stage>/stage.json) and continues an interrupted
-# stage. {stage.best}: that stage's best checkpoint; {stage.dir}: its folder. Overrides: make cpu ARGS='train_args=[trainer=gpu] stages.priors.args=[...]'.
+# stage. {stage.best}: that stage's best checkpoint; {stage.dir}: its folder.
+# Overrides: make cpu ARGS='train_args=[trainer=gpu] stages.priors.args=[...]'.
 out_dir: outputs/cpu
 data_root: data/synthetic-cpu
 # cores of this machine the stages share; a stage with `cores: N` gets N torch threads
@@ -20,9 +21,10 @@ stages:
     cores: 2
   priors:
     # first: the critical path (priors -> refined-depth cache -> TransDiff), on both cores (3.4 s a step, 26 min;
-    # about 5 s on one; max_time: a guard on a slower machine). [16..128]: 4x cheaper than the default [32..256]; the raw depth as input too: its holes and
-    # see-through depth on glass tell the mask. 462 steps: the learning curve's 154 / 308 / 462 steps gave 0.84 /
-    # 0.56 / 0.50 cm median glass error (refined depth); the shipped priors are such a run
+    # about 5 s on one; max_time: a guard on a slower machine). [16..128]: 4x cheaper than the default [32..256];
+    # the raw depth as input too: its holes and see-through depth on glass tell the mask. 462 steps: the learning
+    # curve's 154 / 308 / 462 steps gave 0.84 / 0.56 / 0.50 cm median glass error (refined depth); the shipped
+    # priors are such a run
     command: train
     cores: 2
     args: [experiment=priors, data=synthetic, "data.root=${data_root}", "model.net.widths=[16,32,64,128]",
@@ -50,13 +52,12 @@ stages:
   transdiff:
     # full DDPM training, 5 DDIM steps, one chain at test (the steps sweep below runs its checkpoint at 20..2)
     command: train
-    args: [*transdiff, model.training_mode=standard, model.target_steps=null, model.num_inference_steps=5,
-           model.num_samples=1, "trainer.max_time=00:00:10:00"]
+    args: &standard [*transdiff, model.training_mode=standard, model.target_steps=null,
+           model.num_inference_steps=5, model.num_samples=1, "trainer.max_time=00:00:10:00"]
   transdiff-only_rgb:
     # against transdiff: the same training (a shorter budget) and test, conditioned on RGB alone
     command: train
-    args: [*transdiff, model.training_mode=standard, model.target_steps=null, model.num_inference_steps=5,
-           model.num_samples=1, model.conditioning=only_rgb, "trainer.max_time=00:00:06:00"]
+    args: [*standard, model.conditioning=only_rgb, "trainer.max_time=00:00:06:00"]
   regression:
     command: train
     args: [model=regression, data=synthetic, "data.root=${data_root}", trainer.max_epochs=40,

@@ -85,6 +85,11 @@ class Plan:
         return json.loads((self.folder(stage) / DONE_FILE).read_text())
 
 
+def _flat(args: list) -> list[str]:
+    """A YAML alias inside a list (``[*common, more]``) nests, and an alias of such a list nests again: flattened."""
+    return [str(a) for arg in args for a in (_flat(arg) if isinstance(arg, list) else [arg])]
+
+
 def load_plan(name_or_path: str, overrides: list[str] = (), include: list[str] = ()) -> Plan:
     """The plan ``conf/stages/<name>.yaml`` (or a path) with dotted overrides (``stages.priors.cores=2``);
     its optional stages only when ``include`` names them (``after`` one that is left out is dropped)."""
@@ -105,8 +110,7 @@ def load_plan(name_or_path: str, overrides: list[str] = (), include: list[str] =
             raise PlanError(f"{path}: stage {name}: unknown keys {sorted(unknown)}")
         if node.get("command") not in COMMANDS:
             raise PlanError(f"{path}: stage {name}: command must be one of {sorted(COMMANDS)}")
-        # a YAML alias inside a list ([*common, more]) nests: one level is flattened
-        args = [str(a) for arg in node.pop("args", []) for a in (arg if isinstance(arg, list) else [arg])]
+        args = _flat(node.pop("args", []))
         stage = Stage(name=name, args=args, **node)
         if not stage.optional or name in include:
             stages[name] = stage

@@ -145,8 +145,7 @@ def wanted(config: GeneratorConfig) -> list[tuple[str, str, int]]:
         return scenes
     if config.train_scenes < 0:
         raise ValueError(f"train_scenes must be a number of scenes >= 0 or null, got {config.train_scenes}")
-    kept = {sample_id for sample_id, split, _ in scenes if split == "train"}
-    kept = set(sorted(kept)[: config.train_scenes])
+    kept = set([sample_id for sample_id, split, _ in scenes if split == "train"][: config.train_scenes])
     return [scene for scene in scenes if scene[1] != "train" or scene[0] in kept]
 
 
