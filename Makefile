@@ -16,7 +16,7 @@ export WANDB_SILENT ?= true
 
 .DEFAULT_GOAL := help
 .PHONY: help install llvm test train eval sweep resume tables data demo cpu cpu-grasp results results-grasp weights grasp \
-	bench bench-globalopt \
+	bench bench-globalopt check-install \
 	lint clean-outputs
 
 help: ## list the targets
@@ -103,6 +103,9 @@ bench: install ## time per stage, memory and tables of the trained cpu profile -
 
 bench-globalopt: install ## time the depth2depth global optimization at 256x144, 320x240, 640x480
 	$(BIN)/python benchmarks/bench_globalopt.py $(ARGS)
+
+check-install: ## a built wheel in a fresh venv, run from outside the checkout (what CI checks after make test)
+	.ci/check-install '$(TORCH_SPEC)'
 
 lint: install ## ruff
 	$(BIN)/ruff check src tests benchmarks

@@ -24,19 +24,16 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import yaml
-from common import REPO
 from tqdm import tqdm
 
-from transdiff.configs import to_dataclass
 from transdiff.grasp.benchmark import benchmark_config
 from transdiff.grasp.observe import Observation
 from transdiff.grasp.rollout import GraspRollout
 from transdiff.io import write_atomic
 from transdiff.metrics.glass import per_glass_errors, summarize_glasses
 from transdiff.models.cleargrasp import oracle_priors
-from transdiff.pipeline import PipelineSettings, TransDiffPipeline
-from transdiff.weights import DEFAULT_WEIGHTS
+from transdiff.pipeline import TransDiffPipeline
+from transdiff.weights import SHIPPED_WEIGHTS
 
 #: which priors come from the ground truth in each ``--ablate`` row (m: mask, b: boundaries, n: normals)
 ABLATIONS = {"network": "", "true mask": "m", "true boundaries": "b", "true normals": "n", "all true": "mbn"}
@@ -94,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--scenes", type=int, default=30, help="the first this many benchmark scenes")
     parser.add_argument(
-        "--weights", default=str(DEFAULT_WEIGHTS), help="the weights folder (transdiff-export)"
+        "--weights", default=str(SHIPPED_WEIGHTS), help="the weights folder (transdiff-export)"
     )
     parser.add_argument("--priors-checkpoint", help="geometry priors instead of the weights folder's")
     parser.add_argument("--ablate", action="store_true", help="also the optimization with true priors")
@@ -103,14 +100,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default="outputs/bench/grasp_glasses.md")
     args = parser.parse_args(argv)
 
-    grasp_config = yaml.safe_load((REPO / "conf" / "grasp.yaml").read_text())
-    sources = grasp_config["sources"]["transdiff"]
-    settings = to_dataclass(
-        PipelineSettings, sources, "conf/grasp.yaml sources.transdiff", ignore=["checkpoint"]
-    )
-    pipeline = TransDiffPipeline.from_pretrained(
-        args.weights, settings=settings, priors_checkpoint=args.priors_checkpoint
-    )
+    # the settings the grasp benchmark runs: the weights' recommended ones (weights.json `pipeline`)
+    pipeline = TransDiffPipeline.from_pretrained(args.weights, priors_checkpoint=args.priors_checkpoint)
     refiner = pipeline.model.refiner
     # true normals are the glass's own: like the oracle, the optimization takes no round outline in their place
     true_normals_refiner = copy.copy(refiner)
@@ -127,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
     for index in tqdm(range(args.scenes), desc="grasp frames", unit="scene"):
         frame = cached_frame(rollout, index, folder)
         batch = frame.batch()
-        out = pipeline(batch, generator=torch.Generator().manual_seed(0))
+        out = pipeline.run_batch(batch, generator=torch.Generator().manual_seed(0))
         errors["raw sensor (holes as 0 m)"].append(glass_errors(batch["raw_depth"], frame))
         errors["refined (ClearGrasp)"].append(glass_errors(out["refined_depth"], frame))
         errors["TransDiff"].append(glass_errors(out["depth"], frame))
@@ -141,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
     lines = [
         f"# Per-glass depth error on the first frames of {args.scenes} grasp scenes, {priors}",
         "",
-        f"TransDiff: the diffusion of {args.weights}, {settings}.",
+        f"TransDiff: the diffusion of {args.weights}, {pipeline.settings}.",
         "",
         *table(errors),
     ]

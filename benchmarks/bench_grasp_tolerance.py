@@ -34,7 +34,6 @@ from transdiff.grasp.benchmark import benchmark_config
 from transdiff.grasp.rollout import GraspRollout
 from transdiff.grasp.sources import DepthEstimate, DepthSource, build_source
 from transdiff.io import write_atomic
-from transdiff.pipeline import PipelineSettings
 
 
 class BlendedSource(DepthSource):
@@ -166,10 +165,8 @@ def main(argv: list[str] | None = None) -> int:
         ]
         title, first = "the ground truth with one kind of glass error", "error"
     else:
-        settings = PipelineSettings(num_inference_steps=args.num_inference_steps, num_samples=1)
-        source = build_source(
-            args.method, args.checkpoint, args.priors_checkpoint, pipeline_settings=settings
-        )
+        options = {"num_inference_steps": args.num_inference_steps, "num_samples": 1}
+        source = build_source(args.method, args.checkpoint, args.priors_checkpoint, pipeline_options=options)
         alphas = [float(a) for a in args.alphas.split(",")]
         sources = [(f"{a:g}", f"alpha-{a:g}", BlendedSource(source, a)) for a in alphas]
         title, first = f"{args.method} blended with the ground truth", "alpha"

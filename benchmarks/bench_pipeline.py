@@ -2,7 +2,7 @@
 
 Run: ``python benchmarks/bench_pipeline.py [--repeats 5] [--sizes 320x240,640x480] [--num-inference-steps 2,5,10,20]``.
 
-- Time per stage of the whole TransDiff pipeline (:meth:`TransDiffPipeline.run_frame`: priors, global optimization,
+- Time per stage of the whole TransDiff pipeline (:meth:`TransDiffPipeline.__call__`: priors, global optimization,
   RGB-D condition, each denoiser step, decode) and the peak memory of a frame, per image size, DDIM steps and number
   of chains (:func:`transdiff.profiling.measure`): the median of ``--repeats`` frames after one warm-up, on the first
   test frame of ``--data``; checked against :data:`TARGETS`.
@@ -54,7 +54,7 @@ from transdiff.report import (
     timing_table,
 )
 from transdiff.visualize import comparison_grid, save_figure, stage_figure, steps_figure
-from transdiff.weights import DEFAULT_WEIGHTS, load_part, read_index
+from transdiff.weights import SHIPPED_WEIGHTS, load_part, read_index
 
 #: The evaluation runs of ``make cpu``: every method of the methods table and the ablations.
 RUNS = (
@@ -94,7 +94,7 @@ def predict_methods(
     """(1, 1, H, W) depth of each method on one sample: raw, ClearGrasp (the pipeline's refined depth: the same
     priors and solver), regression, TransDiff (the model's steps and chains)."""
     batch = default_collate([sample])
-    out = pipeline(batch)
+    out = pipeline.run_batch(batch)
     depths = {"raw": batch["raw_depth"]}
     if "refined_depth" in out:
         depths["cleargrasp"] = out["refined_depth"].cpu()
@@ -141,7 +141,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument(
         "--weights",
         type=Path,
-        default=DEFAULT_WEIGHTS,
+        default=SHIPPED_WEIGHTS,
         help="weights folder of the models (default: shipped)",
     )
     parser.add_argument(
@@ -206,7 +206,7 @@ def timing_section(measurements: list[Measurement], chains: int, frame_id: str, 
 {targets_table(measurements, chains, TARGETS)}
 ## Time per stage
 
-The whole pipeline (`TransDiffPipeline.run_frame`) on `{frame_id}`, resized to each size; seconds, median of
+The whole pipeline (`TransDiffPipeline.__call__`) on `{frame_id}`, resized to each size; seconds, median of
 {repeats} frames after one warm-up. *model*: `TransDiff.predict`; *frame*: the whole call (resizing and copies
 too); *denoiser step*: the median DDIM step (`timings.json`: each step's); peak memory of the process in a frame.
 

@@ -26,9 +26,9 @@ def test_the_timer_records_each_stage_and_step_and_leaves_the_prediction_unchang
         checkpoints["transdiff"], checkpoints["priors"], num_inference_steps=3, num_samples=2
     )
     batch = default_collate([ClearGrasp(toy_root, "test", (64, 80))[i] for i in range(2)])
-    untimed = pipeline(batch)
+    untimed = pipeline.run_batch(batch)
     with StageTimer() as timer:
-        timed_out = pipeline(batch)
+        timed_out = pipeline.run_batch(batch)
     assert set(timer.records) == {
         "priors",
         "global optimization",

@@ -9,10 +9,11 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from omegaconf import OmegaConf, open_dict
 
+from conftest import REPO
 from transdiff.cli import CONFIG_DIR
 
 CONF = Path(CONFIG_DIR)
-SWEEPS = CONF.parent / "sweeps"
+SWEEPS = REPO / "sweeps"
 GROUPS = ("data", "model", "trainer", "callbacks", "logger", "experiment", "debug")
 
 
@@ -27,7 +28,7 @@ def _compose(config_name: str, overrides: list[str], config_dir: Path = CONF):
     # what Hydra fills in at run time
     with open_dict(cfg):
         cfg.hydra.runtime.output_dir = "/tmp/transdiff-compose"
-        cfg.hydra.runtime.cwd = str(CONF.parent)
+        cfg.hydra.runtime.cwd = str(REPO)
         cfg.hydra.job.num = 0
         cfg.hydra.job.name = "compose"
     HydraConfig.instance().set_config(cfg)

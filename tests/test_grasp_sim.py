@@ -185,7 +185,6 @@ def test_rollout_writes_an_attempt_log_that_gives_its_metrics(grasp_cache, tmp_p
 
 
 def test_depth_sources_fail_clearly(tmp_path, monkeypatch):
-    from transdiff.grasp import sources
     from transdiff.weights import WeightsError
 
     with pytest.raises(ValueError, match="unknown grasp depth method 'magic'.*ground_truth"):
@@ -194,8 +193,8 @@ def test_depth_sources_fail_clearly(tmp_path, monkeypatch):
         build_source("regression", checkpoint=str(tmp_path / "missing.ckpt"))
     with pytest.raises(FileNotFoundError, match="checkpoints.priors"):
         build_source("cleargrasp", priors_checkpoint=str(tmp_path / "missing.ckpt"))
-    # without a checkpoint, the learned methods load the shipped weights: here a folder that has none
-    monkeypatch.setattr(sources, "DEFAULT_WEIGHTS", tmp_path / "weights")
+    # without a checkpoint, the learned methods load the default weights ($TRANSDIFF_WEIGHTS): a folder with none
+    monkeypatch.setenv("TRANSDIFF_WEIGHTS", str(tmp_path / "weights"))
     for method in ("transdiff", "regression", "cleargrasp"):
         with pytest.raises(WeightsError, match=f"{tmp_path / 'weights'}/weights.json: no weights index"):
             build_source(method)

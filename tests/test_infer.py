@@ -157,35 +157,51 @@ def test_folder_mode_reads_either_layout(layout, request, tmp_path, capsys):
         assert summary["size"] == [96, 128]
 
 
-def test_a_capture_folder_needs_no_ground_truth_and_a_bad_frame_stops_it_before_any_output(
+def test_a_capture_folder_needs_no_ground_truth_and_a_bad_frame_is_skipped_with_a_report(
     checkpoints, transcg_root, tmp_path, capsys
 ):
     """TransCG's layout without its -gt files (a user's own capture) completes; one empty depth image among the
-    frames is refused before the model runs, and nothing is written."""
+    frames is reported before the model runs and skipped, the other frames are written, the summary names the
+    failed frame and the status is 2; --overwrite with fewer formats replaces each frame's folder whole."""
     root, _ = transcg_root
     for gt in root.rglob("depth*-gt*.png"):
         gt.unlink()
-    run = [
-        "--checkpoint",
-        checkpoints["transdiff"],
-        "--folder",
-        root,
-        "--formats",
-        "npy",
-        "--num-inference-steps",
-        "1",
-    ]
+    run = ["--checkpoint", checkpoints["transdiff"], "--folder", root, "--num-inference-steps", "1"]
     run += ["--num-samples", "1"]
-    status, text = infer(capsys, *run, "--out", tmp_path / "ok")
+    status, text = infer(capsys, *run, "--formats", "npy,png", "--out", tmp_path / "ok")
     assert status == 0, text
     assert len(list((tmp_path / "ok").glob("*/depth.npy"))) == 6
+    status, text = infer(capsys, *run, "--formats", "npy", "--out", tmp_path / "ok", "--overwrite")
+    assert status == 0, text
+    for folder in (tmp_path / "ok").iterdir():
+        assert {p.name for p in folder.iterdir()} == {"depth.npy", "uncertainty.npy", "frame.json"}
     view = root / "data" / "scene2" / "1" / "depth2.png"
     cv2.imwrite(str(view), np.zeros((96, 128), np.uint16))
-    status, text = infer(capsys, *run, "--out", tmp_path / "bad")
-    assert status == 2 and "scene2/1/L515: depth holds no valid pixel" in text, text
-    assert not (tmp_path / "bad").exists()
+    status, text = infer(capsys, *run, "--formats", "npy", "--out", tmp_path / "bad")
+    assert status == 2, text
+    report = "skipping frame scene2/1/L515: depth holds no valid pixel"
+    assert report in text
+    assert (
+        "outputs of 5 frame(s)" in text
+        and "1 frame(s) failed to read and were skipped: scene2/1/L515" in text
+    )
+    assert len(list((tmp_path / "bad").glob("*/depth.npy"))) == 5
+    assert not (tmp_path / "bad" / "scene2__1__L515").exists()
     status, text = infer(capsys, *run, "--out", tmp_path / "ok")
     assert status == 2 and "is not empty: pass another folder, or --overwrite" in text
+
+
+def test_a_folder_of_only_unreadable_frames_loads_no_model_and_writes_nothing(transcg_root, tmp_path, capsys):
+    root, _ = transcg_root
+    for depth in root.rglob("depth[12].png"):
+        cv2.imwrite(str(depth), np.zeros((96, 128), np.uint16))
+    out = tmp_path / "out"
+    status, text = infer(
+        capsys, "--checkpoint", tmp_path / "never-loaded.ckpt", "--folder", root, "--out", out
+    )
+    assert status == 2 and "none of its 6 frames could be read" in text, text
+    assert text.count("skipping frame") == 6 and "never-loaded" not in text
+    assert not out.exists()
 
 
 def _bad(name: str, tmp_path, frame: dict) -> list[str]:
@@ -207,6 +223,16 @@ def _bad(name: str, tmp_path, frame: dict) -> list[str]:
     elif name == "png without a scale":
         bad = tmp_path / "bad.png"
         cv2.imwrite(str(bad), np.round(depth * 1000).astype(np.uint16))
+    elif name in ("8-bit PNG", "8-bit PNG with a scale"):
+        bad = tmp_path / "bad.png"
+        cv2.imwrite(str(bad), np.round(depth * 100).astype(np.uint8))
+        if name == "8-bit PNG with a scale":
+            return [*source[:2], "--depth", bad, *source[4:], "--depth-scale", "0.01"]
+    elif name == "PNG whose channels differ":
+        bad = tmp_path / "bad.png"
+        millimetres = np.round(depth * 1000).astype(np.uint16)
+        cv2.imwrite(str(bad), np.stack([millimetres, millimetres // 2, millimetres // 2], axis=-1))
+        return [*source[:2], "--depth", bad, *source[4:], "--depth-scale", "0.001"]
     elif name == "folder in no layout":
         (tmp_path / "captures").mkdir()
         return ["--folder", tmp_path / "captures"]
@@ -217,6 +243,11 @@ def _bad(name: str, tmp_path, frame: dict) -> list[str]:
         return [*source[:4], "--intrinsics", bad]
     elif name == "principal point outside":
         return [*source[:4], "--fx", "60", "--fy", "60", "--cx", "48", "--cy", "64"]
+    elif name == "principal point outside, file without size":
+        (bad := tmp_path / "off-centre.json").write_text(
+            json.dumps({"fx": 60, "fy": 60, "cx": 200, "cy": 30})
+        )
+        return [*source[:4], "--intrinsics", bad]
     else:
         return source
     scale = ["--depth-scale", "0.001"] if name == "metres with a mm scale" else []
@@ -231,10 +262,17 @@ BAD_INPUTS = {
     "empty depth": "depth holds no valid pixel",
     "multi-channel EXR": "the EXR holds 3 different channels; pass a depth EXR with one channel",
     "png without a scale": "a 16-bit PNG depth needs --depth-scale",
+    "8-bit PNG": "an 8-bit PNG cannot hold metric depth (256 levels); pass a 16-bit PNG with --depth-scale, "
+    "or an EXR or NPY in metres",
+    "8-bit PNG with a scale": "an 8-bit PNG cannot hold metric depth",
+    "PNG whose channels differ": "the PNG holds 3 channels that differ; pass the depth as a single-channel 16-bit "
+    "PNG",
     "missing intrinsics": "missing intrinsics: pass --intrinsics FILE",
     "folder in no layout": "holds neither TransCG's metadata.json nor frames in ClearGrasp's layout",
     "inconsistent intrinsics": "intrinsics are for 100x70 images but the frame is 64x48, which is not an integer-ratio",
     "principal point outside": "principal point (cx, cy) = (48, 64) lies outside the 64x48 frame",
+    "principal point outside, file without size": "off-centre.json: principal point (cx, cy) = (200, 30) lies "
+    "outside the 64x48 frame, the size they are taken to be for (they give none)",
 }
 
 
@@ -321,7 +359,7 @@ def test_infer_frame_returns_outputs_at_the_input_size(pipeline):
     assert result.depth.shape == result.uncertainty.shape == result.priors["mask_prob"].shape == (90, 120)
     assert result.priors["normals"].shape == (90, 120, 3)
     np.testing.assert_array_equal(result.K, K)
-    working = pipeline.run_frame(rgb, depth, K, (64, 80))["depth"]
+    working = pipeline(rgb, depth, K, image_size=(64, 80))["depth"]
     assert np.isin(result.depth, working).all(), "depth is resized by nearest neighbour, never interpolated"
 
 
@@ -371,7 +409,7 @@ def test_bf16_inference_follows_float32_closely(pipeline, checkpoints):
         precision="bf16",
     )
     rgb, depth, K = plane_scene((64, 80))
-    full, half = pipeline.run_frame(rgb, depth, K, (64, 80)), bf16.run_frame(rgb, depth, K, (64, 80))
+    full, half = pipeline(rgb, depth, K, image_size=(64, 80)), bf16(rgb, depth, K, image_size=(64, 80))
     assert half["depth"].dtype == np.float32
     assert np.abs(half["depth"] - full["depth"]).mean() < 0.01  # metres; bf16 keeps ~3 significant digits
     with pytest.raises(ValueError, match="precision must be one of"):

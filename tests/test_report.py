@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 
 from transdiff.cli.tables import main as tables_main
-from transdiff.report import find_runs, glass_table, method_name, metrics_table, paper_tables
+from transdiff.report import find_runs, glass_table, method_name, metrics_table, paper_tables, pipeline_label
 
 TRANSDIFF = "transdiff.models.transdiff.TransDiff"
 SYNTHETIC = "/data/synthetic-cpu"
@@ -183,6 +183,23 @@ def test_methods_table_without_a_headline_transdiff_names_its_setting_and_ranks_
     ]
     assert "| transdiff (K = 2, 2 steps) | 0.0060 | 0.0120 | 0.500 | 8 |" in report
     assert "| raw | 0.0" not in report.split("uncertainty's ranking")[1]  # the raw depth reports none
+
+
+def test_a_transdiff_row_says_how_its_pipeline_ran(tmp_path):
+    """``transdiff-eval`` records the pipeline settings in metrics.json; the row carries them."""
+    _write(tmp_path / "k2", _transdiff("target_steps", steps=2, target=2), 0.1, subsets=False)
+    metrics = json.loads((tmp_path / "k2" / "metrics.json").read_text())
+    metrics["pipeline"] = {
+        "num_inference_steps": 2, "num_samples": 5, "keep_raw_outside_mask": True, "glass_median_px": 5,
+        "precision": "32",
+    }  # fmt: skip
+    (tmp_path / "k2" / "metrics.json").write_text(json.dumps(metrics))
+    table = _tables(paper_tables([tmp_path]))["Methods (paper tables I, II): synthetic-cpu"]
+    label = "transdiff (K = 2, 2 steps x 5 chains, sensor depth off the glass, 5 px glass median)"
+    assert table["all test images, transparent pixels"][2:] == [_row(label, 0.1)]
+    assert pipeline_label(metrics["pipeline"] | {"num_samples": 1, "glass_median_px": 0}) == (
+        "2 steps, sensor depth off the glass"
+    )
 
 
 def test_inference_steps_table_in_the_papers_sections_and_columns(runs):

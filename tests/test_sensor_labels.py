@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from transdiff.synth.labels import BACKGROUND, CONTACT, OCCLUSION, boundary_labels
+from transdiff.data.sample import BACKGROUND, CONTACT, OCCLUSION
+from transdiff.synth.labels import boundary_labels
 from transdiff.synth.sensor import (
     EDGE_DROPOUT,
     HOLE,

@@ -39,8 +39,8 @@ def test_the_cpu_plan_orders_every_stage_after_what_it_reads():
 
 def test_the_results_plan_measures_the_published_weights_and_trains_nothing():
     plan = load_plan("results")
-    assert {stage.command for stage in plan.stages.values()} == {"generate", "refine", "eval", "bench"}
-    assert plan.stages["eval-transdiff"].needs == {"refine"}
+    assert {stage.command for stage in plan.stages.values()} == {"generate", "eval", "bench"}
+    assert plan.stages["eval-transdiff"].needs == {"data"}
     assert plan.stages["bench"].needs == {
         "eval-raw",
         "eval-cleargrasp",
@@ -48,7 +48,8 @@ def test_the_results_plan_measures_the_published_weights_and_trains_nothing():
         "eval-transdiff",
     }
     line = " ".join(command_line(plan, plan.stages["eval-transdiff"]))
-    assert "weights=weights/cpu" in line and f"data.refined_cache={plan.folder('refine')}/cache" in line
+    # what transdiff-infer runs: the folder's own priors and settings, no refined-depth cache
+    assert "weights=weights/cpu" in line and "refined_cache" not in line and "checkpoints.priors" not in line
     for path in (
         REPO / "weights" / "cpu" / "weights.json",
         REPO / "weights" / "candidates" / "priors-462.ckpt",

@@ -10,11 +10,10 @@ import pytest
 import torch
 from scipy import ndimage
 
-from transdiff.data.sample import build_sample
+from transdiff.data.sample import OCCLUSION, build_sample
 from transdiff.geometry.camera import pixel_rays
 from transdiff.geometry.support import SurfaceHitsConfig, fit_plane, support_plane, surface_hits
 from transdiff.models.cleargrasp import ClearGraspBaseline, refined_uncertainty
-from transdiff.synth.labels import OCCLUSION
 
 WIDTH, HEIGHT, FOCAL = 160, 120, 140.0
 

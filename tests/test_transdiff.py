@@ -381,15 +381,15 @@ def test_pipeline_runs_a_camera_frame_through_the_oracle_refiner(tmp_path):
     depth = np.full((48, 64), 0.8, np.float32)
     depth[10:20, 10:20] = 0
     K = np.array([[60.0, 0, 31.5], [0, 60.0, 23.5], [0, 0, 1]])
-    out = pipeline.run_frame(rng.integers(0, 255, (48, 64, 3), dtype=np.uint8), depth, K, image_size=(32, 48))
+    out = pipeline(rng.integers(0, 255, (48, 64, 3), dtype=np.uint8), depth, K, image_size=(32, 48))
     assert out["depth"].shape == out["uncertainty"].shape == out["refined_depth"].shape == (32, 48)
     assert out["normals"].shape == (32, 48, 3) and out["boundary_prob"].shape == (32, 48, 3)
     assert np.allclose(out["refined_depth"], 0.8, atol=1e-3)  # the hole is filled from the flat surround
     assert np.allclose(out["K"][0, 0], 60.0 * 48 / 64)
     with pytest.raises(ValueError, match="metres"):
-        pipeline.run_frame(np.zeros((48, 64, 3), np.uint8), depth * 1000, K)
+        pipeline(np.zeros((48, 64, 3), np.uint8), depth * 1000, K)
     with pytest.raises(ValueError, match="3x3"):
-        pipeline.run_frame(np.zeros((48, 64, 3), np.uint8), depth, K[:2])
+        pipeline(np.zeros((48, 64, 3), np.uint8), depth, K[:2])
 
 
 def _train_on_a_flat_table(decoder, steps: int = 40) -> torch.Tensor:

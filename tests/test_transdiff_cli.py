@@ -110,7 +110,7 @@ def test_pipeline_on_the_cleargrasp_fixture_sample(stage_runs, fixtures_dir):
     dataset = ClearGrasp(root=fixtures_dir / "cleargrasp", split="test", image_size=(240, 320))
     sample = dataset[0]
     batch = {k: v[None] if isinstance(v, torch.Tensor) else [v] for k, v in sample.items()}
-    out = pipeline(batch)
+    out = pipeline.run_batch(batch)
     assert out["depth"].shape == out["uncertainty"].shape == out["refined_depth"].shape == (1, 1, 240, 320)
     assert out["mask_prob"].shape == (1, 1, 240, 320) and out["normals"].shape == (1, 3, 240, 320)
     assert torch.isfinite(out["depth"]).all() and float(out["depth"].min()) >= 0

@@ -20,9 +20,9 @@ from transdiff.io import file_sha256
 from transdiff.models.checkpoint import build_model
 from transdiff.pipeline import TransDiffPipeline
 from transdiff.weights import (
-    DEFAULT_WEIGHTS,
     INDEX_FILE,
     REFERENCE_FILE,
+    SHIPPED_WEIGHTS,
     WeightsError,
     export_weights,
     load_part,
@@ -45,7 +45,7 @@ def exported(stage_runs, tmp_path_factory) -> dict:
 
 def _depth(pipeline: TransDiffPipeline) -> np.ndarray:
     rgb, depth, K = plane_scene(SIZE)
-    return pipeline.run_frame(rgb, depth, K, SIZE)["depth"]
+    return pipeline(rgb, depth, K, image_size=SIZE)["depth"]
 
 
 def test_from_pretrained_gives_the_checkpoints_depth(exported):
@@ -148,11 +148,7 @@ def test_export_replaces_one_part_of_a_published_set_and_keeps_the_others_files(
     monkeypatch.setattr(export, "_reference_frame", lambda root: {"rgb": rgb, "raw_depth": depth, "K": K})
     base = exported["float16"]
     priors = exported["checkpoints"]["priors"]
-    note = tmp_path / "note.md"
-    note.write_text("Trained longer: mask IoU 0.95.\n")
-    out = export.main(
-        ["--priors", str(priors), "--base", str(base), "--note", str(note), "--out", str(tmp_path / "new")]
-    )
+    out = export.main(["--priors", str(priors), "--base", str(base), "--out", str(tmp_path / "new")])
     old, new = read_index(base), read_index(out)
     assert new["parts"]["transdiff"] == old["parts"]["transdiff"]
     kept, published = ((folder / "transdiff.safetensors").read_bytes() for folder in (out, base))
@@ -171,19 +167,25 @@ def test_export_replaces_one_part_of_a_published_set_and_keeps_the_others_files(
     assert new["parts"]["priors"]["source_checkpoint"] == str(priors)
     assert new["sources"] == {"priors": str(priors), "transdiff": str(base)}
     assert new["data"] == "toy"  # the base's records stay
+    # the card is the base's (no log of replacements: weights.json's sources say what replaced which part)
     card = (out / "MODEL_CARD.md").read_text()
-    assert card.startswith("# toy") and f"- `priors`: `{priors}`" in card and card.count("## Files") == 1
-    assert "Trained longer: mask IoU 0.95." in card
-    # a second replacement joins the list of the first, and its note follows the first one's
-    note.write_text("Fine-tuned.\n")
+    assert card.startswith("# toy") and card.count("## Files") == 1
+    # a card of its own replaces it, and the settings it records can be set
+    text = tmp_path / "card.md"
+    text.write_text("# Mine\n\nTrained longer: mask IoU 0.95.\n")
     again = export.main(
-        ["--transdiff", str(exported["checkpoints"]["transdiff"]), "--base", str(out), "--note", str(note),
-         "--out", str(tmp_path / "again")]
+        ["--transdiff", str(exported["checkpoints"]["transdiff"]), "--base", str(out), "--card", str(text),
+         "--pipeline", "glass_median_px=3", "keep_raw_outside_mask=true", "--out", str(tmp_path / "again")]
     )  # fmt: skip
     card = (again / "MODEL_CARD.md").read_text()
-    assert card.count("## Parts replaced since") == 1 and card.count("## Files") == 1
-    listed = f"- `priors`: `{priors}`\n- `transdiff`: `{exported['checkpoints']['transdiff']}`\n"
-    assert listed in card and card.index("Trained longer") < card.index("Fine-tuned.")
+    assert card.startswith("# Mine\n\nTrained longer") and card.count("## Files") == 1
+    assert read_index(again)["pipeline"] | {"precision": "32"} == {
+        "num_inference_steps": None, "num_samples": None, "keep_raw_outside_mask": True, "glass_median_px": 3,
+        "precision": "32",
+    }  # fmt: skip
+    with pytest.raises(SystemExit):
+        export.main(["--base", str(out), "--pipeline", "glass_median=3", "--out", str(tmp_path / "typo")])
+    assert "unknown pipeline setting(s) ['glass_median']" in capsys.readouterr().err
     # a published set is not overwritten by another export unless asked
     with pytest.raises(SystemExit):
         export.main(["--priors", str(priors), "--base", str(base), "--out", str(out)])
@@ -195,20 +197,20 @@ def test_export_replaces_one_part_of_a_published_set_and_keeps_the_others_files(
     pipeline = TransDiffPipeline.from_pretrained(
         out, num_inference_steps=export.REFERENCE_STEPS, num_samples=1
     )
-    assert np.median(np.abs(pipeline.run_frame(rgb, depth, K)["depth"] - reference["depth"])) < 1e-3
+    assert np.median(np.abs(pipeline(rgb, depth, K)["depth"] - reference["depth"])) < 1e-3
 
 
 @pytest.mark.skipif(
-    not (DEFAULT_WEIGHTS / INDEX_FILE).is_file(), reason=f"no shipped weights in {DEFAULT_WEIGHTS}"
+    not (SHIPPED_WEIGHTS / INDEX_FILE).is_file(), reason=f"no shipped weights in {SHIPPED_WEIGHTS}"
 )
 def test_the_shipped_half_precision_weights_give_their_full_precision_depth():
     """``reference.npz`` holds the full-precision run's depth on frames of the plane scene, written at export."""
-    reference = np.load(DEFAULT_WEIGHTS / REFERENCE_FILE)
+    reference = np.load(SHIPPED_WEIGHTS / REFERENCE_FILE)
     pipeline = TransDiffPipeline.from_pretrained(
         num_samples=1, num_inference_steps=int(reference["num_inference_steps"])
     )
     rgb, depth, K = (reference[k] for k in ("rgb", "raw_depth", "K"))
-    completed = pipeline.run_frame(rgb, depth, K)["depth"]
+    completed = pipeline(rgb, depth, K)["depth"]
     assert np.median(np.abs(completed - reference["depth"])) < 1e-3  # metres
 
 
@@ -238,19 +240,19 @@ def test_infer_runs_from_a_weights_folder_and_refuses_a_priors_checkpoint_withou
 
 
 @pytest.mark.skipif(
-    not (DEFAULT_WEIGHTS / INDEX_FILE).is_file(), reason=f"no shipped weights in {DEFAULT_WEIGHTS}"
+    not (SHIPPED_WEIGHTS / INDEX_FILE).is_file(), reason=f"no shipped weights in {SHIPPED_WEIGHTS}"
 )
 def test_infer_with_no_model_flag_uses_the_shipped_weights(tmp_path):
     """As a new user runs it: no checkpoint, a frame of another size than the weights' 320x240."""
     out = tmp_path / "out"
     run_cli("infer", *frame_files(tmp_path, (96, 128)), "--out", out)
-    assert json.loads((out / "frame.json").read_text())["weights"] == str(DEFAULT_WEIGHTS)
+    assert json.loads((out / "frame.json").read_text())["weights"] == str(SHIPPED_WEIGHTS)
     completed = np.load(out / "depth.npy")
     assert completed.shape == (96, 128) and np.isfinite(completed).all()
 
 
 @pytest.mark.skipif(
-    not (DEFAULT_WEIGHTS / INDEX_FILE).is_file(), reason=f"no shipped weights in {DEFAULT_WEIGHTS}"
+    not (SHIPPED_WEIGHTS / INDEX_FILE).is_file(), reason=f"no shipped weights in {SHIPPED_WEIGHTS}"
 )
 def test_infer_on_the_real_cleargrasp_frame_with_the_shipped_weights(fixtures_dir, tmp_path):
     """The README's first command on ClearGrasp's real D435 frame (1280x720): every output, no model flag."""
@@ -272,7 +274,7 @@ def test_infer_on_the_real_cleargrasp_frame_with_the_shipped_weights(fixtures_di
 
 
 @pytest.mark.skipif(
-    not (DEFAULT_WEIGHTS / INDEX_FILE).is_file(), reason=f"no shipped weights in {DEFAULT_WEIGHTS}"
+    not (SHIPPED_WEIGHTS / INDEX_FILE).is_file(), reason=f"no shipped weights in {SHIPPED_WEIGHTS}"
 )
 def test_a_priors_checkpoint_replaces_the_shipped_priors_of_the_grasp_source(stage_runs):
     """``transdiff-grasp method=transdiff checkpoints.priors=<ckpt>``: a priors run with the shipped diffusion."""

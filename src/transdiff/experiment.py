@@ -9,9 +9,11 @@ import json
 import logging
 import uuid
 from collections.abc import Mapping
+from dataclasses import asdict
 from pathlib import Path
 
 import lightning as L
+import torch
 from hydra.utils import instantiate
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.loggers import Logger, WandbLogger
@@ -28,8 +30,9 @@ from transdiff.callbacks.metrics import (
 from transdiff.callbacks.predictions import SavePredictions
 from transdiff.io import write_atomic
 from transdiff.metrics.priors import priors_results
-from transdiff.models.base import PlatformModel
+from transdiff.models.base import DepthCompletionModel, PlatformModel
 from transdiff.models.checkpoint import CheckpointError, build_model, load_checkpoint, model_from_checkpoint
+from transdiff.models.transdiff import TransDiff
 from transdiff.pipeline import TransDiffPipeline
 from transdiff.weights import WeightsError, load_part
 
@@ -121,6 +124,45 @@ def warm_start(model: PlatformModel, folder: str | Path) -> None:
     log.info("init_weights: the parameters of %s's %s part", folder, model.stage)
 
 
+class PipelineEvaluation(DepthCompletionModel):
+    """A :class:`TransDiffPipeline` tested by Lightning, so that ``transdiff-eval`` (and a training run's test)
+    measures exactly what ``transdiff-infer`` and the grasp benchmark run."""
+
+    stage = TransDiff.stage
+
+    def __init__(self, pipeline: TransDiffPipeline):
+        super().__init__()
+        self.pipeline = pipeline
+        self.model = pipeline.model  # a submodule: Lightning places it on the test device
+        self.model_config = pipeline.model.model_config
+
+    def predict_depth(self, batch: dict) -> torch.Tensor:
+        return self.pipeline.run_batch(batch)["depth"]
+
+    def setup(self, stage: str) -> None:
+        """The model's own checks (a refined-depth cache against its refiner) see the trainer and its data."""
+        self.model.trainer = self.trainer
+        self.model.setup(stage)
+
+    def test_step(self, batch: dict, batch_idx: int) -> dict:
+        out = self.pipeline.run_batch(batch)
+        return {k: out[k] for k in ("depth", "uncertainty") if k in out}
+
+
+def tested_module(model: PlatformModel, settings: Mapping | None = None) -> L.LightningModule:
+    """What a test runs: a TransDiff model through its pipeline (``settings``: PipelineSettings fields that
+    depart from the defaults), any other model as it is."""
+    if isinstance(model, TransDiff):
+        return PipelineEvaluation(TransDiffPipeline(model, **dict(settings or {})))
+    if settings:
+        raise ValueError(f"pipeline settings {sorted(settings)} apply to a TransDiff model, not to {model.stage}")
+    return model
+
+
+def _pipeline_section(module: L.LightningModule) -> dict:
+    return {"pipeline": asdict(module.pipeline.settings)} if isinstance(module, PipelineEvaluation) else {}
+
+
 def _require_metrics_callback(callbacks: list[L.Callback]) -> None:
     if not any(isinstance(callback, DepthMetricsLogger) for callback in callbacks):
         raise ValueError("the callbacks config must include transdiff.callbacks.metrics.DepthMetricsLogger")
@@ -184,10 +226,12 @@ def train(cfg: DictConfig) -> float | None:
             )
             trainer.validate(model, datamodule=datamodule)
         fitted = {k: float(v) for k, v in trainer.callback_metrics.items()}
-        tested = {}
+        tested, tested_as = {}, model
         if cfg.get("test", True):
-            ckpt = best_checkpoint if not trainer.fast_dev_run else None
-            tested = trainer.test(model, datamodule=datamodule, ckpt_path=ckpt)[0]
+            if best_checkpoint and not trainer.fast_dev_run:
+                model.load_state_dict(load_checkpoint(best_checkpoint)["state_dict"])
+            tested_as = tested_module(model)
+            tested = trainer.test(tested_as, datamodule=datamodule)[0]
         payload = (
             {
                 "model": cfg.model._target_,
@@ -199,6 +243,7 @@ def train(cfg: DictConfig) -> float | None:
                 "val": nest_results("val", fitted),
                 "test": nest_results("test", tested),
             }
+            | _pipeline_section(tested_as)
             | priors_sections({"val": fitted, "test": tested})
             | group_sections({"val": fitted, "test": tested})
         )
@@ -216,14 +261,20 @@ def evaluate(cfg: DictConfig) -> dict:
     run_dir = Path(cfg.paths.output_dir)
     if cfg.get("ckpt_path") and cfg.get("weights"):
         raise ValueError("give ckpt_path (a run's checkpoint) or weights (a weights folder), not both")
+    settings = dict(cfg.get("pipeline") or {})
     if cfg.get("ckpt_path"):
-        model = model_from_checkpoint(cfg.ckpt_path, overrides=cfg.get("model_overrides"))
+        module = tested_module(
+            model_from_checkpoint(cfg.ckpt_path, overrides=cfg.get("model_overrides")), settings
+        )
     elif cfg.get("weights"):
-        model = TransDiffPipeline.from_pretrained(
-            cfg.weights,
-            priors_checkpoint=cfg.checkpoints.get("priors"),
-            model_overrides=cfg.get("model_overrides"),
-        ).model
+        module = PipelineEvaluation(
+            TransDiffPipeline.from_pretrained(
+                cfg.weights,
+                priors_checkpoint=cfg.checkpoints.get("priors"),
+                model_overrides=cfg.get("model_overrides"),
+                **settings,
+            )
+        )
     elif cfg.get("model_overrides"):
         raise ValueError(
             "model_overrides edit a checkpoint's or weights folder's stored model config and need ckpt_path or "
@@ -236,6 +287,7 @@ def evaluate(cfg: DictConfig) -> dict:
                 f"model {cfg.model._target_} learns and has no weights here: pass ckpt_path=<run>/checkpoints/"
                 "<file>.ckpt, or weights=<folder> (e.g. weights/cpu, the shipped TransDiff)"
             )
+        module = tested_module(model, settings)
     datamodule = instantiate(cfg.data)
     callbacks = build_callbacks(cfg)
     _require_metrics_callback(callbacks)
@@ -244,15 +296,16 @@ def evaluate(cfg: DictConfig) -> dict:
     loggers = build_loggers(cfg, run_dir)
     try:
         trainer: L.Trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
-        tested = trainer.test(model, datamodule=datamodule)[0]
+        tested = trainer.test(module, datamodule=datamodule)[0]
         payload = (
             {
-                "model": (model.model_config or {}).get("_target_"),
-                "model_config": model.model_config,
+                "model": (module.model_config or {}).get("_target_"),
+                "model_config": module.model_config,
                 "checkpoint": cfg.get("ckpt_path") or cfg.get("weights"),
                 "data_root": str(cfg.data.root),
                 "test": nest_results("test", tested),
             }
+            | _pipeline_section(module)
             | priors_sections({"test": tested})
             | group_sections({"test": tested})
         )

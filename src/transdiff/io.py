@@ -9,7 +9,7 @@ from __future__ import annotations
 import hashlib
 import os
 import re
-import tempfile
+import secrets
 from collections.abc import Callable
 from contextlib import contextmanager
 from pathlib import Path
@@ -59,13 +59,14 @@ def read_rgb(path: str | Path) -> np.ndarray:
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB).astype(np.float32) / 255.0
 
 
-def read_png(path: str | Path, dtype: type | None = None) -> np.ndarray:
-    """Read a single-channel PNG exactly as stored (uint8 masks/labels, uint16 depth)."""
+def read_png(path: str | Path, dtype: type | None = None, all_channels: bool = False) -> np.ndarray:
+    """Read a PNG exactly as stored (uint8 masks/labels, uint16 depth): (H, W), channel 0 of a colour PNG, or
+    with ``all_channels`` (H, W, C) for a colour PNG, for callers that must check the channels agree."""
     path = require_file(Path(path))
     image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if image is None:
         raise DataFormatError(f"{path}: not a readable PNG")
-    if image.ndim == 3:
+    if image.ndim == 3 and not all_channels:
         image = image[..., 0]
     if dtype is not None and image.dtype != dtype:
         raise DataFormatError(f"{path}: holds {image.dtype} pixels, expected {np.dtype(dtype).name}")
@@ -159,8 +160,9 @@ def atomic_path(final: str | Path):
     """
     final = Path(final)
     final.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(dir=final.parent, prefix=f".{final.name}.", suffix=final.suffix)
-    os.close(handle)
+    # not mkstemp, whose files are 0600 whatever the umask: the file gets the permissions any new file would
+    temporary = final.parent / f".{final.name}.{secrets.token_hex(6)}{final.suffix}"
+    os.close(os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
     try:
         yield Path(temporary)
         os.replace(temporary, final)

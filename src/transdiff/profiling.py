@@ -115,8 +115,8 @@ class FramePipeline(Protocol):
 
     def with_settings(self, **options) -> FramePipeline: ...
 
-    def run_frame(
-        self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, image_size: tuple[int, int] | None = None
+    def __call__(
+        self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, *, image_size: tuple[int, int] | None = None
     ) -> dict: ...
 
 
@@ -154,7 +154,7 @@ def measure(
     for repeat in range(repeats + 1):
         reset_peak_memory(pipeline.device)
         with StageTimer() as timer, stage("frame"):
-            pipeline.run_frame(*frame, image_size=size)
+            pipeline(*frame, image_size=size)
         if repeat:
             records.append(timer.records)
             memory.append(peak_memory_mb(pipeline.device))

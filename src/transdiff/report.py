@@ -5,11 +5,11 @@ test split's transparent pixels, over all test images and per dataset subset, fo
 for runs with an uncertainty, its AUSE; the methods tables add every pixel with ground truth:
 
 - methods (tables I, II), one per dataset: a row per method (:func:`method_name`), baselines first; of the
-  TransDiff runs only those at the headline setting (standard training, ``HEADLINE_STEPS`` inference steps), or
-  every one, named by its setting, where a dataset has none at it;
+  TransDiff runs only those at the headline setting (standard training, :func:`headline_steps` inference steps),
+  or every one, named by its setting, where a dataset has none at it;
 - inference steps (table III), one per dataset: the TransDiff runs with a ``training_mode`` and refined
-  conditioning. ``t=20`` (standard training, the headline), then the standard runs evaluated with fewer steps, then
-  the runs trained for their ``target_steps``, each section with the most steps first;
+  conditioning. The headline (standard training, ``t=`` its steps), then the standard runs evaluated with fewer
+  steps, then the runs trained for their ``target_steps``, each section with the most steps first;
 - conditioning (table IV): the TransDiff runs at the headline setting by ``conditioning``, a section per dataset.
 
 A row's name that two runs of one table share gets each run's directory (relative to their common folder).
@@ -20,12 +20,15 @@ A row's name that two runs of one table share gets each run's directory (relativ
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import statistics
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+
+from omegaconf import OmegaConf
 
 from transdiff.configs import upgrade_model_config
 from transdiff.metrics.depth import METRIC_NAMES
@@ -50,8 +53,8 @@ METHOD_NAMES = {
 #: Rows of the methods table in this order (the paper's: sensor, baselines, TransDiff); other names follow.
 METHOD_ORDER = ("raw", "cleargrasp", "cleargrasp_oracle", "regression", "transdiff_only_rgb", "transdiff")
 CONDITIONING_ORDER = ("refined", "only_rgb")
-#: DDIM steps TransDiff trains and reports its headline numbers with (table III's first row).
-HEADLINE_STEPS = 20
+#: The model config TransDiff runs are built from: its defaults are the headline setting.
+TRANSDIFF_CONFIG = Path(__file__).with_name("conf") / "model" / "transdiff.yaml"
 CHANGED_INFERENCE = "Directly change inference without training"
 TRAINED_STEPS = "Train with different inference steps"
 
@@ -227,12 +230,19 @@ def _is_transdiff(run: Run) -> bool:
     return METHOD_NAMES.get(run.config.get("_target_")) == "transdiff"
 
 
+@functools.cache
+def headline_steps() -> int:
+    """DDIM steps TransDiff trains and reports its headline numbers with (table III's first row): those a run
+    takes unless told otherwise, its model config's."""
+    return int(OmegaConf.load(TRANSDIFF_CONFIG).num_inference_steps)
+
+
 def _is_headline(run: Run) -> bool:
     """TransDiff as its headline numbers are measured; a config without the ablation keys is taken to be."""
     config = run.config
     return (
         config.get("training_mode", "standard") == "standard"
-        and config.get("num_inference_steps", HEADLINE_STEPS) == HEADLINE_STEPS
+        and config.get("num_inference_steps", headline_steps()) == headline_steps()
     )
 
 
@@ -303,13 +313,35 @@ def _by_dataset(runs: Iterable[Run]) -> dict[str, list[Run]]:
     return dict(sorted(grouped.items()))
 
 
+def pipeline_label(settings: Mapping) -> str:
+    """How a TransDiff pipeline ran (``metrics.json``'s ``pipeline``), in a table row's words."""
+    chains = settings.get("num_samples") or 1
+    words = [f"{settings['num_inference_steps']} steps" + (f" x {chains} chains" if chains > 1 else "")]
+    if settings.get("keep_raw_outside_mask"):
+        words.append("sensor depth off the glass")
+    if settings.get("glass_median_px"):
+        words.append(f"{settings['glass_median_px']} px glass median")
+    if settings.get("precision", "32") != "32":
+        words.append(settings["precision"])
+    return ", ".join(words)
+
+
 def _methods_row(run: Run, headline: bool) -> tuple[str, Run]:
-    """A methods table's row: the method's name, with its training and sampling setting when not the headline."""
+    """A methods table's row: the method's name, with its training and sampling setting when not the headline,
+    and the pipeline settings a TransDiff evaluation ran with."""
     name, config = method_name(run.config), run.config
-    if headline or not _is_transdiff(run):
+    if not _is_transdiff(run):
         return name, run
+    settings = run.metrics.get("pipeline")
+    if headline:
+        return (f"{name} ({pipeline_label(settings)})" if settings else name), run
     trained = f"K = {config['target_steps']}" if config.get("training_mode") == "target_steps" else "standard"
-    return f"{name} ({trained}, {config.get('num_inference_steps', HEADLINE_STEPS)} steps)", run
+    sampled = (
+        pipeline_label(settings)
+        if settings
+        else f"{config.get('num_inference_steps', headline_steps())} steps"
+    )
+    return f"{name} ({trained}, {sampled})", run
 
 
 def methods_tables(runs: Sequence[Run]) -> list[str]:
@@ -340,7 +372,7 @@ def _steps_sections(runs: Sequence[Run]) -> Sections:
         members = [
             r for r in runs
             if r.config["training_mode"] == mode and key in r.config
-            and (headline is None or (r.config[key] == HEADLINE_STEPS) == headline)
+            and (headline is None or (r.config[key] == headline_steps()) == headline)
         ]  # fmt: skip
         return [(f"t={r.config[key]}", r) for r in sorted(members, key=lambda r: -r.config[key])]
 

@@ -25,11 +25,14 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
+from transdiff.conf import CONFIG_DIR
 from transdiff.io import write_atomic
 from transdiff.report import read_metrics
 
 #: the folder of the plans, beside the other Hydra configs
-PLANS_DIR = Path(__file__).resolve().parents[2] / "conf" / "stages"
+PLANS_DIR = Path(CONFIG_DIR) / "stages"
+#: the checkout a plan runs in (its bench script, its commit): make's PROJECT_ROOT, else the working folder
+PROJECT_ROOT = Path(os.environ.get("PROJECT_ROOT") or Path.cwd())
 DONE_FILE = "stage.json"
 LOG_FILE = "stage.log"
 REFERENCE = re.compile(r"\{([A-Za-z0-9_-]+)\.(best|dir)\}")
@@ -170,7 +173,7 @@ def command_line(plan: Plan, stage: Stage) -> list[str]:
     args = [REFERENCE.sub(resolve, arg) for arg in stage.args]
     folder = plan.folder(stage.name)
     if stage.command == "bench":
-        return [sys.executable, str(PLANS_DIR.parents[1] / COMMANDS["bench"]), *args, "--out", str(folder)]
+        return [sys.executable, str(PROJECT_ROOT / COMMANDS["bench"]), *args, "--out", str(folder)]
     if stage.command == "train":
         args += plan.train_args
         if (folder / "checkpoints" / "last.ckpt").is_file():
@@ -197,7 +200,7 @@ def _commit() -> str:
     """The repository's commit (short), with ``+`` when the work tree differs from it; ``unknown`` outside git."""
 
     def git(*args: str) -> str:
-        return subprocess.run(["git", *args], capture_output=True, text=True, cwd=PLANS_DIR.parents[1]).stdout
+        return subprocess.run(["git", *args], capture_output=True, text=True, cwd=PROJECT_ROOT).stdout
 
     commit = git("rev-parse", "--short", "HEAD").strip()
     return (commit + "+" * bool(git("status", "--porcelain", "--untracked-files=no").strip())) or "unknown"
@@ -216,7 +219,7 @@ def _start(plan: Plan, stage: Stage) -> _Running:
     threads = str(stage.cores)
     env = os.environ | {"OMP_NUM_THREADS": threads, "MKL_NUM_THREADS": threads}
     process = subprocess.Popen(
-        command, stdout=log, stderr=subprocess.STDOUT, env=env, cwd=PLANS_DIR.parents[1]
+        command, stdout=log, stderr=subprocess.STDOUT, env=env, cwd=PROJECT_ROOT
     )
     print(
         f"[{time.strftime('%H:%M:%S')}] start {stage.name} ({stage.cores} cores): log {log_path}", flush=True

@@ -12,6 +12,7 @@ part by name.
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import tempfile
 from collections.abc import Mapping
@@ -30,8 +31,10 @@ WEIGHTS_FORMAT = 1
 INDEX_FILE = "weights.json"
 CARD_FILE = "MODEL_CARD.md"
 REFERENCE_FILE = "reference.npz"
-#: the weights the platform ships and loads when no checkpoint is given
-DEFAULT_WEIGHTS = Path(__file__).resolve().parents[2] / "weights" / "cpu"
+#: the weights the platform ships inside the package (a checkout's ``weights/cpu`` links to them)
+SHIPPED_WEIGHTS = Path(__file__).resolve().parent / "pretrained" / "cpu"
+#: the environment variable that points every entry point at another default weights folder
+WEIGHTS_ENV = "TRANSDIFF_WEIGHTS"
 DTYPES = {"float16": torch.float16, "bfloat16": torch.bfloat16, "float32": torch.float32}
 
 
@@ -121,13 +124,18 @@ def export_weights(
     return out
 
 
-def read_index(folder: str | Path) -> dict:
-    folder = Path(folder)
+def default_weights() -> Path:
+    """The weights folder used when none is named: ``$TRANSDIFF_WEIGHTS`` where set, else the shipped one."""
+    return Path(os.environ.get(WEIGHTS_ENV) or SHIPPED_WEIGHTS)
+
+
+def read_index(folder: str | Path | None = None) -> dict:
+    folder = Path(folder) if folder is not None else default_weights()
     path = folder / INDEX_FILE
     if not path.is_file():
         raise WeightsError(
-            f"{path}: no weights index; pass a folder written by transdiff-export "
-            f"(the shipped one is {DEFAULT_WEIGHTS})"
+            f"{path}: no weights index; pass a folder written by transdiff-export, or set {WEIGHTS_ENV} "
+            f"to one (the shipped one is {SHIPPED_WEIGHTS})"
         )
     try:
         index = json.loads(path.read_text())
@@ -144,11 +152,14 @@ def read_index(folder: str | Path) -> dict:
 
 
 def load_part(
-    folder: str | Path, part: str, expected_stage: str | None = None, overrides: Mapping | None = None
+    folder: str | Path | None,
+    part: str,
+    expected_stage: str | None = None,
+    overrides: Mapping | None = None,
 ) -> PlatformModel:
-    """The network ``part`` of a weights folder, built from its config (``overrides`` merged in, e.g. fewer
-    inference steps), its file checked against its sha256."""
-    folder = Path(folder)
+    """The network ``part`` of a weights folder (None: :func:`default_weights`), built from its config
+    (``overrides`` merged in, e.g. fewer inference steps), its file checked against its sha256."""
+    folder = Path(folder) if folder is not None else default_weights()
     index = read_index(folder)
     entry = index["parts"].get(part)
     if entry is None:

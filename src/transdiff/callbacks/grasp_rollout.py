@@ -12,6 +12,7 @@ import torch
 
 from transdiff.grasp.benchmark import benchmark_config
 from transdiff.grasp.rollout import GraspBenchmarkConfig, GraspRollout
+from transdiff.grasp.sources import as_source
 
 log = logging.getLogger(__name__)
 
@@ -19,7 +20,9 @@ log = logging.getLogger(__name__)
 class GraspRolloutCallback(L.Callback):
     """Every ``every_n_epochs`` validation epochs (not the sanity check), on rank 0: the first ``num_scenes``
     scenes of a small grasp benchmark with the model being trained; logs ``grasp/<metric>`` (sr, dr, first-grasp
-    success). ``benchmark`` holds :class:`GraspBenchmarkConfig` fields (a dict from the config is fine)."""
+    success). ``benchmark`` holds :class:`GraspBenchmarkConfig` fields (a dict from the config is fine); a TransDiff
+    model runs through :class:`~transdiff.pipeline.TransDiffPipeline` with the ``pipeline`` settings (fields of
+    :class:`~transdiff.pipeline.PipelineSettings`; unset: its defaults), as the grasp benchmark runs a checkpoint."""
 
     def __init__(
         self,
@@ -28,6 +31,7 @@ class GraspRolloutCallback(L.Callback):
         benchmark: GraspBenchmarkConfig | dict | None = None,
         out_dir: str | None = None,
         metrics: tuple[str, ...] = ("sr", "dr", "first_grasp_sr", "attempts"),
+        pipeline: dict | None = None,
     ):
         super().__init__()
         if isinstance(benchmark, dict) or benchmark is None:
@@ -36,6 +40,7 @@ class GraspRolloutCallback(L.Callback):
         self.every_n_epochs, self.num_scenes = every_n_epochs, num_scenes
         self.out_dir, self.metrics = out_dir, tuple(metrics)
         self.last: dict[str, float] = {}
+        self.pipeline_options = dict(pipeline or {})
 
     def on_validation_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         if trainer.sanity_checking or (trainer.current_epoch + 1) % self.every_n_epochs:
@@ -51,8 +56,9 @@ class GraspRolloutCallback(L.Callback):
         """The rollout interface: a few scenes with ``pipeline`` (a model, a TransDiff pipeline or a source)."""
         out_dir = None if self.out_dir is None else f"{self.out_dir}/epoch{epoch or 0:03d}"
         rollout = GraspRollout(self.config, out_dir)
+        source = as_source(pipeline, pipeline_options=self.pipeline_options)
         with torch.no_grad():
-            summary = rollout.run(pipeline, scene_indices=list(range(self.num_scenes)), progress=False)
+            summary = rollout.run(source, scene_indices=list(range(self.num_scenes)), progress=False)
         log.info(
             "grasp rollout (%d scenes): %s", self.num_scenes, {k: round(v, 3) for k, v in summary.items()}
         )

@@ -1,16 +1,17 @@
-"""Command-line entry points. Hydra apps read the config tree in the repository's ``conf/``.
+"""Command-line entry points. Hydra apps read the config tree shipped inside the package (:data:`CONFIG_DIR`), so
+they run from any folder after ``pip install``.
 
 ``${mixed_precision:<accelerator>}`` in a config is ``bf16-mixed`` where bfloat16 is fast (a GPU, or a CPU with
 AVX512-BF16 or AMX) and ``32-true`` elsewhere: on a CPU without them bfloat16 autocast is emulated, and the demo's
 TransDiff training ran 12 times slower per step under it (AMD EPYC with AVX2: 0.11 against 1.28 steps a second).
 """
 
-from pathlib import Path
-
 import torch
 from omegaconf import OmegaConf
 
-CONFIG_DIR = str(Path(__file__).resolve().parents[3] / "conf")
+from transdiff.conf import CONFIG_DIR
+
+__all__ = ["CONFIG_DIR", "mixed_precision"]
 
 
 def mixed_precision(accelerator: str) -> str:

@@ -17,9 +17,11 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import get_args
 
 import numpy as np
 
+from transdiff.geometry.depth2depth import Depth2DepthConfig, Solver, complete_depth_with_info
 from transdiff.io import DataFormatError, read_png, write_image
 
 PROG = "transdiff-depth2depth"
@@ -49,19 +51,33 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "-cy", type=float, required=True, help="principal point y (pixels from the BOTTOM row)"
     )
-    parser.add_argument("-inertia_weight", type=float, default=1000.0, help="data term weight (default 1000)")
     parser.add_argument(
-        "-smoothness_weight", type=float, default=0.001, help="smoothness weight (default 0.001)"
+        "-inertia_weight",
+        type=float,
+        default=Depth2DepthConfig.inertia_weight,
+        help="data term weight (default %(default)g)",
     )
     parser.add_argument(
-        "-tangent_weight", type=float, default=1.0, help="normal (tangent) term weight (default 1)"
+        "-smoothness_weight",
+        type=float,
+        default=Depth2DepthConfig.smoothness_weight,
+        help="smoothness weight (default %(default)g)",
+    )
+    parser.add_argument(
+        "-tangent_weight",
+        type=float,
+        default=Depth2DepthConfig.tangent_weight,
+        help="normal (tangent) term weight (default %(default)g)",
     )
     parser.add_argument(
         "-input_normals", help="HDF5 normals, dataset 'result' (3, H, W); no tangent term without"
     )
     parser.add_argument("-input_tangent_weight", help="uint16 PNG of B x 1000 (default: B = 1 everywhere)")
     parser.add_argument(
-        "-solver", choices=("auto", "ring", "full"), default="auto", help="transdiff extension (default auto)"
+        "-solver",
+        choices=get_args(Solver),
+        default=Depth2DepthConfig.solver,
+        help="transdiff extension (default %(default)s)",
     )
     parser.add_argument("-v", action="store_true", help="print what was solved and how long it took")
     return parser
@@ -98,8 +114,6 @@ def _read_normals(path: str, shape: tuple[int, int]) -> np.ndarray:
 
 def run(args: argparse.Namespace) -> str:
     """Read, solve, write; returns a one-line summary. Raises InputError / ValueError on bad input."""
-    from transdiff.geometry.depth2depth import complete_depth_with_info
-
     output = Path(args.output)
     if output.suffix.lower() != ".png":
         raise InputError(f"output {args.output!r} must be a .png file (uint16 depth, metres x 4000)")

@@ -16,31 +16,34 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
+import sys
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from transdiff.data.synthetic import SyntheticGlass
 from transdiff.models.base import PlatformModel
 from transdiff.models.checkpoint import model_from_checkpoint
 from transdiff.models.priors import GeometryPriors
 from transdiff.models.transdiff import TransDiff
-from transdiff.pipeline import TransDiffPipeline
+from transdiff.pipeline import PipelineSettings, TransDiffPipeline
 from transdiff.report import read_metrics
 from transdiff.stages import DONE_FILE, best_checkpoint
 from transdiff.weights import (
     CARD_FILE,
-    DEFAULT_WEIGHTS,
     DTYPES,
     INDEX_FILE,
+    SHIPPED_WEIGHTS,
     export_weights,
     load_part,
     read_index,
 )
 
 PARTS = ("transdiff", "priors", "regression")
-REPLACED_HEADING = "## Parts replaced since (the figures above are of the parts they replaced)"
 #: DDIM steps and chains of the reference depth (one chain: the comparison needs no sampling spread)
 REFERENCE_STEPS = 5
 
@@ -53,7 +56,7 @@ def _reference_frame(data_root: Path) -> dict[str, np.ndarray]:
 
 
 def _depth(pipeline: TransDiffPipeline, frame: dict) -> np.ndarray:
-    return pipeline.run_frame(frame["rgb"], frame["raw_depth"], frame["K"])["depth"]
+    return pipeline(frame["rgb"], frame["raw_depth"], frame["K"])["depth"]
 
 
 def _metrics_lines(runs: dict[str, Path]) -> list[str]:
@@ -89,7 +92,7 @@ def plan_card(
     if "eval-cleargrasp" in stages:
         runs["eval-cleargrasp"] = plan_dir / "eval-cleargrasp"
     commands = [
-        f"- `{name}` ({record['wall_s'] / 60:.1f} min): `{record['command']}`"
+        f"- `{name}` ({record['wall_s'] / 60:.1f} min): `{portable_command(record['command'])}`"
         for name, record in stages.items()
     ]
     card = f"""# TransDiff weights: the `cpu` profile
@@ -109,7 +112,7 @@ full-precision checkpoint (`reference.npz`, {REFERENCE_STEPS} DDIM steps, one ch
 
 `eval-cleargrasp` is the priors part with the global optimization (ClearGrasp's method).
 
-## Commands (`make cpu`, {plan_dir})
+## Commands (`make cpu`, {portable_command(str(plan_dir.resolve()))})
 
 {chr(10).join(commands)}
 """
@@ -121,7 +124,7 @@ full-precision checkpoint (`reference.npz`, {REFERENCE_STEPS} DDIM steps, one ch
         },
         "half_precision_median_error_mm": half_error_mm,
         "metrics": {name: read_metrics(run).get("test") for name, run in runs.items()},
-        "commands": {name: record["command"] for name, record in stages.items()},
+        "commands": {name: portable_command(record["command"]) for name, record in stages.items()},
     }
     return card, extra
 
@@ -132,23 +135,38 @@ def _pipeline(parts: dict, steps: int) -> TransDiffPipeline:
     transdiff, priors = parts["transdiff"], parts["priors"]
     if not isinstance(transdiff, PlatformModel):
         transdiff = model_from_checkpoint(transdiff, expected_stage=TransDiff.stage)
-    if not isinstance(priors, PlatformModel):
-        priors = model_from_checkpoint(priors, expected_stage=GeometryPriors.stage)
+    priors_checkpoint = None if isinstance(priors, PlatformModel) else str(priors)
+    if priors_checkpoint is not None:
+        priors = model_from_checkpoint(priors_checkpoint, expected_stage=GeometryPriors.stage)
     if transdiff.refiner is not None:
-        transdiff.refiner.priors = priors.eval().requires_grad_(False)
+        transdiff.refiner.use_priors(priors, priors_checkpoint)
     return TransDiffPipeline(transdiff, num_inference_steps=steps, num_samples=1)
 
 
-def _base_card(base: Path, checkpoints: dict[str, Path], note: str) -> str:
-    """The published card of ``base`` (without its files table, which export writes anew), what replaced which
-    of its parts, and ``note`` (how the new parts were trained and what they measure)."""
-    card = (base / CARD_FILE).read_text().split("\n## Files\n")[0].rstrip()
-    replaced = "\n".join(f"- `{part}`: `{checkpoint}`" for part, checkpoint in checkpoints.items())
-    head, _, earlier = card.partition(f"\n{REPLACED_HEADING}\n")
-    if earlier:  # replaced before: the list grows, the notes follow in order
-        listing, _, notes = earlier.strip("\n").partition("\n\n")
-        return f"{head}\n{REPLACED_HEADING}\n\n{listing}\n{replaced}\n\n{notes}\n\n{note.strip()}\n"
-    return f"{card}\n\n{REPLACED_HEADING}\n\n{replaced}\n\n{note.strip()}\n"
+def recorded_settings(folder: Path, options: list[str], parser: argparse.ArgumentParser) -> dict:
+    """The pipeline settings a new folder records: those of ``folder`` (where it holds a set) updated by the
+    ``KEY=VALUE`` options, checked by :class:`PipelineSettings`."""
+    settings = read_index(folder).get("pipeline", {}) if (folder / INDEX_FILE).is_file() else {}
+    for option in options:
+        key, sep, value = option.partition("=")
+        if not sep:
+            parser.error(f"--pipeline {option}: expected KEY=VALUE")
+        settings[key] = yaml.safe_load(value)
+    try:
+        return asdict(PipelineSettings.from_mapping(settings, "--pipeline"))
+    except (TypeError, ValueError) as error:
+        parser.error(str(error))
+
+
+def _base_card(base: Path) -> str:
+    """The published card of ``base`` without its files table, which export writes anew."""
+    return (base / CARD_FILE).read_text().split("\n## Files\n")[0].rstrip()
+
+
+def portable_command(command: str) -> str:
+    """A recorded command as anyone runs it from a checkout: no interpreter path, paths relative to the checkout."""
+    root = f"{Path(os.environ.get('PROJECT_ROOT') or Path.cwd()).resolve()}/"
+    return command.replace(f"{sys.executable} ", "python ").replace(root, "")
 
 
 def main(argv: list[str] | None = None) -> Path:
@@ -162,13 +180,22 @@ def main(argv: list[str] | None = None) -> Path:
         help="a published weights folder whose parts stand in for those not given (replace one part of a set)",
     )
     parser.add_argument(
-        "--note", type=Path, help="with --base: a Markdown file for the card on what replaced the parts"
-    )
+        "--card", type=Path,
+        help="a Markdown file: the card's text (what the model is, its data, use and limits, figures); default: "
+        "the plan's generated card, or the --base card (weights.json `sources` records what replaced which part)",
+    )  # fmt: skip
     parser.add_argument(
         "--data", type=Path, default=Path("data/synthetic-cpu"), help="the set it was trained on"
     )
-    parser.add_argument("--out", type=Path, default=DEFAULT_WEIGHTS, help="default: %(default)s")
+    parser.add_argument(
+        "--out", type=Path, default=SHIPPED_WEIGHTS, help="default: the shipped set, %(default)s"
+    )
     parser.add_argument("--dtype", default="float16", choices=sorted(DTYPES))
+    parser.add_argument(
+        "--pipeline", nargs="+", default=[], metavar="KEY=VALUE",
+        help="the recommended pipeline settings the folder records (transdiff.pipeline.PipelineSettings fields, "
+        "e.g. glass_median_px=5), on top of those --base (else the set in --out) records",
+    )  # fmt: skip
     parser.add_argument(
         "--replace", action="store_true", help="overwrite the published set in --out (compare its card first)"
     )
@@ -180,6 +207,7 @@ def main(argv: list[str] | None = None) -> Path:
             "it only when it measures better: compare, then pass --replace (make weights ARGS=--replace), or "
             "write elsewhere with --out"
         )
+    settings = recorded_settings(args.base if args.base is not None else args.out, args.pipeline, parser)
     checkpoints = {p: getattr(args, p) for p in PARTS if getattr(args, p)}
     if args.plan_dir is not None:
         for part in PARTS:
@@ -204,13 +232,16 @@ def main(argv: list[str] | None = None) -> Path:
     if args.plan_dir is not None:
         card, extra = plan_card(args.plan_dir, args.data, error_mm, checkpoints)
     elif args.base is not None:
-        card = _base_card(args.base, checkpoints, args.note.read_text() if args.note else "")
+        card = _base_card(args.base)
         kept = {k: v for k, v in read_index(args.base).items() if k not in ("format", "image_size", "parts")}
         extra = kept | {"half_precision_median_error_mm": error_mm}
     else:
         card = f"# Weights `{args.out.name}`\n\nHalf precision changes the depth by {error_mm:.3f} mm (median).\n"
         extra = {"half_precision_median_error_mm": error_mm}
+    if args.card is not None:
+        card = args.card.read_text()
     extra["sources"] = {p: str(c) for p, c in checkpoints.items()} | {p: f"{args.base}" for p in base_parts}
+    extra["pipeline"] = settings
     reference_arrays = frame | {"depth": reference, "num_inference_steps": np.array(REFERENCE_STEPS)}
     out = export_weights(parts, args.out, args.dtype, card, extra, reference_arrays)
     shutil.rmtree(staging, ignore_errors=True)

@@ -6,9 +6,10 @@
 
 One frame writes its files into ``--out``; a folder (ClearGrasp's or TransCG's layout, detected) writes one
 sub-folder per frame. The files are listed in :mod:`transdiff.inference.outputs`. Every input (each frame of a
-folder too) is checked before the model loads; a bad input (file, unit, intrinsics, checkpoint) exits with status
-2 and writes nothing. Each frame's files appear together once all are written, so a run stopped midway keeps the
-frames it finished.
+folder too) is checked before the model loads; a bad input (file, unit, intrinsics, checkpoint, an --out that
+cannot be written) exits with status 2 and writes nothing, except that a folder's frames that fail to read are
+reported and skipped, the others run, and the status is then 2. Each frame's files appear together once all are
+written, so a run stopped midway keeps the frames it finished; the next run removes what the stopped one staged.
 """
 
 from __future__ import annotations
@@ -17,7 +18,9 @@ import argparse
 import dataclasses
 import logging
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -25,16 +28,39 @@ from tqdm import tqdm
 
 from transdiff.grasp.planner import PlannerConfig
 from transdiff.inference.api import infer_frame
-from transdiff.inference.frames import folder_frames, read_folder_frame, read_frame
+from transdiff.inference.frames import RGBDFrame, folder_frames, read_folder_frame, read_frame
 from transdiff.inference.intrinsics import intrinsics_from_values, read_intrinsics
-from transdiff.inference.outputs import OUTPUT_FORMATS, UNCERTAINTY_MAX, write_frame_outputs
+from transdiff.inference.outputs import (
+    FRAME_FILE,
+    OUTPUT_FORMATS,
+    UNCERTAINTY_MAX,
+    is_stale_staging,
+    remove_stale_staging,
+    why_not_replaceable,
+    why_unwritable,
+    write_frame_outputs,
+)
 from transdiff.io import DataFormatError, safe_name
 from transdiff.models.checkpoint import CheckpointError
 from transdiff.pipeline import DEFAULT_IMAGE_SIZE, PipelineSettings, TransDiffPipeline
-from transdiff.weights import DEFAULT_WEIGHTS
+from transdiff.weights import SHIPPED_WEIGHTS, WEIGHTS_ENV, default_weights
 
 PROG = "transdiff-infer"
 FLAGS = ("fx", "fy", "cx", "cy")
+
+
+class UsageError(Exception):
+    """An option the input rules out, found once the frames are listed: status 2, as argparse's errors."""
+
+
+class PendingFrame(NamedTuple):
+    """A frame to complete: ``read`` reads and checks it (a single frame was read when listed); ``inputs`` is what
+    ``frame.json`` records of where it came from."""
+
+    name: str
+    directory: Path
+    read: Callable[[], RGBDFrame]
+    inputs: dict
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -46,8 +72,9 @@ def build_parser() -> argparse.ArgumentParser:
     model = parser.add_argument_group("model")
     weights = model.add_mutually_exclusive_group()
     weights.add_argument(
-        "--weights", type=Path, default=DEFAULT_WEIGHTS,
-        help="a weights folder (python -m transdiff.weights export); default: the shipped %(default)s",
+        "--weights", type=Path,
+        help=f"a weights folder (transdiff-export); default: ${WEIGHTS_ENV} where set, else the shipped "
+        f"{SHIPPED_WEIGHTS}",
     )  # fmt: skip
     weights.add_argument(
         "--checkpoint",
@@ -64,22 +91,23 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     model.add_argument(
         "--keep-raw-outside-mask",
-        action="store_true",
-        help="keep the sensor's depth where valid outside the predicted glass mask (ClearGrasp's rule)",
+        action=argparse.BooleanOptionalAction,
+        help="keep the sensor's depth where valid outside the predicted glass mask (ClearGrasp's rule); "
+        "default: the weights' recommended setting (weights.json pipeline), off for a checkpoint",
     )
     model.add_argument(
         "--glass-median-px",
         type=int,
-        default=0,
         help="a median (odd window, px) of TransDiff's correction of the refined depth over the predicted glass: "
-        "removes its speckle and keeps the outline (0: off)",
+        "removes its speckle and keeps the outline (0: off; default: the weights' recommended setting, off for "
+        "a checkpoint)",
     )
     model.add_argument("--device", default="cpu", help="torch device (default cpu)")
     model.add_argument(
         "--precision",
-        default="32",
         choices=PipelineSettings.PRECISIONS,
-        help="bf16: bfloat16 autocast, as bf16-mixed training tests (faster where the CPU/GPU has bf16 units)",
+        help="bf16: bfloat16 autocast, as bf16-mixed training tests (faster where the CPU/GPU has bf16 units); "
+        "default: the weights' recommended setting, 32 for a checkpoint",
     )
     frames = parser.add_argument_group("input")
     source = frames.add_mutually_exclusive_group(required=True)
@@ -97,7 +125,13 @@ def build_parser() -> argparse.ArgumentParser:
         frames.add_argument(f"--{flag}", type=float, help=f"{flag} in pixels, instead of --intrinsics")
     output = parser.add_argument_group("output")
     output.add_argument("--out", required=True, help="output folder (empty or new)")
-    output.add_argument("--overwrite", action="store_true", help="replace the outputs in a non-empty --out")
+    output.add_argument(
+        "--overwrite",
+        action="store_true",
+        help=f"replace earlier outputs in a non-empty --out: each frame's folder (--out itself for one frame) is "
+        f"replaced whole when it holds only an earlier run's outputs ({FRAME_FILE} and the files it lists); a "
+        "folder holding anything else is refused before the run, and nothing is deleted",
+    )
     output.add_argument(
         "--formats", default=",".join(OUTPUT_FORMATS), help="comma-separated subset of %(default)s"
     )
@@ -162,7 +196,16 @@ def check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         parser.error(f"--out {out} exists and is not a folder")
-    if out.is_dir() and any(out.iterdir()) and not args.overwrite:
+    staging = out if args.folder is not None else out.parent  # where each frame's files are staged
+    for folder in (staging, out):
+        reason = why_unwritable(folder)
+        if reason:
+            parser.error(
+                f"--out {out}: cannot write the outputs there ({reason}); pass an --out in a folder you can "
+                "write to"
+            )
+    remove_stale_staging(staging)
+    if out.is_dir() and not args.overwrite and any(not is_stale_staging(p) for p in out.iterdir()):
         parser.error(f"--out {out} is not empty: pass another folder, or --overwrite to replace its outputs")
     return formats
 
@@ -173,26 +216,28 @@ def load_pipeline(args: argparse.Namespace) -> TransDiffPipeline:
     hint = (
         "\n  --checkpoint takes the checkpoint of a TransDiff run (transdiff-train experiment=transdiff), "
         "--priors-checkpoint that of its geometry priors (experiment=priors); without them the weights "
-        f"folder --weights (default {DEFAULT_WEIGHTS}) is used"
+        f"folder --weights (default {default_weights()}) is used"
     )
     for flag, path in (("--checkpoint", args.checkpoint), ("--priors-checkpoint", args.priors_checkpoint)):
         if path is not None and not Path(path).is_file():
             raise DataFormatError(f"{flag} {path}: file does not exist{hint}")
     if args.checkpoint is None and args.priors_checkpoint is not None:
         raise DataFormatError(f"--priors-checkpoint goes with --checkpoint{hint}")
-    settings = PipelineSettings(
-        num_inference_steps=args.num_inference_steps,
-        num_samples=args.num_samples,
-        keep_raw_outside_mask=args.keep_raw_outside_mask,
-        glass_median_px=args.glass_median_px,
-        precision=args.precision,
-    )
+    # the flags a user gave; the others are the weights' recommended settings (or a checkpoint's defaults)
+    options = {
+        "num_inference_steps": args.num_inference_steps,
+        "num_samples": args.num_samples,
+        "keep_raw_outside_mask": args.keep_raw_outside_mask,
+        "glass_median_px": args.glass_median_px,
+        "precision": args.precision,
+    }
     try:
         if args.checkpoint is None:
-            pipeline = TransDiffPipeline.from_pretrained(args.weights, args.device, settings)
+            args.weights = args.weights or default_weights()
+            pipeline = TransDiffPipeline.from_pretrained(args.weights, args.device, **options)
         else:
             pipeline = TransDiffPipeline.from_checkpoint(
-                args.checkpoint, args.priors_checkpoint, args.device, settings
+                args.checkpoint, args.priors_checkpoint, args.device, **options
             )
     # ValueError: a config that does not build or an option it cannot serve; RuntimeError: weights of another shape
     except (CheckpointError, ValueError, RuntimeError) as error:
@@ -212,21 +257,25 @@ def intrinsics_from_args(args: argparse.Namespace) -> tuple[np.ndarray, tuple[in
     return intrinsics_from_values(*(getattr(args, flag) for flag in FLAGS)), None
 
 
-def _frames(args: argparse.Namespace):
-    """``(output folder, frame reader, input description)`` per frame; single frames are read (checked) now."""
+def _frames(args: argparse.Namespace) -> list[PendingFrame]:
+    """The frames to complete; a single frame is read (checked) now."""
     out = Path(args.out)
     if args.folder is None:
         K, size = intrinsics_from_args(args)
-        frame = read_frame(args.rgb, args.depth, K, size, args.depth_scale, args.nan_as_missing)
+        source = args.intrinsics or "--fx --fy --cx --cy"
+        frame = read_frame(
+            args.rgb, args.depth, K, size, args.depth_scale, args.nan_as_missing, intrinsics_source=source
+        )
         inputs = {
             "rgb": args.rgb,
             "depth": args.depth,
             "depth_scale": args.depth_scale,
             "intrinsics": args.intrinsics,
         }
-        return [(out, lambda: frame, inputs)]
+        return [PendingFrame(frame.name, out, lambda: frame, inputs)]
     return [
-        (
+        PendingFrame(
+            sample_id,
             out / safe_name(sample_id),
             lambda d=dataset, i=index: read_folder_frame(d, i),
             {"folder": args.folder, "sample_id": sample_id},
@@ -235,14 +284,33 @@ def _frames(args: argparse.Namespace):
     ]
 
 
-def run(args: argparse.Namespace, formats: list[str]) -> list[Path]:
-    """Read and check the input, load the model, complete and write every frame; returns the output folders."""
+def _read_or_skip(pending: PendingFrame, failed: dict[str, str]) -> RGBDFrame | None:
+    """The frame, or None when it fails to read: it is then reported and recorded in ``failed``, so that one bad
+    frame of a folder does not stop the others."""
+    try:
+        return pending.read()
+    except DataFormatError as error:
+        reason = str(error).removeprefix(f"{pending.name}: ")
+        tqdm.write(f"{PROG}: skipping frame {pending.name}: {reason}", file=sys.stderr)
+        failed[pending.name] = reason
+        return None
+
+
+def run(args: argparse.Namespace, formats: list[str]) -> tuple[list[Path], dict[str, str]]:
+    """Read and check the input, load the model, complete and write every frame that reads; returns the output
+    folders and the frames that failed to read, with why."""
     frames = _frames(args)
-    if (
-        args.folder is not None
-    ):  # every frame is checked before anything runs (and read again when its turn comes)
-        for _, read, _ in tqdm(frames, desc=f"{PROG}: checking", unit="frame"):
-            read()
+    failed: dict[str, str] = {}
+    if args.folder is not None:  # every frame is checked before the model loads (and read again in its turn)
+        checking = tqdm(frames, desc=f"{PROG}: checking", unit="frame")
+        frames = [pending for pending in checking if _read_or_skip(pending, failed) is not None]
+        if not frames:
+            raise DataFormatError(f"--folder {args.folder}: none of its {len(failed)} frames could be read")
+    if args.overwrite:
+        for pending in frames:
+            reason = why_not_replaceable(pending.directory)
+            if reason:
+                raise UsageError(f"--overwrite: {reason}; move it away, or pass another --out")
     pipeline = load_pipeline(args)
     planner = PlannerConfig(uncertainty_weight=args.uncertainty_weight)
     settings = {
@@ -253,8 +321,10 @@ def run(args: argparse.Namespace, formats: list[str]) -> list[Path]:
     }
     written = []
     progress = tqdm(frames, desc=PROG, unit="frame", disable=args.folder is None)
-    for directory, read, inputs in progress:
-        frame = read()
+    for pending in progress:
+        frame = _read_or_skip(pending, failed)
+        if frame is None:
+            continue
         result = infer_frame(
             pipeline,
             frame.rgb,
@@ -266,28 +336,39 @@ def run(args: argparse.Namespace, formats: list[str]) -> list[Path]:
             planner,
         )
         files = write_frame_outputs(
-            directory, frame, result, formats, settings | {"inputs": inputs}, args.uncertainty_max
+            pending.directory,
+            frame,
+            result,
+            formats,
+            settings | {"inputs": pending.inputs},
+            args.uncertainty_max,
+            replace=args.overwrite,
         )
-        progress.write(f"{PROG}: {frame.name}: {len(files)} files in {directory}")
-        written.append(directory)
-    return written
+        progress.write(f"{PROG}: {frame.name}: {len(files)} files in {pending.directory}")
+        written.append(pending.directory)
+    return written, failed
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point; returns the exit status (0 done, 2 bad input or usage, 1 failure while running or writing)."""
+    """Entry point; returns the exit status (0 done, 2 bad input or usage, or frames of a folder that failed to
+    read, 1 failure while running or writing)."""
     parser = build_parser()
     args = parser.parse_args(argv)
     formats = check_arguments(parser, args)
     logging.basicConfig(level=logging.WARNING, format=f"{PROG}: %(levelname)s: %(message)s")
     try:
-        written = run(args, formats)
-    except DataFormatError as error:
+        written, failed = run(args, formats)
+    except (DataFormatError, UsageError) as error:
         print(f"{PROG}: error: {error}", file=sys.stderr)
         return 2
     except (OSError, RuntimeError) as error:
         print(f"{PROG}: failed: {type(error).__name__}: {error}", file=sys.stderr)
         return 1
-    print(f"{PROG}: outputs of {len(written)} frame(s) in {Path(args.out).resolve()}")
+    summary = f"{PROG}: outputs of {len(written)} frame(s) in {Path(args.out).resolve()}"
+    if failed:
+        print(f"{summary}; {len(failed)} frame(s) failed to read and were skipped: {', '.join(failed)}")
+        return 2
+    print(summary)
     return 0
 
 

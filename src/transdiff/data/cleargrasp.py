@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from transdiff.data.dataset import Frame, FrameDataset
-from transdiff.data.sample import DepthSample, build_sample
+from transdiff.data.sample import DEFAULT_IMAGE_SIZE, DepthSample, build_sample
 from transdiff.geometry.camera import intrinsics_from_fov, scale_intrinsics
 from transdiff.io import (
     DataFormatError,
@@ -70,7 +70,7 @@ class ClearGrasp(FrameDataset):
 
     name = "ClearGrasp"
 
-    def __init__(self, root, split, image_size=(240, 320), subsets: list[str] | None = None):
+    def __init__(self, root, split, image_size=DEFAULT_IMAGE_SIZE, subsets: list[str] | None = None):
         self.subset_patterns = list(subsets) if subsets else None
         super().__init__(root, split, image_size)
 

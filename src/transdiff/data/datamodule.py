@@ -10,6 +10,7 @@ from torch.utils.data import DataLoader, Dataset, Subset
 from transdiff.data.augment import BatchAugmentation
 from transdiff.data.dataset import FrameDataset
 from transdiff.data.refined_cache import RefinedDepthCache
+from transdiff.data.sample import DEFAULT_IMAGE_SIZE
 
 
 class DepthDataModule(L.LightningDataModule):
@@ -23,7 +24,7 @@ class DepthDataModule(L.LightningDataModule):
         self,
         dataset: Callable[..., FrameDataset],
         root: str,
-        image_size: tuple[int, int] | None = (240, 320),
+        image_size: tuple[int, int] | None = DEFAULT_IMAGE_SIZE,
         batch_size: int = 8,
         eval_batch_size: int | None = None,
         num_workers: int = 2,

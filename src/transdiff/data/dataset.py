@@ -9,7 +9,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from transdiff.data.sample import DepthSample, resize_sample
+from transdiff.data.sample import DEFAULT_IMAGE_SIZE, DepthSample, resize_sample
 from transdiff.io import DataFormatError
 
 SPLITS = ("train", "val", "test")
@@ -30,7 +30,7 @@ class FrameDataset(Dataset):
 
     name = "dataset"
 
-    def __init__(self, root: str | Path, split: str, image_size: tuple[int, int] | None = (240, 320)):
+    def __init__(self, root: str | Path, split: str, image_size: tuple[int, int] | None = DEFAULT_IMAGE_SIZE):
         if split not in SPLITS:
             raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
         self.root = Path(root).expanduser()

@@ -12,6 +12,11 @@ from scipy import ndimage
 from transdiff.geometry.camera import scale_intrinsics
 from transdiff.io import DataFormatError, check_depth_metres
 
+#: The working resolution (H, W) frames are resized to unless a reader or ``data.image_size`` says otherwise (the
+#: paper's, 320x240).
+DEFAULT_IMAGE_SIZE = (240, 320)
+#: The classes of a sample's ``boundaries`` (ClearGrasp's outline labels).
+BACKGROUND, OCCLUSION, CONTACT = 0, 1, 2
 #: Boundary label of pixels whose boundary class is unknown (datasets without outline labels).
 UNLABELLED = -1
 

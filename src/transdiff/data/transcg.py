@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from transdiff.data.dataset import Frame, FrameDataset
-from transdiff.data.sample import DepthSample, build_sample
+from transdiff.data.sample import DEFAULT_IMAGE_SIZE, DepthSample, build_sample
 from transdiff.io import DataFormatError, read_intrinsics_npy, read_png, read_rgb
 
 #: camera index in TransCG's file names -> (name, metres per depth unit)
@@ -25,7 +25,7 @@ class TransCG(FrameDataset):
     name = "TransCG"
 
     def __init__(
-        self, root, split, image_size=(240, 320), cameras=("D435", "L515"), min_gt_depth: float = 0.01
+        self, root, split, image_size=DEFAULT_IMAGE_SIZE, cameras=("D435", "L515"), min_gt_depth: float = 0.01
     ):
         unknown = set(cameras) - {name for name, _ in CAMERAS.values()}
         if unknown:

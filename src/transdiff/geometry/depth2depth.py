@@ -50,17 +50,23 @@ _MAX_RING_FRACTION = 0.75
 
 @dataclass(frozen=True)
 class Depth2DepthConfig:
-    """Weights and solver settings of :func:`complete_depth` (ClearGrasp's values by default).
+    """Weights and solver settings of :func:`complete_depth` (ClearGrasp's values by default): the one place their
+    defaults live, for the functions here, the ClearGrasp baseline and ``transdiff-depth2depth``.
 
     ``complete_depth(raw, normals, weight, K, **dataclasses.asdict(cfg))`` runs it; the field names are the keyword
     arguments, and the weights are the C++ program's ``-inertia_weight -smoothness_weight -tangent_weight``.
     """
 
+    #: ``w_D``, ``w_S``, ``w_N``: each multiplies its term's residuals
     inertia_weight: float = 1000.0
     smoothness_weight: float = 0.001
     tangent_weight: float = 1.0
+    #: "ring" (holes + a ring factorised, the rest relaxed; exact to ``tol``), "full" (one factorisation of all
+    #: pixels) or "auto" (ring where the data term makes it converge fast, else full)
     solver: Solver = "auto"
+    #: ring of observed pixels solved together with the holes (4-neighbour steps)
     ring_width: int = 2
+    #: convergence tolerance of the ring solver in metres (max change of any pixel)
     tol: float = 1e-8
 
 
@@ -271,12 +277,7 @@ def _validate(
     K: np.ndarray,
     delete_mask: np.ndarray | None,
     data_weight: np.ndarray | None,
-    inertia_weight: float,
-    smoothness_weight: float,
-    tangent_weight: float,
-    solver: str,
-    ring_width: int,
-    tol: float,
+    config: Depth2DepthConfig,
 ) -> None:
     if raw_depth.ndim != 2 or min(raw_depth.shape) < 2:
         raise ValueError(f"raw_depth must be an (H, W) array with H, W >= 2, got shape {raw_depth.shape}")
@@ -333,33 +334,22 @@ def _validate(
     ):
         raise ValueError("data_weight must be finite and in [0, 1] (1 = an observed pixel's full data term)")
     for name, value, strict in (
-        ("inertia_weight", inertia_weight, True),
-        ("smoothness_weight", smoothness_weight, False),
-        ("tangent_weight", tangent_weight, False),
+        ("inertia_weight", config.inertia_weight, True),
+        ("smoothness_weight", config.smoothness_weight, False),
+        ("tangent_weight", config.tangent_weight, False),
     ):
         if not np.isfinite(value) or value < 0 or (strict and value == 0):
             raise ValueError(f"{name} must be finite and {'> 0' if strict else '>= 0'}, got {value}")
-    if solver not in ("auto", "ring", "full"):
-        raise ValueError(f"solver must be 'auto', 'ring' or 'full', got {solver!r}")
-    if ring_width < 1:
-        raise ValueError(f"ring_width must be >= 1, got {ring_width}")
-    if not tol > 0:
-        raise ValueError(f"tol must be > 0 (metres), got {tol}")
+    if config.solver not in ("auto", "ring", "full"):
+        raise ValueError(f"solver must be 'auto', 'ring' or 'full', got {config.solver!r}")
+    if config.ring_width < 1:
+        raise ValueError(f"ring_width must be >= 1, got {config.ring_width}")
+    if not config.tol > 0:
+        raise ValueError(f"tol must be > 0 (metres), got {config.tol}")
 
 
 def _prepare(
-    raw_depth,
-    normals,
-    boundary_weight,
-    K,
-    delete_mask,
-    data_weight,
-    inertia_weight,
-    smoothness_weight,
-    tangent_weight,
-    solver,
-    ring_width,
-    tol,
+    raw_depth, normals, boundary_weight, K, delete_mask, data_weight, config: Depth2DepthConfig
 ) -> tuple[np.ndarray, _System, np.ndarray]:
     """Checked inputs as the solvers take them: the observed depth (float64, 0 = unknown), the normal equations
     and the block (the pixels without a full data term, plus ``ring_width`` of the observed ones around them)."""
@@ -368,10 +358,7 @@ def _prepare(
     boundary_weight = np.asarray(boundary_weight)
     delete_mask = None if delete_mask is None else np.asarray(delete_mask)
     data_weight = None if data_weight is None else np.asarray(data_weight, dtype=np.float64)
-    _validate(
-        raw_depth, normals, boundary_weight, K, delete_mask, data_weight, inertia_weight, smoothness_weight,
-        tangent_weight, solver, ring_width, tol,
-    )  # fmt: skip
+    _validate(raw_depth, normals, boundary_weight, K, delete_mask, data_weight, config)
     depth = raw_depth.astype(np.float64)
     if delete_mask is not None:
         depth[delete_mask] = 0.0
@@ -390,12 +377,12 @@ def _prepare(
     data_weight = np.ones_like(depth) if data_weight is None else data_weight
     system = _assemble_system(
         depth, data_weight, normals, boundary_weight, np.asarray(K, dtype=np.float64),
-        inertia_weight, smoothness_weight, tangent_weight,
+        config.inertia_weight, config.smoothness_weight, config.tangent_weight,
     )  # fmt: skip
     # pixels without a full data term are solved directly: relaxation converges fast only where it dominates
     missing = ~observed | (data_weight < 1.0)
     block = (
-        ndimage.binary_dilation(missing, structure=_CROSS, iterations=ring_width)
+        ndimage.binary_dilation(missing, structure=_CROSS, iterations=config.ring_width)
         if missing.any()
         else missing
     )
@@ -409,13 +396,7 @@ def complete_depth_with_info(
     K: np.ndarray,
     delete_mask: np.ndarray | None = None,
     data_weight: np.ndarray | None = None,
-    *,
-    inertia_weight: float = 1000.0,
-    smoothness_weight: float = 0.001,
-    tangent_weight: float = 1.0,
-    solver: Solver = "auto",
-    ring_width: int = 2,
-    tol: float = 1e-8,
+    **settings,
 ) -> tuple[np.ndarray, SolveInfo]:
     """:func:`complete_depth` in float64, also returning a :class:`SolveInfo` (for the CLI, benchmarks and tests).
 
@@ -423,14 +404,12 @@ def complete_depth_with_info(
     would move observed pixels that sit within 1e-7 of an integer step across it.
     """
     start = time.perf_counter()
-    depth, system, block = _prepare(
-        raw_depth, normals, boundary_weight, K, delete_mask, data_weight, inertia_weight, smoothness_weight,
-        tangent_weight, solver, ring_width, tol,
-    )  # fmt: skip
+    config = Depth2DepthConfig(**settings)
+    depth, system, block = _prepare(raw_depth, normals, boundary_weight, K, delete_mask, data_weight, config)
     observed = depth > 0
     n_block = int(np.count_nonzero(block))
-    chosen: Literal["ring", "full"] = "full" if solver == "full" else "ring"
-    if solver == "auto":
+    chosen: Literal["ring", "full"] = "full" if config.solver == "full" else "ring"
+    if config.solver == "auto":
         # Gauss-Seidel on the rest converges fast only where the data term dominates its row (Gershgorin ratio
         # < 0.85: rate <= 0.72 per sweep); and a block covering most of the image saves nothing over one full solve.
         absolute = _System(system.diag, np.abs(system.east), np.abs(system.south), system.rhs)
@@ -440,9 +419,9 @@ def complete_depth_with_info(
     result, outer = None, 1
     if chosen == "ring":
         try:
-            result, outer = _solve_ring(system, block, np.where(observed, depth, 0.0), tol)
+            result, outer = _solve_ring(system, block, np.where(observed, depth, 0.0), config.tol)
         except _NotConverged:
-            if solver == "ring":
+            if config.solver == "ring":
                 raise
             chosen = "full"
     if result is None:
@@ -469,13 +448,7 @@ def complete_depth(
     K: np.ndarray,
     delete_mask: np.ndarray | None = None,
     data_weight: np.ndarray | None = None,
-    *,
-    inertia_weight: float = 1000.0,
-    smoothness_weight: float = 0.001,
-    tangent_weight: float = 1.0,
-    solver: Solver = "auto",
-    ring_width: int = 2,
-    tol: float = 1e-8,
+    **settings,
 ) -> np.ndarray:
     """Complete ``raw_depth`` (H, W) metres, 0 = missing, by depth2depth's global optimisation; returns float32 metres.
 
@@ -488,19 +461,14 @@ def complete_depth(
         delete_mask: optional (H, W) bool; raw depth there is dropped before solving (e.g. transparent objects).
         data_weight: optional (H, W) in [0, 1], the data term's weight per pixel relative to ``inertia_weight``
             (1 where None): weak data where the raw depth is only a hint, 0 drops it like ``delete_mask``.
-        inertia_weight, smoothness_weight, tangent_weight: ``w_D, w_S, w_N`` (each multiplies a residual).
-        solver: "ring" (holes + a ring factorised, the rest relaxed; exact to ``tol``), "full" (one factorisation of
-            all pixels) or "auto" (ring where the data term makes it converge fast, else full).
-        ring_width: ring of observed pixels solved together with the holes (4-neighbour steps).
-        tol: convergence tolerance of the ring solver in metres (max change of any pixel).
+        settings: fields of :class:`Depth2DepthConfig` by name (the weights, ``solver``, ``ring_width``, ``tol``);
+            its defaults for those left out.
 
     Observed pixels move too (by ~0.1 mm on ClearGrasp's sample), since the data term is soft, as in the original.
     """
     depth, _ = complete_depth_with_info(
-        raw_depth, normals, boundary_weight, K, delete_mask, data_weight,
-        inertia_weight=inertia_weight, smoothness_weight=smoothness_weight, tangent_weight=tangent_weight,
-        solver=solver, ring_width=ring_width, tol=tol,
-    )  # fmt: skip
+        raw_depth, normals, boundary_weight, K, delete_mask, data_weight, **settings
+    )
     return depth.astype(np.float32)
 
 
@@ -514,10 +482,7 @@ def posterior_std(
     *,
     residual_std: float,
     modes: int = 40,
-    inertia_weight: float = 1000.0,
-    smoothness_weight: float = 0.001,
-    tangent_weight: float = 1.0,
-    ring_width: int = 2,
+    **settings,
 ) -> np.ndarray:
     """How loosely the energy holds each completed pixel: (H, W) float32 metres; 0 beyond ``ring_width`` of the
     pixels without a full data term, where the data term pins the depth.
@@ -531,6 +496,8 @@ def posterior_std(
     against its neighbours, is alike wherever normals tie the surface and says nothing about where it is wrong.
     ``residual_std`` is not a sensor noise: it sets this spread against other sources of error (the caller's
     calibration). A surface that is held firmly but wrongly (a depth jump left uncut) does not show here.
+    ``settings`` are :class:`Depth2DepthConfig`'s fields, as for :func:`complete_depth` (nothing is solved here,
+    so ``solver`` and ``tol`` do not matter).
     """
     from scipy.sparse.linalg import LinearOperator, eigsh
 
@@ -538,10 +505,8 @@ def posterior_std(
         raise ValueError(
             f"posterior_std: residual_std must be > 0 and modes >= 1, got {residual_std}, {modes}"
         )
-    depth, system, block = _prepare(
-        raw_depth, normals, boundary_weight, K, delete_mask, data_weight, inertia_weight, smoothness_weight,
-        tangent_weight, "auto", ring_width, 1e-8,
-    )  # fmt: skip
+    config = Depth2DepthConfig(**settings)
+    depth, system, block = _prepare(raw_depth, normals, boundary_weight, K, delete_mask, data_weight, config)
     variance = np.zeros(depth.shape)
     n = int(np.count_nonzero(block))
     if n == 0:

@@ -34,9 +34,10 @@ def run_from_config(cfg) -> dict[str, float]:
     settings = plain((cfg.get("sources") or {}).get(cfg.method) or {})
     checkpoint = settings.pop("checkpoint", None)
     where = f"sources.{cfg.method}"
-    pipeline_settings = None
+    pipeline_options = None
     if cfg.method == "transdiff":
-        pipeline_settings = to_dataclass(PipelineSettings, settings, where)
+        PipelineSettings.from_mapping({k: v for k, v in settings.items() if v is not None}, where)  # refuse typos
+        pipeline_options = settings
     elif settings:
         raise ValueError(f"{where}: unknown key(s) {sorted(settings)}; this method takes only a checkpoint")
     source = build_source(
@@ -44,7 +45,7 @@ def run_from_config(cfg) -> dict[str, float]:
         checkpoint=checkpoint,
         priors_checkpoint=cfg.checkpoints.get("priors"),
         device=cfg.device,
-        pipeline_settings=pipeline_settings,
+        pipeline_options=pipeline_options,
     )
     rollout = GraspRollout(benchmark, run_dir, planner=AntipodalPlanner(benchmark.planner))
     indices = list(cfg.scenes) if cfg.get("scenes") is not None else None

@@ -2,22 +2,24 @@
 
 - ``raw``: the sensor's depth as it is (holes and see-through depth on the glass);
 - ``ground_truth``: the exact depth (the oracle: what the planner and the gripper can do with perfect depth);
-Without a checkpoint, the learned methods load the shipped weights (:data:`transdiff.weights.DEFAULT_WEIGHTS`).
+Without a checkpoint, the learned methods load the default weights (:func:`transdiff.weights.default_weights`).
 
 - ``regression``: any depth-model checkpoint (:func:`transdiff.experiment.model_from_checkpoint`, then
   ``predict_depth``), e.g. the regression baseline's;
 - ``cleargrasp``: ClearGrasp's pipeline (priors from a GeometryPriors checkpoint, then global optimization);
-- ``transdiff``: a TransDiff checkpoint through :class:`transdiff.pipeline.TransDiffPipeline`, which also gives the
-  uncertainty (the refined depth's, with the spread of the DDIM chains when it draws several).
+- ``transdiff``: :class:`transdiff.pipeline.TransDiffPipeline` (the weights' recommended settings, or a
+  checkpoint's), which also gives the uncertainty (the refined depth's, with the spread of the chains when it
+  draws several).
 
-:func:`as_source` also wraps live objects: a :class:`TransDiffPipeline`, any
-:class:`~transdiff.models.base.DepthCompletionModel` (a model being trained, for the rollout callback), or a
-source itself.
+:func:`as_source` also wraps live objects: a :class:`TransDiffPipeline`, a TransDiff model being trained (the
+rollout callback: wrapped in a pipeline of the given settings), any other
+:class:`~transdiff.models.base.DepthCompletionModel`, or a source itself.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,8 +28,7 @@ import torch
 import torch.nn.functional as F
 
 from transdiff.grasp.observe import Observation
-from transdiff.pipeline import PipelineSettings
-from transdiff.weights import DEFAULT_WEIGHTS, load_part
+from transdiff.weights import load_part
 
 METHODS = ("raw", "ground_truth", "regression", "cleargrasp", "transdiff")
 
@@ -112,22 +113,16 @@ class ModelSource(DepthSource):
 
 
 class PipelineSource(DepthSource):
-    """A TransDiff pipeline (or anything called on a batch that returns ``{"depth", "uncertainty"?}``)."""
+    """A :class:`~transdiff.pipeline.TransDiffPipeline`, its chains seeded per observation (``seed``)."""
 
     needs_rgb = True
 
-    def __init__(self, pipeline, name: str = "transdiff", seed: int | None = 0):
+    def __init__(self, pipeline, name: str = "transdiff", seed: int = 0):
         self.pipeline, self.name, self.seed = pipeline, name, seed
 
     def estimate(self, observation: Observation) -> DepthEstimate:
-        generator = None
-        if self.seed is not None:
-            generator = torch.Generator(device=getattr(self.pipeline, "device", "cpu")).manual_seed(self.seed)
-        with torch.no_grad():
-            try:
-                out = self.pipeline(observation.batch(), generator=generator)
-            except TypeError:  # a callable without a generator argument
-                out = self.pipeline(observation.batch())
+        generator = torch.Generator(device=self.pipeline.device).manual_seed(self.seed)
+        out = self.pipeline.run_batch(observation.batch(), generator=generator)
         size = observation.raw_depth.shape
         uncertainty = out.get("uncertainty")
         return DepthEstimate(
@@ -147,10 +142,12 @@ def build_source(
     checkpoint: str | None = None,
     priors_checkpoint: str | None = None,
     device: str = "cpu",
-    pipeline_settings: PipelineSettings | None = None,
+    pipeline_options: Mapping | None = None,
 ) -> DepthSource:
     """The depth source named ``method`` (one of :data:`METHODS`), with a clear error for a missing input;
-    ``pipeline_settings`` are TransDiff's."""
+    ``pipeline_options`` are TransDiff's :class:`~transdiff.pipeline.PipelineSettings` fields that depart from
+    the weights' (or the checkpoint's) settings (a ``None`` value: not departing)."""
+    pipeline_options = dict(pipeline_options or {})
     if method == "raw":
         return RawSource()
     if method == "ground_truth":
@@ -162,7 +159,7 @@ def build_source(
         if checkpoint:
             model = model_from_checkpoint(_require_file(checkpoint, method, "sources.regression.checkpoint"))
         else:
-            model = load_part(DEFAULT_WEIGHTS, "regression")
+            model = load_part(None, "regression")
         if not isinstance(model, DepthCompletionModel):
             raise TypeError(f"{checkpoint}: holds a {type(model).__name__}, not a depth-completion model")
         return ModelSource(model.to(device), name="regression", device=device)
@@ -175,7 +172,7 @@ def build_source(
             model.setup("predict")  # loads the priors network now, so a bad checkpoint fails here
         else:
             model = ClearGraspBaseline()
-            model.priors = load_part(DEFAULT_WEIGHTS, "priors").eval().requires_grad_(False)
+            model.use_priors(load_part(None, "priors"))
         return ModelSource(model.to(device), name="cleargrasp", device=device)
     if method == "transdiff":
         from transdiff.pipeline import TransDiffPipeline
@@ -186,53 +183,34 @@ def build_source(
         if checkpoint:
             file = _require_file(checkpoint, method, "sources.transdiff.checkpoint")
             pipeline = TransDiffPipeline.from_checkpoint(
-                file, priors_checkpoint or None, device, pipeline_settings
+                file, priors_checkpoint or None, device, **pipeline_options
             )
         else:
             pipeline = TransDiffPipeline.from_pretrained(
-                DEFAULT_WEIGHTS, device, pipeline_settings, priors_checkpoint or None
+                None, device, priors_checkpoint=priors_checkpoint or None, **pipeline_options
             )
         return PipelineSource(pipeline, name="transdiff")
     raise ValueError(f"unknown grasp depth method {method!r}; choose one of: {', '.join(METHODS)}")
 
 
-def as_source(obj, name: str | None = None) -> DepthSource:
-    """A :class:`DepthSource` for a source, a method name, a TransDiffPipeline, a depth model, or a callable on a
-    batch that returns ``{"depth": ...}``."""
+def as_source(obj, name: str | None = None, pipeline_options: Mapping | None = None) -> DepthSource:
+    """A :class:`DepthSource` for a source, a method name, a TransDiffPipeline, a TransDiff model (run by a
+    pipeline of ``pipeline_options``) or another depth model."""
     if isinstance(obj, DepthSource):
         return obj
     if isinstance(obj, str):
-        return build_source(obj)
+        return build_source(obj, pipeline_options=pipeline_options)
     from transdiff.models.base import DepthCompletionModel
     from transdiff.models.transdiff import TransDiff
     from transdiff.pipeline import TransDiffPipeline
 
+    if isinstance(obj, TransDiff):
+        obj = TransDiffPipeline(obj, **dict(pipeline_options or {}))
     if isinstance(obj, TransDiffPipeline):
         return PipelineSource(obj, name=name or "transdiff")
-    if isinstance(obj, TransDiff):
-        return PipelineSource(_ModelPredict(obj), name=name or "transdiff")
     if isinstance(obj, DepthCompletionModel):
         return ModelSource(obj, name=name or type(obj).__name__)
-    if callable(obj):
-        return PipelineSource(obj, name=name or "pipeline", seed=None)
-    raise TypeError(f"cannot use a {type(obj).__name__} as a depth source")
-
-
-class _ModelPredict:
-    """A TransDiff model being trained, called like its pipeline (eval mode, its own device, mode restored)."""
-
-    def __init__(self, model):
-        self.model = model
-
-    @property
-    def device(self) -> torch.device:
-        return next(self.model.parameters()).device
-
-    def __call__(self, batch: dict, generator: torch.Generator | None = None) -> dict:
-        batch = {k: v.to(self.device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
-        training = self.model.training
-        self.model.eval()
-        try:
-            return self.model.predict(batch, generator=generator)
-        finally:
-            self.model.train(training)
+    raise TypeError(
+        f"cannot use a {type(obj).__name__} as a depth source: pass a DepthSource, a method name, a "
+        "TransDiffPipeline or a depth-completion model"
+    )

@@ -66,7 +66,7 @@ def infer_frame(
     ``image_size`` (default: the model's training resolution); with ``grasps``, plan grasps on the completed
     depth (table: ``table_plane`` or the dominant plane, see :mod:`transdiff.inference.grasping`)."""
     size = np.asarray(depth).shape
-    out = pipeline.run_frame(rgb, depth, K, image_size)
+    out = pipeline(rgb, depth, K, image_size=image_size)
     working_K = out.pop("K")
     back = {key: resize_nearest(value, size) for key, value in out.items()}
     if (

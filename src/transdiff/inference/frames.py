@@ -46,19 +46,32 @@ class RGBDFrame:
 def read_depth(
     path: str | Path, depth_scale: float | None = None, nan_as_missing: bool = False
 ) -> np.ndarray:
-    """Depth in metres from a 16-bit PNG (``depth_scale`` metres per unit, required: PNGs store mm, 1/4000 m...),
-    an EXR or a NPY file (metres unless ``depth_scale`` says otherwise)."""
+    """Depth in metres from a 16-bit PNG (``depth_scale`` metres per unit, required: PNGs store mm, 1/4000 m...;
+    one channel, or channels that agree), an EXR or a NPY file (metres unless ``depth_scale`` says otherwise)."""
     path = Path(path)
     suffix = path.suffix.lower()
     if depth_scale is not None and not depth_scale > 0:
         raise DataFormatError(f"--depth-scale must be positive (metres per stored unit), got {depth_scale:g}")
     if suffix == ".png":
+        stored = read_png(path, all_channels=True)
+        if stored.dtype != np.uint16:
+            raise DataFormatError(
+                f"{path}: an 8-bit PNG cannot hold metric depth (256 levels); pass a 16-bit PNG "
+                "with --depth-scale, or an EXR or NPY in metres"
+            )
+        if stored.ndim == 3:
+            if not (stored == stored[..., :1]).all():
+                # e.g. depth in one channel and a colour map or an alpha in the others: no channel is a safe guess
+                raise DataFormatError(
+                    f"{path}: the PNG holds {stored.shape[-1]} channels that differ; pass the depth as a "
+                    "single-channel 16-bit PNG (with --depth-scale), or as an EXR or NPY in metres"
+                )
+            stored = stored[..., 0]
         if depth_scale is None:
             raise DataFormatError(
                 f"{path}: a 16-bit PNG depth needs --depth-scale (metres per unit): 0.001 for millimetres "
                 "(RealSense D435, TransCG's D435), 0.00025 for TransCG's L515"
             )
-        stored = read_png(path, np.uint16).astype(np.float32)
     elif suffix == ".exr":
         channels = read_exr(path)
         first = np.broadcast_to(channels[..., :1], channels.shape)
@@ -139,8 +152,10 @@ def read_frame(
     depth_scale: float | None = None,
     nan_as_missing: bool = False,
     name: str | None = None,
+    intrinsics_source: str = "intrinsics",
 ) -> RGBDFrame:
-    """Read and check one frame; ``K`` is for ``intrinsics_size`` (H, W) when given (see ``check_intrinsics``)."""
+    """Read and check one frame; ``K`` is for ``intrinsics_size`` (H, W) when given (see ``check_intrinsics``),
+    and came from ``intrinsics_source`` (a file, flags), which its errors name."""
     image = read_rgb(rgb)
     metres = read_depth(depth, depth_scale, nan_as_missing)
     if image.shape[:2] != metres.shape:
@@ -150,7 +165,7 @@ def read_frame(
             "to the colour camera (RealSense: align depth to color), at the RGB image's size"
         )
     check_depth(metres, str(depth), depth_scale)
-    K = check_intrinsics(K, metres.shape, intrinsics_size)
+    K = check_intrinsics(K, metres.shape, intrinsics_size, intrinsics_source)
     return RGBDFrame(name=name or Path(rgb).stem, rgb=image, depth=metres, K=K)
 
 

@@ -128,8 +128,9 @@ def check_intrinsics(
         raise DataFormatError(f"{source}: focal lengths must be positive, got fx={K[0, 0]:g}, fy={K[1, 1]:g}")
     cx, cy = K[0, 2], K[1, 2]
     if not (0 <= cx < w and 0 <= cy < h):
+        unsized = "" if intrinsics_size else ", the size they are taken to be for (they give none)"
         raise DataFormatError(
-            f"{source}: principal point (cx, cy) = ({cx:g}, {cy:g}) lies outside the {w}x{h} frame; are these "
-            "the intrinsics of another resolution, or cx and cy swapped?"
+            f"{source}: principal point (cx, cy) = ({cx:g}, {cy:g}) lies outside the {w}x{h} frame{unsized}; "
+            "are these the intrinsics of another resolution, or cx and cy swapped?"
         )
     return K

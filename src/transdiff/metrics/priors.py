@@ -20,10 +20,9 @@ from collections.abc import Mapping
 
 import torch
 
-from transdiff.data.sample import UNLABELLED
+from transdiff.data.sample import CONTACT, OCCLUSION, UNLABELLED
 from transdiff.metrics.depth import PerImageRows
 
-OCCLUSION, CONTACT = 1, 2
 ANGLE_THRESHOLDS = (11.25, 22.5, 30.0)
 NORMAL_FIELDS = ("mean_deg", "median_deg", *(f"within_{t:g}" for t in ANGLE_THRESHOLDS))
 NORMAL_REGIONS = {"transparent": "normals_", "all": "all/normals_"}

@@ -40,11 +40,12 @@ import torch.nn.functional as F
 from scipy import ndimage
 
 from transdiff.data.refined_cache import CACHE_FORMAT
+from transdiff.data.sample import OCCLUSION
 from transdiff.geometry.depth2depth import Depth2DepthConfig, Solver, complete_depth, posterior_std
 from transdiff.geometry.silhouette import round_profile_normals
 from transdiff.geometry.support import SurfaceHitsConfig, support_plane, surface_hits
 from transdiff.io import file_sha256
-from transdiff.metrics.priors import OCCLUSION, known_normals
+from transdiff.metrics.priors import known_normals
 from transdiff.models.base import DepthCompletionModel
 from transdiff.models.checkpoint import model_from_checkpoint
 from transdiff.models.priors import HEADS, GeometryPriors
@@ -113,10 +114,10 @@ class ClearGraspBaseline(DepthCompletionModel):
         oracle: bool = False,
         mask_dilation_px: int = 2,
         min_boundary_weight: float = 0.01,
-        inertia_weight: float = 1000.0,
-        smoothness_weight: float = 0.001,
-        tangent_weight: float = 1.0,
-        solver: Solver = "auto",
+        inertia_weight: float = Depth2DepthConfig.inertia_weight,
+        smoothness_weight: float = Depth2DepthConfig.smoothness_weight,
+        tangent_weight: float = Depth2DepthConfig.tangent_weight,
+        solver: Solver = Depth2DepthConfig.solver,
         surface_hits: SurfaceHitsConfig | None = DEFAULT_SURFACE_HITS,
         outline_band_px: int = 4,
         uncertainty_modes: int = 40,
@@ -163,8 +164,15 @@ class ClearGraspBaseline(DepthCompletionModel):
                     "priors run (transdiff-train experiment=priors), or use model=cleargrasp_oracle"
                 )
             priors = model_from_checkpoint(self.priors_checkpoint, expected_stage=GeometryPriors.stage)
-            self.priors = priors.eval().requires_grad_(False).to(self.device)
+            self.use_priors(priors, self.priors_checkpoint)
         return self.priors
+
+    def use_priors(self, priors: GeometryPriors, checkpoint: str | None = None) -> None:
+        """Take ``priors`` (frozen, in eval mode, on this model's device) as the network of the priors stage;
+        ``checkpoint`` is where they come from (None: a weights folder's part, which its ``published`` record
+        names). The one place a priors network enters a refiner."""
+        self.priors = priors.eval().requires_grad_(False).to(self.device)
+        self.priors_checkpoint = checkpoint
 
     def setup(self, stage: str) -> None:
         """Load the priors network before the loop starts, so a bad checkpoint fails at once."""
@@ -305,12 +313,9 @@ class ClearGraspBaseline(DepthCompletionModel):
         depth = complete_depth(raw, normals, weight, K, delete, data_weight, **settings)
         if not with_uncertainty:
             return depth, None
-        weights = {
-            k: settings[k] for k in ("inertia_weight", "smoothness_weight", "tangent_weight", "ring_width")
-        }
         spread = posterior_std(
             raw, normals, weight, K, delete, data_weight, residual_std=self.uncertainty_residual_std,
-            modes=self.uncertainty_modes, **weights,
+            modes=self.uncertainty_modes, **settings,
         )  # fmt: skip
         return depth, spread
 

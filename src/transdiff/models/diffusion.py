@@ -13,7 +13,7 @@ from dataclasses import asdict, dataclass
 from typing import Literal
 
 import torch
-from diffusers import DDIMScheduler, DDPMScheduler
+from diffusers import DDIMScheduler, DDPMScheduler, SchedulerMixin
 
 PredictionType = Literal["epsilon", "sample", "v_prediction"]
 
@@ -85,11 +85,13 @@ def predicted_clean(
 
 def ddim_sample(
     denoise: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
-    scheduler: DDIMScheduler,
+    scheduler: SchedulerMixin,
     noise: torch.Tensor,
     num_inference_steps: int,
 ) -> torch.Tensor:
-    """Run the deterministic DDIM chain from ``noise`` in ``num_inference_steps`` steps; ``denoise(x_t, t)`` is the network.
+    """Run the chain from ``noise`` in ``num_inference_steps`` steps of ``scheduler``; ``denoise(x_t, t)`` is the
+    network. DDIM runs deterministically (eta = 0); any other diffusers scheduler built from the same config
+    (``DPMSolverMultistepScheduler.from_config(ddim.config)``) steps as it does by itself.
 
     Differentiable: called under autograd it back-propagates through every step (``target_steps`` training).
     ``scheduler`` is mutated (``set_timesteps``): pass one that no other code uses concurrently.
@@ -97,9 +99,10 @@ def ddim_sample(
     if num_inference_steps < 1:
         raise ValueError(f"num_inference_steps must be >= 1, got {num_inference_steps}")
     scheduler.set_timesteps(num_inference_steps, device=noise.device)
-    sample = noise
+    deterministic = {"eta": 0.0} if isinstance(scheduler, DDIMScheduler) else {}
+    sample = noise * scheduler.init_noise_sigma
     for t in scheduler.timesteps:
         timesteps = t.expand(sample.shape[0])
-        output = denoise(sample, timesteps)
-        sample = scheduler.step(output, t, sample, eta=0.0).prev_sample
+        output = denoise(scheduler.scale_model_input(sample, t), timesteps)
+        sample = scheduler.step(output, t, sample, **deterministic).prev_sample
     return sample

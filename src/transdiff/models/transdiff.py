@@ -32,6 +32,7 @@ from typing import Literal
 
 import torch
 import torch.nn.functional as F
+from diffusers import SchedulerMixin
 
 from transdiff.data.refined_cache import check_key
 from transdiff.models.autoencoder import DepthAutoencoderModel, DepthCodec, SmallDepthAutoencoder
@@ -69,6 +70,7 @@ class TransDiff(DepthCompletionModel):
         condition: Callable[..., VisualCondition],
         denoiser: Callable[..., RVCDB],
         optimizer: Callable[..., torch.optim.Optimizer],
+        num_inference_steps: int,
         scheduler: Callable[..., torch.optim.lr_scheduler.LRScheduler] | None = None,
         decoder: Callable[..., GuidedDepthDecoder | LightDepthDecoder] | None = None,
         refiner: ClearGraspBaseline | None = None,
@@ -77,7 +79,6 @@ class TransDiff(DepthCompletionModel):
         diffusion: DiffusionConfig | None = None,
         training_mode: TrainingMode = "standard",
         target_steps: int | None = None,
-        num_inference_steps: int = 20,
         num_samples: int = 1,
         ddim_weight: float = 1.0,
         pixel_weight: float = 1.0,
@@ -307,9 +308,11 @@ class TransDiff(DepthCompletionModel):
         num_inference_steps: int | None = None,
         num_samples: int | None = None,
         generator: torch.Generator | None = None,
+        scheduler: SchedulerMixin | None = None,
     ) -> dict[str, torch.Tensor]:
-        """``depth`` (B, 1, H, W) metres: the median of ``num_samples`` DDIM chains, and with more than one chain
-        ``uncertainty``, their per-pixel median absolute deviation (torch's median: the lower middle value)."""
+        """``depth`` (B, 1, H, W) metres: the median of ``num_samples`` chains of ``scheduler`` (default: the
+        model's DDIM), and with more than one chain ``uncertainty``, their per-pixel median absolute deviation
+        (torch's median: the lower middle value)."""
         steps = num_inference_steps or self.num_inference_steps
         n = num_samples or self.num_samples
         with stage("condition"):
@@ -323,7 +326,7 @@ class TransDiff(DepthCompletionModel):
         repeated = condition.repeat_interleave(n, dim=0)
         denoise = timed("denoiser step", lambda x, t: self.denoiser(x, t, repeated).float())
         with stage("diffusion"):
-            latent = ddim_sample(denoise, self.sampling_scheduler, noise, steps)
+            latent = ddim_sample(denoise, scheduler or self.sampling_scheduler, noise, steps)
         with stage("decode"):
             rgb = batch["rgb"].repeat_interleave(n, dim=0)
             guide = refined_depth.repeat_interleave(n, dim=0) if refined_depth is not None else None
@@ -340,6 +343,7 @@ class TransDiff(DepthCompletionModel):
         num_inference_steps: int | None = None,
         num_samples: int | None = None,
         generator: torch.Generator | None = None,
+        scheduler: SchedulerMixin | None = None,
     ) -> dict[str, torch.Tensor]:
         """The whole method on a batch: refined depth (priors + global optimization, or the cache), then
         ``num_inference_steps`` DDIM steps in ``num_samples`` chains (defaults: the model's).
@@ -350,7 +354,7 @@ class TransDiff(DepthCompletionModel):
         with stage("total"):
             intermediate = self.refine(batch)
             refined = intermediate.pop("depth", None)
-            out = self.sample(batch, refined, num_inference_steps, num_samples, generator)
+            out = self.sample(batch, refined, num_inference_steps, num_samples, generator, scheduler)
         spreads = [
             u for u in (out.get("uncertainty"), intermediate.pop("uncertainty", None)) if u is not None
         ]

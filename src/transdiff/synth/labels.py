@@ -5,7 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-BACKGROUND, OCCLUSION, CONTACT = 0, 1, 2
+from transdiff.data.sample import CONTACT, OCCLUSION
 
 
 def boundary_labels(

@@ -26,5 +26,9 @@ weights: null
 # config lacks is an error), e.g. ++model_overrides.num_inference_steps=5 evaluates a diffusion model with fewer DDIM
 # steps than it was trained with. metrics.json's model_config holds the config that was evaluated.
 model_overrides: {}
+# a TransDiff model (ckpt_path or weights) is tested through transdiff.pipeline.TransDiffPipeline with these
+# PipelineSettings fields in place of the weights' recommended ones (or a checkpoint's defaults), e.g.
+# ++pipeline.glass_median_px=0; metrics.json records the settings that ran
+pipeline: {}
 # write <run>/predictions/<sample>.npy (float32 metres) and predictions/index.csv
 save_predictions: false

@@ -11,7 +11,8 @@ mask_dilation_px: 2
 # depth collapses. ClearGrasp's PNG floors B at 0.001, but its predicted P rarely nears 1 ((1 - 0.8)^3 = 0.008);
 # with the hard 0/1 labels of the oracle, 0.01 keeps the glass coupled (see transdiff.models.cleargrasp)
 min_boundary_weight: 0.01
-# depth2depth weights (ClearGrasp's: -inertia_weight 1000 -smoothness_weight 0.001 -tangent_weight 1)
+# depth2depth's weights and solver: ClearGrasp's (-inertia_weight -smoothness_weight -tangent_weight), the defaults
+# of transdiff.geometry.depth2depth.Depth2DepthConfig, stated here so that every run records them
 inertia_weight: 1000.0
 smoothness_weight: 0.001
 tangent_weight: 1.0

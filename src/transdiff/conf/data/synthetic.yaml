@@ -1,17 +1,16 @@
-# TransCG (data.root=<TransCG dir or its data/ dir>); val reads the test scenes (TransCG has no val split).
+# Our synthetic set (make data): splits train, val, and test = test-known + test-novel (reported per subset).
+defaults:
+  - common/image_size@_here_
+  - _self_
 _target_: transdiff.data.datamodule.DepthDataModule
-root: ${paths.data_dir}/transcg
-image_size: [240, 320]
+root: ${paths.data_dir}/synthetic-cpu
 batch_size: 8
 eval_batch_size: 8
 num_workers: 2
 pin_memory: false
 dataset:
-  _target_: transdiff.data.transcg.TransCG
+  _target_: transdiff.data.synthetic.SyntheticGlass
   _partial_: true
-  cameras: [D435, L515]
-  # TransCG's evaluation keeps gt >= 0.01 m
-  min_gt_depth: 0.01
 augment:
   _target_: transdiff.data.augment.BatchAugmentation
   flip_probability: 0.5

@@ -23,7 +23,7 @@ diffusion:
 # standard: random t, one denoising step; target_steps: the K-step DDIM chain inside the training step
 training_mode: standard
 target_steps: null
-# DDIM steps (eta = 0) at validation and test
+# DDIM steps (eta = 0) at validation and test; the paper tables' headline setting (transdiff.report reads it)
 num_inference_steps: 20
 # chains per test frame: their median is the depth, their median absolute deviation the uncertainty
 num_samples: 5

@@ -1,9 +1,11 @@
 # ClearGrasp (download it, then data.root=<dir holding cleargrasp-dataset-train / cleargrasp-dataset-test-val>).
 # Splits from folder names: real-val/*, real-test/*, <object>-train/-val/-test. A root without test sets is tested
 # on its validation sets (with a warning). ClearGrasp's own script evaluates at 256x144: data.image_size=[144,256].
+defaults:
+  - common/image_size@_here_
+  - _self_
 _target_: transdiff.data.datamodule.DepthDataModule
 root: ${paths.data_dir}/cleargrasp
-image_size: [240, 320]
 batch_size: 8
 eval_batch_size: 8
 num_workers: 2

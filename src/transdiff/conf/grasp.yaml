@@ -27,15 +27,17 @@ sources:
   regression:
     checkpoint: null   # any depth-model checkpoint of transdiff-train (model_from_checkpoint + predict_depth)
   transdiff:
-    # checkpoint, then the fields of transdiff.pipeline.PipelineSettings
+    # checkpoint, then the fields of transdiff.pipeline.PipelineSettings; null: the weights' recommended settings
+    # (their weights.json `pipeline`: what transdiff-infer runs with no flags), or a checkpoint's defaults
     checkpoint: null   # a TransDiff checkpoint (TransDiffPipeline.from_checkpoint)
-    num_inference_steps: null  # DDIM steps (null: the model's)
-    num_samples: null  # chains per frame; > 1 gives the uncertainty the planner's score uses (null: the model's)
+    num_inference_steps: null  # DDIM steps
+    num_samples: null  # chains per frame; > 1 gives the uncertainty the planner's score uses
     # the sensor's depth wherever it is valid outside the predicted glass mask (ClearGrasp's rule), TransDiff's inside
-    keep_raw_outside_mask: true
+    keep_raw_outside_mask: null
     # a median (px, odd; 0: off) over the predicted glass's own depth: the speckle the decoder copies from the
     # RGB's render noise fails grasps (60 scenes, weights/cpu: 5 px lifts SR 65.5 -> 75.9%, DR 79.6 -> 89.4%)
-    glass_median_px: 5
+    glass_median_px: null
+    precision: null
 
 # Every benchmark key and its default is a field of transdiff.grasp.rollout.GraspBenchmarkConfig (its scene:
 # grasp.scenes.GraspSceneConfig, planner: grasp.planner.PlannerConfig, gripper: grasp.gripper.GripperConfig,

@@ -7,7 +7,7 @@ out_dir: outputs/results
 data_root: data/synthetic-cpu
 weights: weights/cpu
 # the full-precision checkpoint the published priors were exported from (weights/candidates/README.md): ClearGrasp
-# and the refined-depth cache load priors from a checkpoint
+# loads its priors from a checkpoint
 priors: weights/candidates/priors-462.ckpt
 cores: 2
 train_args: []
@@ -17,11 +17,6 @@ stages:
     # the set's val and test scenes only (this plan trains nothing): 300 of its 1000 scenes; make data adds the rest
     args: [profile=cpu, "out_dir=${data_root}", train_scenes=0]
     cores: 2
-  refine:
-    command: refine
-    args: [data=synthetic, "data.root=${data_root}", "checkpoints.priors=${priors}", "out_dir={refine.dir}/cache",
-           "splits=[test]"]
-    after: [data]
   eval-raw:
     command: eval
     args: [model=raw, data=synthetic, "data.root=${data_root}"]
@@ -35,9 +30,11 @@ stages:
     args: [model=cleargrasp_oracle, data=synthetic, "data.root=${data_root}"]
     after: [data]
   eval-transdiff:
+    # exactly what transdiff-infer runs with no flags: the folder's own priors and its recommended pipeline
+    # settings (weights.json `pipeline`), the global optimization per frame
     command: eval
-    args: ["weights=${weights}", "checkpoints.priors=${priors}", data=synthetic, "data.root=${data_root}",
-           "data.refined_cache={refine.dir}/cache"]
+    args: ["weights=${weights}", data=synthetic, "data.root=${data_root}"]
+    after: [data]
   bench:
     command: bench
     cores: 2
