@@ -8,6 +8,7 @@ import json
 import os
 import stat
 import subprocess
+import sys
 
 import cv2
 import numpy as np
@@ -16,7 +17,7 @@ import pytest
 from test_infer import infer, plane_scene
 from transdiff.cli.infer import build_parser, check_arguments
 from transdiff.inference import FrameResult, RGBDFrame, read_depth, read_frame, write_frame_outputs
-from transdiff.inference.outputs import (
+from transdiff.inference.folders import (
     OUTPUT_FORMATS,
     is_stale_staging,
     remove_stale_staging,
@@ -197,3 +198,21 @@ def test_overwrite_of_a_folder_that_is_no_output_is_refused_before_the_model_loa
         f"--overwrite: {out} holds no frame.json of transdiff-infer's, so it is not an earlier output" in text
     )
     assert [p.name for p in out.iterdir()] == ["holiday.jpg"]
+
+
+def test_help_and_usage_errors_load_none_of_the_models_libraries():
+    """``transdiff-infer --help`` (and a usage error) answer before torch, Lightning, matplotlib... are imported."""
+    heavy = ("torch", "lightning", "hydra", "matplotlib", "diffusers", "scipy", "cv2", "trimesh", "pybullet")
+    probe = (
+        "import sys\n"
+        "from transdiff.cli.infer import main\n"
+        "for argv in (['--help'], ['--rgb', 'x.png']):\n"
+        "    try:\n"
+        "        main(argv)\n"
+        "    except SystemExit as exit:\n"
+        "        assert exit.code == (0 if argv == ['--help'] else 2), exit.code\n"
+        f"print(sorted(name for name in {heavy!r} if name in sys.modules))\n"
+    )
+    result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.splitlines()[-1] == "[]", f"imported by --help: {result.stdout.splitlines()[-1]}"

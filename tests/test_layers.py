@@ -16,7 +16,7 @@ LAYERS = (
     ("pipeline", "grasp", "inference", "callbacks", "weights"),
     ("models",),
     ("data", "metrics", "geometry", "synth", "report", "visualize", "profiling"),
-    ("io", "configs", "conf"),
+    ("io", "configs", "conf", "pretrained"),
 )
 RANK = {name: rank for rank, names in enumerate(LAYERS) for name in names}
 

@@ -345,14 +345,39 @@ def test_sampling_is_reproducible_and_gives_uncertainty_with_several_chains():
         if not parameter.any():
             parameter.data.normal_(0.0, 0.05)
     decoded = []
-    decode = model.decode
-    model.decode = lambda *args: decoded.append(decode(*args)) or decoded[-1]
+    decode = model.decode_chains
+    model.decode_chains = lambda *args: decoded.append(decode(*args)) or decoded[-1]
     out = model.sample(batch, batch["refined_depth"], num_samples=3)
     chains = decoded[0].unflatten(0, (2, 3))
     low, middle, high = chains.sort(dim=1).values.unbind(1)
     assert torch.equal(out["depth"], middle)
     assert torch.equal(out["uncertainty"], torch.minimum(middle - low, high - middle))
     assert float((high - low).max()) > 0  # the chains differ: the check above is not 0 == 0
+
+
+def test_the_chains_share_the_frames_features_and_give_the_per_chain_depth():
+    """The sampler computes the condition's share of the denoiser and the guided decoder's frame features once
+    per frame: the same depth as the network run whole on every chain's input."""
+    torch.manual_seed(0)
+    model = tiny_transdiff(num_samples=3).eval()
+    for parameter in model.decoder.parameters():  # the zero-initialised last layer: a correction that shows
+        if not parameter.any():
+            parameter.data.normal_(0.0, 0.05)
+    batch = scene_batch(2)
+    condition = model.condition(batch, batch["refined_depth"])
+    noisy, t = torch.randn(6, 4, *condition.shape[-2:]), torch.full((6,), 500)
+    repeated = condition.repeat_interleave(3, dim=0)
+    shared = model.denoiser.condition_features(condition).repeat_interleave(3, dim=0)
+    torch.testing.assert_close(
+        model.denoiser.denoise(noisy, t, shared), model.denoiser(noisy, t, repeated), rtol=0, atol=1e-5
+    )
+    latent = torch.randn(6, 4, *condition.shape[-2:])
+    whole = model.decoder(
+        latent, batch["rgb"].repeat_interleave(3, dim=0), batch["refined_depth"].repeat_interleave(3, dim=0)
+    )
+    chains = model.decode_chains(latent, batch["rgb"], batch["refined_depth"], 3)
+    torch.testing.assert_close(chains, whole, rtol=0, atol=1e-5)
+    assert float((whole - batch["refined_depth"].repeat_interleave(3, dim=0)).abs().max()) > 1e-3
 
 
 def test_refined_conditioning_without_refined_depth_or_refiner_says_what_to_do():

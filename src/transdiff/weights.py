@@ -12,7 +12,6 @@ part by name.
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import tempfile
 from collections.abc import Mapping
@@ -25,16 +24,14 @@ from safetensors.torch import load_file, save_file
 from transdiff.io import file_sha256
 from transdiff.models.base import PlatformModel
 from transdiff.models.checkpoint import CheckpointError, build_stored_model, model_from_checkpoint
+from transdiff.pretrained import SHIPPED_WEIGHTS, WEIGHTS_ENV, default_weights
 
 #: bump when the folder's layout changes; a folder of another format is refused
 WEIGHTS_FORMAT = 1
 INDEX_FILE = "weights.json"
 CARD_FILE = "MODEL_CARD.md"
 REFERENCE_FILE = "reference.npz"
-#: the weights the platform ships inside the package (a checkout's ``weights/cpu`` links to them)
-SHIPPED_WEIGHTS = Path(__file__).resolve().parent / "pretrained" / "cpu"
-#: the environment variable that points every entry point at another default weights folder
-WEIGHTS_ENV = "TRANSDIFF_WEIGHTS"
+
 DTYPES = {"float16": torch.float16, "bfloat16": torch.bfloat16, "float32": torch.float32}
 
 
@@ -122,11 +119,6 @@ def export_weights(
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return out
-
-
-def default_weights() -> Path:
-    """The weights folder used when none is named: ``$TRANSDIFF_WEIGHTS`` where set, else the shipped one."""
-    return Path(os.environ.get(WEIGHTS_ENV) or SHIPPED_WEIGHTS)
 
 
 def read_index(folder: str | Path | None = None) -> dict:

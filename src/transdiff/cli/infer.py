@@ -20,17 +20,13 @@ import logging
 import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
-import numpy as np
-import torch
 from tqdm import tqdm
 
-from transdiff.grasp.planner import PlannerConfig
-from transdiff.inference.api import infer_frame
-from transdiff.inference.frames import RGBDFrame, folder_frames, read_folder_frame, read_frame
-from transdiff.inference.intrinsics import intrinsics_from_values, read_intrinsics
-from transdiff.inference.outputs import (
+# the parser and its checks need the standard library only: --help and a usage error answer at once, and the
+# model's libraries (torch, Lightning, matplotlib, ...) load when a run starts
+from transdiff.inference.folders import (
     FRAME_FILE,
     OUTPUT_FORMATS,
     UNCERTAINTY_MAX,
@@ -38,12 +34,14 @@ from transdiff.inference.outputs import (
     remove_stale_staging,
     why_not_replaceable,
     why_unwritable,
-    write_frame_outputs,
 )
-from transdiff.io import DataFormatError, safe_name
-from transdiff.models.checkpoint import CheckpointError
-from transdiff.pipeline import DEFAULT_IMAGE_SIZE, PipelineSettings, TransDiffPipeline
-from transdiff.weights import SHIPPED_WEIGHTS, WEIGHTS_ENV, default_weights
+from transdiff.pretrained import SHIPPED_WEIGHTS, WEIGHTS_ENV, default_weights
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from transdiff.inference.frames import RGBDFrame
+    from transdiff.pipeline import TransDiffPipeline
 
 PROG = "transdiff-infer"
 FLAGS = ("fx", "fy", "cx", "cy")
@@ -87,7 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
     model.add_argument("--num-samples", type=int, help="chains per frame; > 1 gives the uncertainty")
     model.add_argument(
         "--image-size", type=int, nargs=2, metavar=("H", "W"),
-        help=f"working resolution (default: the one the checkpoint was trained at, else {DEFAULT_IMAGE_SIZE})",
+        help="working resolution (default: the one the weights or checkpoint were trained at)",
     )  # fmt: skip
     model.add_argument(
         "--keep-raw-outside-mask",
@@ -105,7 +103,6 @@ def build_parser() -> argparse.ArgumentParser:
     model.add_argument("--device", default="cpu", help="torch device (default cpu)")
     model.add_argument(
         "--precision",
-        choices=PipelineSettings.PRECISIONS,
         help="bf16: bfloat16 autocast, as bf16-mixed training tests (faster where the CPU/GPU has bf16 units); "
         "default: the weights' recommended setting, 32 for a checkpoint",
     )
@@ -147,8 +144,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="table a x + b y + c z + d = 0 in the camera frame (m); default: the dominant plane of the depth",
     )  # fmt: skip
     output.add_argument(
-        "--uncertainty-weight", type=float, default=PlannerConfig.uncertainty_weight,
-        help="grasp score penalty per metre of uncertainty at the contacts (default %(default)s, the planner's)",
+        "--uncertainty-weight", type=float,
+        help="grasp score penalty per metre of uncertainty at the contacts (default: the planner's)",
     )  # fmt: skip
     return parser
 
@@ -185,6 +182,8 @@ def check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -
         parser.error("--image-size and --num-inference-steps must be positive")
     if args.num_samples is not None and args.num_samples < 1:
         parser.error("--num-samples must be >= 1")
+    import torch
+
     try:
         device = torch.device(args.device)
     except RuntimeError as error:
@@ -213,6 +212,10 @@ def check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -
 def load_pipeline(args: argparse.Namespace) -> TransDiffPipeline:
     """The pipeline of ``--checkpoint``, else of ``--weights``, or a :class:`DataFormatError` that says which
     file goes where."""
+    from transdiff.io import DataFormatError
+    from transdiff.models.checkpoint import CheckpointError
+    from transdiff.pipeline import TransDiffPipeline
+
     hint = (
         "\n  --checkpoint takes the checkpoint of a TransDiff run (transdiff-train experiment=transdiff), "
         "--priors-checkpoint that of its geometry priors (experiment=priors); without them the weights "
@@ -252,6 +255,8 @@ def load_pipeline(args: argparse.Namespace) -> TransDiffPipeline:
 
 def intrinsics_from_args(args: argparse.Namespace) -> tuple[np.ndarray, tuple[int, int] | None]:
     """K from ``--intrinsics`` or ``--fx --fy --cx --cy``, and the (H, W) it is for when the file says."""
+    from transdiff.inference.intrinsics import intrinsics_from_values, read_intrinsics
+
     if args.intrinsics is not None:
         return read_intrinsics(args.intrinsics)
     return intrinsics_from_values(*(getattr(args, flag) for flag in FLAGS)), None
@@ -259,6 +264,9 @@ def intrinsics_from_args(args: argparse.Namespace) -> tuple[np.ndarray, tuple[in
 
 def _frames(args: argparse.Namespace) -> list[PendingFrame]:
     """The frames to complete; a single frame is read (checked) now."""
+    from transdiff.inference.frames import folder_frames, read_folder_frame, read_frame
+    from transdiff.io import safe_name
+
     out = Path(args.out)
     if args.folder is None:
         K, size = intrinsics_from_args(args)
@@ -287,6 +295,8 @@ def _frames(args: argparse.Namespace) -> list[PendingFrame]:
 def _read_or_skip(pending: PendingFrame, failed: dict[str, str]) -> RGBDFrame | None:
     """The frame, or None when it fails to read: it is then reported and recorded in ``failed``, so that one bad
     frame of a folder does not stop the others."""
+    from transdiff.io import DataFormatError
+
     try:
         return pending.read()
     except DataFormatError as error:
@@ -299,6 +309,11 @@ def _read_or_skip(pending: PendingFrame, failed: dict[str, str]) -> RGBDFrame | 
 def run(args: argparse.Namespace, formats: list[str]) -> tuple[list[Path], dict[str, str]]:
     """Read and check the input, load the model, complete and write every frame that reads; returns the output
     folders and the frames that failed to read, with why."""
+    from transdiff.grasp.planner import PlannerConfig
+    from transdiff.inference.api import infer_frame
+    from transdiff.inference.outputs import write_frame_outputs
+    from transdiff.io import DataFormatError
+
     frames = _frames(args)
     failed: dict[str, str] = {}
     if args.folder is not None:  # every frame is checked before the model loads (and read again in its turn)
@@ -312,7 +327,9 @@ def run(args: argparse.Namespace, formats: list[str]) -> tuple[list[Path], dict[
             if reason:
                 raise UsageError(f"--overwrite: {reason}; move it away, or pass another --out")
     pipeline = load_pipeline(args)
-    planner = PlannerConfig(uncertainty_weight=args.uncertainty_weight)
+    planner = PlannerConfig(
+        **({} if args.uncertainty_weight is None else {"uncertainty_weight": args.uncertainty_weight})
+    )
     settings = {
         "checkpoint": str(args.checkpoint) if args.checkpoint else None,
         "weights": None if args.checkpoint else str(args.weights),
@@ -356,6 +373,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     formats = check_arguments(parser, args)
     logging.basicConfig(level=logging.WARNING, format=f"{PROG}: %(levelname)s: %(message)s")
+    from transdiff.io import DataFormatError
+
     try:
         written, failed = run(args, formats)
     except (DataFormatError, UsageError) as error:

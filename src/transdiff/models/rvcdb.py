@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
@@ -181,8 +182,22 @@ class RVCDB(nn.Module):
         )
 
     def forward(self, noisy: torch.Tensor, timesteps: torch.Tensor, condition: torch.Tensor) -> torch.Tensor:
+        return self.denoise(noisy, timesteps, self.condition_features(condition))
+
+    def condition_features(self, condition: torch.Tensor) -> torch.Tensor:
+        """The fusing convolution's share of the condition: the same at every step of every chain of a frame, so
+        the sampler computes it once (it is 16 of the fuse's 17 parts, a fifth of a step)."""
+        weight = self.fuse.weight[:, self.fuse.in_channels - condition.shape[1] :]
+        return F.conv2d(condition.to(weight.dtype), weight, padding=self.fuse.padding)
+
+    def denoise(self, noisy: torch.Tensor, timesteps: torch.Tensor, features: torch.Tensor) -> torch.Tensor:
+        """The network on ``noisy`` given :meth:`condition_features` of its condition (one per sample)."""
         time = self.time_embedding(self.time_projection(timesteps).to(noisy.dtype))
-        h = self.attention(self.fuse(torch.cat([noisy, condition.to(noisy.dtype)], dim=1)))
+        weight = self.fuse.weight[:, : noisy.shape[1]]
+        fused = F.conv2d(
+            noisy, weight.to(noisy.dtype), self.fuse.bias.to(noisy.dtype), padding=self.fuse.padding
+        )
+        h = self.attention(fused + features.to(fused.dtype))
         for block in self.blocks:
             h = block(h, time)
         return self.out(h)
@@ -218,6 +233,16 @@ class LightDepthDecoder(nn.Module):
     ) -> torch.Tensor:
         """Depth from the latent alone (the frame is not used: the paper's decoder)."""
         return torch.sigmoid(self.layers(latent)) * self.max_depth
+
+
+class FrameFeatures(NamedTuple):
+    """:meth:`GuidedDepthDecoder.frame_features`: (B, 1, H, W) base depth, (B, C, H, W) guide features."""
+
+    base: torch.Tensor
+    guide: torch.Tensor
+
+    def repeat_interleave(self, n: int) -> FrameFeatures:
+        return FrameFeatures(*(t.repeat_interleave(n, dim=0) for t in self))
 
 
 class GuidedDepthDecoder(nn.Module):
@@ -264,10 +289,26 @@ class GuidedDepthDecoder(nn.Module):
     def forward(
         self, latent: torch.Tensor, rgb: torch.Tensor, refined_depth: torch.Tensor | None
     ) -> torch.Tensor:
+        return self.decode(latent, self.frame_features(rgb, refined_depth))
+
+    def frame_features(self, rgb: torch.Tensor, refined_depth: torch.Tensor | None) -> FrameFeatures:
+        """What the decoder takes from the frame: the base depth, and the guide's share of the head's first
+        convolution (half of it, at full resolution): the same for every chain of a frame, computed once."""
         base = (
             refined_depth if refined_depth is not None else rgb.new_full(rgb[:, :1].shape, self.max_depth / 2)
         )
-        features = resize_to(self.latent_path(latent), rgb.shape[-2:])
         guide = self.guide(network_input(rgb, base, self.max_depth))
-        residual = self.head(torch.cat([features, guide.to(features.dtype)], dim=1))
-        return (base.float() + self.max_residual * torch.tanh(residual)).clamp(min=0.0)
+        first = self.head[0]
+        weight = first.weight[:, first.in_channels - guide.shape[1] :]
+        return FrameFeatures(base, F.conv2d(guide, weight.to(guide.dtype), first.bias, padding=first.padding))
+
+    def decode(self, latent: torch.Tensor, frame: FrameFeatures) -> torch.Tensor:
+        """Depth from latents and the :meth:`frame_features` of their frames (one per latent)."""
+        features = resize_to(self.latent_path(latent), frame.base.shape[-2:])
+        first = self.head[0]
+        weight = first.weight[:, : features.shape[1]]
+        h = F.conv2d(features, weight.to(features.dtype), padding=first.padding) + frame.guide.to(
+            features.dtype
+        )
+        residual = self.head[1:](h)
+        return (frame.base.float() + self.max_residual * torch.tanh(residual)).clamp(min=0.0)

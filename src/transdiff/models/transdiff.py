@@ -254,6 +254,17 @@ class TransDiff(DepthCompletionModel):
             return self.codec.decode(latent).float()
         return self.decoder(latent, rgb, refined_depth)
 
+    def decode_chains(
+        self, latent: torch.Tensor, rgb: torch.Tensor, refined_depth: torch.Tensor | None, n: int
+    ) -> torch.Tensor:
+        """:meth:`decode` of ``n`` chains' latents per frame (B * n, in frame order), the guided decoder's
+        features of each frame computed once for its chains."""
+        if isinstance(self.decoder, GuidedDepthDecoder):
+            frame = self.decoder.frame_features(rgb, refined_depth).repeat_interleave(n)
+            return self.decoder.decode(latent, frame)
+        guide = refined_depth.repeat_interleave(n, dim=0) if refined_depth is not None else None
+        return self.decode(latent, rgb.repeat_interleave(n, dim=0), guide)
+
     def condition(self, batch: dict, refined_depth: torch.Tensor | None) -> torch.Tensor:
         return self.visual_condition(batch["rgb"], refined_depth, self.latent_size(batch["rgb"].shape[-2:]))
 
@@ -317,20 +328,19 @@ class TransDiff(DepthCompletionModel):
         n = num_samples or self.num_samples
         with stage("condition"):
             condition = self.condition(batch, refined_depth)
+            # the condition's part of the denoiser's input, once for every step of every chain
+            features = self.denoiser.condition_features(condition).repeat_interleave(n, dim=0)
         b, _, h, w = condition.shape
         if generator is None:
             generator = torch.Generator(device=condition.device).manual_seed(self.sampling_seed)
         noise = torch.randn(
             (b * n, self.codec.latent_channels, h, w), generator=generator, device=condition.device
         )
-        repeated = condition.repeat_interleave(n, dim=0)
-        denoise = timed("denoiser step", lambda x, t: self.denoiser(x, t, repeated).float())
+        denoise = timed("denoiser step", lambda x, t: self.denoiser.denoise(x, t, features).float())
         with stage("diffusion"):
             latent = ddim_sample(denoise, scheduler or self.sampling_scheduler, noise, steps)
         with stage("decode"):
-            rgb = batch["rgb"].repeat_interleave(n, dim=0)
-            guide = refined_depth.repeat_interleave(n, dim=0) if refined_depth is not None else None
-            depths = self.decode(latent, rgb, guide).unflatten(0, (b, n))
+            depths = self.decode_chains(latent, batch["rgb"], refined_depth, n).unflatten(0, (b, n))
             median = depths.median(dim=1).values
             out = {"depth": median}
             if n > 1:
