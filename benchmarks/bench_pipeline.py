@@ -200,7 +200,21 @@ def _fixture_sample(root: Path, size: tuple[int, int]) -> tuple[dict | None, str
     return ClearGrasp(root, "val", size, subsets=["real-val/*"])[0], None
 
 
-def timing_section(measurements: list[Measurement], chains: int, frame_id: str, repeats: int) -> str:
+def timing_section(
+    measurements: list[Measurement],
+    chains: int,
+    frame_id: str,
+    repeats: int,
+    real: list[Measurement],
+    real_reason: str | None,
+) -> str:
+    on_real = (
+        f"On the real D435 fixture frame `{real_reason}` (1280x720, resized the same way): a real camera's raw "
+        "depth misses regions far from the glass too, and the global optimization fills them.\n\n"
+        + timing_table(real)
+        if real
+        else f"No timing on the real fixture frame: {real_reason}.\n"
+    )
     return f"""## Targets
 
 {targets_table(measurements, chains, TARGETS)}
@@ -211,6 +225,7 @@ The whole pipeline (`TransDiffPipeline.__call__`) on `{frame_id}`, resized to ea
 too); *denoiser step*: the median DDIM step (`timings.json`: each step's); peak memory of the process in a frame.
 
 {timing_table(measurements)}
+{on_real}
 ![time per stage](time_per_stage.png)
 """
 
@@ -329,6 +344,26 @@ def main(argv: list[str] | None = None) -> Path:
         for config in tqdm(configs, desc="bench", unit="config")
     ]
     print(timing_table(measurements))
+    # the real frame at the first size, with the weights' own setting and with one chain
+    real, real_reason = [], None
+    fixture, real_reason = _fixture_sample(args.fixture, None)
+    if fixture is not None:
+        real_frame = (
+            fixture["rgb"].permute(1, 2, 0).numpy(),
+            fixture["raw_depth"][0].numpy(),
+            fixture["K"].numpy(),
+        )
+        settings = pipeline.settings
+        real_configs = {
+            (settings.num_inference_steps, settings.num_samples),
+            (settings.num_inference_steps, 1),
+        }
+        real = [
+            measure(pipeline, real_frame, args.sizes[0], *config, args.repeats)
+            for config in sorted(real_configs)
+        ]
+        real_reason = str(fixture["sample_id"])
+        print(timing_table(real))
 
     out.parent.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
@@ -336,14 +371,20 @@ def main(argv: list[str] | None = None) -> Path:
         runs, runs_reason = _runs(args.runs)
         sweep, sweep_reason = _runs([args.sweep])
         sections = [
-            timing_section(measurements, args.num_samples, sample["sample_id"], args.repeats),
+            timing_section(
+                measurements, args.num_samples, sample["sample_id"], args.repeats, real, real_reason
+            ),
             "\n".join(methods_tables(runs)) or f"## Methods\n\nNo evaluation runs: {runs_reason}.\n",
             frames_section(pipeline, regression, args, work),
             ablation_section(runs, sweep, sweep_reason, work),
             grasp_section(args.grasp),
         ]
         save_figure(stage_figure(measurements, TARGETS), work / "time_per_stage.png")
-        (work / "timings.json").write_text(json.dumps([asdict(m) for m in measurements], indent=1))
+        (work / "timings.json").write_text(
+            json.dumps(
+                {"test": [asdict(m) for m in measurements], "real": [asdict(m) for m in real]}, indent=1
+            )
+        )
         checkpoints = "".join(f"\n- {name}: `{path or 'none'}`" for name, path in paths.items())
         header = f"""# TransDiff benchmark, {started}
 {checkpoints}

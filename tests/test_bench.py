@@ -82,7 +82,9 @@ def test_the_bench_script_writes_a_complete_report(stage_runs, toy_root, tmp_pat
     assert "| 64x48 | 2 | 1 |" in result.stdout
     report = (out / "REPORT.md").read_text()
     # the report's row of the one timed configuration holds the medians that timings.json records
-    (timed,) = json.loads((out / "timings.json").read_text())
+    timings = json.loads((out / "timings.json").read_text())
+    assert timings["real"] == []  # no fixture frame here
+    (timed,) = timings["test"]
     assert timed["size"] == [48, 64] and timed["num_inference_steps"] == 2 and timed["num_samples"] == 1
     row = next(line for line in report.splitlines() if line.startswith("| 64x48 | 2 | 1 |"))
     cells = [c.strip() for c in row.strip("|").split("|")]
@@ -91,6 +93,7 @@ def test_the_bench_script_writes_a_complete_report(stage_runs, toy_root, tmp_pat
     assert 0 < timed["seconds"]["total"] <= timed["seconds"]["frame"]
     assert "| peak RSS at 320x240 (every configuration) | not measured |" in report
     assert "Left out: the ClearGrasp fixtures are not at" in report
+    assert "No timing on the real fixture frame: the ClearGrasp fixtures are not at" in report
     assert "No RMSE against steps" in report and "No grasp runs" in report
     assert "regression: `none`" in report
     assert {p.name for p in out.iterdir()} == {
