@@ -17,10 +17,12 @@ from scipy import ndimage
 
 from conftest import FIXTURES, REPO
 from transdiff.cli.depth2depth import main
+from transdiff.geometry import depth2depth
 from transdiff.geometry.depth2depth import (
     _assemble_system,
     complete_depth,
     complete_depth_with_info,
+    complete_depth_with_std,
     posterior_std,
     sphere_scene,
 )
@@ -141,22 +143,23 @@ def _floating_sphere():
 def test_posterior_spread_is_large_where_nothing_holds_the_surface() -> None:
     scene, weight = _floating_sphere()
     glass = scene.sphere_mask
-    free = posterior_std(scene.depth, scene.normals, weight, scene.K, glass, residual_std=1.0)
+    free = posterior_std(scene.depth, scene.normals, weight, scene.K, glass, residual_std=1.0, modes=40)
     # ten of its pixels kept as weak data (the sensor's hits on a glass) fix its scale
     v, u = np.nonzero(glass)
     pick = np.random.default_rng(0).choice(len(v), 10, replace=False)
     hits = np.zeros_like(glass)
     hits[v[pick], u[pick]] = True
     held = posterior_std(
-        scene.depth, scene.normals, weight, scene.K, glass & ~hits, np.where(hits, 0.3, 1.0), residual_std=1.0
-    )
+        scene.depth, scene.normals, weight, scene.K, glass & ~hits, np.where(hits, 0.3, 1.0), residual_std=1.0,
+        modes=40,
+    )  # fmt: skip
     assert free.dtype == np.float32 and free.shape == glass.shape
     assert np.median(free[glass]) > 10 * np.median(held[glass])  # measured 20x
     ring = ndimage.binary_dilation(glass, iterations=2)
     assert not free[~ring].any()  # beyond the ring the data term pins the depth: no spread reported
-    scaled = posterior_std(scene.depth, scene.normals, weight, scene.K, glass, residual_std=1000.0)
+    scaled = posterior_std(scene.depth, scene.normals, weight, scene.K, glass, residual_std=1000.0, modes=40)
     np.testing.assert_allclose(scaled, 1000.0 * free, rtol=1e-4)
-    again = posterior_std(scene.depth, scene.normals, weight, scene.K, glass, residual_std=1.0)
+    again = posterior_std(scene.depth, scene.normals, weight, scene.K, glass, residual_std=1.0, modes=40)
     np.testing.assert_array_equal(again, free)  # Lanczos from a seeded start: the same frame, the same spread
 
 
@@ -179,8 +182,48 @@ def test_posterior_spread_from_few_modes_matches_the_exact_inverse() -> None:
 
 def test_posterior_spread_rejects_bad_settings() -> None:
     scene, weight = _floating_sphere()
-    with pytest.raises(ValueError, match="residual_std must be > 0"):
-        posterior_std(scene.depth, scene.normals, weight, scene.K, scene.sphere_mask, residual_std=0.0)
+    args = (scene.depth, scene.normals, weight, scene.K, scene.sphere_mask)
+    for bad in ({"residual_std": 0.0, "modes": 40}, {"modes": 0}, {"modes": 40, "mode_tol": -1e-3}):
+        with pytest.raises(ValueError, match="residual_std must be > 0, modes >= 1 and mode_tol >= 0"):
+            posterior_std(*args, **({"residual_std": 1.0} | bad))
+        with pytest.raises(ValueError, match="residual_std must be > 0, modes >= 1 and mode_tol >= 0"):
+            complete_depth_with_std(*args, **({"residual_std": 1.0} | bad))
+    with pytest.raises(
+        TypeError, match="modes"
+    ):  # no default of its own: the caller's (the pipeline's) count
+        posterior_std(*args, residual_std=1.0)
+
+
+@pytest.mark.parametrize("solver", ["auto", "full"])
+def test_depth_and_spread_at_once_are_the_two_calls_with_one_factorisation_less(monkeypatch, solver) -> None:
+    """complete_depth_with_std: the depth of complete_depth and the spread of posterior_std bit for bit; where
+    the ring solver runs, its factorisation of the block is the spread's too (one factorisation, not two)."""
+    scene, weight = _floating_sphere()
+    glass = scene.sphere_mask
+    v, u = np.nonzero(glass)
+    hits = np.zeros_like(glass)
+    hits[v[::40], u[::40]] = True
+    args = (scene.depth, scene.normals, weight, scene.K, glass & ~hits, np.where(hits, 0.3, 1.0))
+    settings = {"residual_std": 1.0, "modes": 40, "solver": solver}
+    factorised = []
+    real = depth2depth._factorise
+    monkeypatch.setattr(depth2depth, "_factorise", lambda m: factorised.append(m.shape[0]) or real(m))
+    depth, spread = complete_depth_with_std(*args, **settings)
+    shared = list(factorised)
+    factorised.clear()
+    alone = complete_depth(*args, solver=solver)
+    separate = posterior_std(*args, **settings)
+    _, info = complete_depth_with_info(*args, solver=solver)
+    assert depth.dtype == spread.dtype == np.float32
+    np.testing.assert_array_equal(depth, alone)
+    np.testing.assert_array_equal(spread, separate)
+    cross = ndimage.generate_binary_structure(2, 1)
+    block = int(np.count_nonzero(ndimage.binary_dilation(glass, structure=cross, iterations=2)))
+    assert info.solver == ("ring" if solver == "auto" else "full")
+    if info.solver == "ring":
+        assert shared == [info.n_factorised] and factorised[:2] == [info.n_factorised] * 2
+    else:  # the full system for the depth, the block for the spread: nothing to share
+        assert sorted(shared) == sorted(factorised[:2]) == [block, info.n_factorised]
 
 
 # ------------------------------------------------------------------------------------------ ring solve == full solve

@@ -1,5 +1,7 @@
-"""Uncertainty quality (sparsification curves, AUSE) against values computed by hand, and its logging."""
+"""Uncertainty quality (sparsification curves, AUSE) against values computed by hand, and its logging; the energy's
+faster uncertainty (fewer modes, a looser Lanczos tolerance) against its 40 exact modes."""
 
+import inspect
 import math
 
 import lightning as L
@@ -9,6 +11,7 @@ import torch
 
 from transdiff.callbacks.metrics import DepthMetricsLogger, nest_results
 from transdiff.experiment import group_sections
+from transdiff.geometry.depth2depth import MODE_TOL, complete_depth, posterior_std, sphere_scene
 from transdiff.metrics.uncertainty import (
     MIN_PIXELS,
     SPARSIFICATION_FRACTIONS,
@@ -19,6 +22,7 @@ from transdiff.metrics.uncertainty import (
     random_curve,
     sparsification_curve,
 )
+from transdiff.models.cleargrasp import ClearGraspBaseline
 
 # Four pixels with errors 0, 1, -2, 3 m; of 4 pixels the grid removes floor(f * 4): 0, 1, 2, 3 at five fractions each.
 ERROR = torch.tensor([0.0, 1.0, -2.0, 3.0], dtype=torch.float64)
@@ -230,3 +234,76 @@ def test_the_depth_panel_shows_the_uncertainty_beside_the_error():
     shown = with_uncertainty.axes[5].images[0].get_array()
     np.testing.assert_allclose(np.asarray(shown), 0.02)
     plt.close("all")
+
+
+# ------------------------------------------------------------------ the energy's uncertainty, faster than 40 exact modes
+
+SPHERES = ((-0.12, 0.02, 0.75, 0.08), (0.1, -0.04, 0.8, 0.1), (0.02, 0.12, 0.7, 0.06))
+#: the pipeline's number of modes: ClearGraspBaseline's default (its one owner), and the measured choice
+PIPELINE_MODES = inspect.signature(ClearGraspBaseline).parameters["uncertainty_modes"].default
+FEWER_MODES = sorted({25, PIPELINE_MODES})
+
+
+def _three_glasses(seed: int):
+    """Three spheres before a plane, their raw depth deleted but for 10 weak hits, ringed by B = 0.01: three
+    floating glasses (1152 block pixels, the Lanczos path), and the exact 40-mode spread of their depth."""
+    scene = sphere_scene(72, 96, spheres=SPHERES)
+    weight = np.where(scene.occlusion_boundary, 0.0, 1.0).clip(0.01)
+    glass = scene.sphere_mask
+    v, u = np.nonzero(glass)
+    pick = np.random.default_rng(seed).choice(len(v), 10, replace=False)
+    hits = np.zeros_like(glass)
+    hits[v[pick], u[pick]] = True
+    args = (scene.depth, scene.normals, weight, scene.K, glass & ~hits, np.where(hits, 0.3, 1.0))
+    exact = posterior_std(*args, residual_std=1.0, modes=40, mode_tol=0.0)
+    return scene, args, exact
+
+
+def _ranking(fast: np.ndarray, exact: np.ndarray) -> tuple[float, float, np.ndarray, np.ndarray]:
+    """Over the block (exact > 0): Spearman's rank correlation, the share of the exact top decile in the fast
+    one, and fast / exact over the block and over the exact top decile."""
+    block = exact > 0
+    top = block & (exact >= np.quantile(exact[block], 0.9))
+    top_fast = fast >= np.quantile(fast[block], 0.9)
+    rank = lambda x: np.argsort(np.argsort(x, kind="stable"), kind="stable")  # noqa: E731
+    rho = float(np.corrcoef(rank(fast[block]), rank(exact[block]))[0, 1])
+    ratio = fast / np.where(block, exact, 1.0)
+    return rho, np.count_nonzero(top & top_fast) / np.count_nonzero(top), ratio[block], ratio[top]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_default_lanczos_tolerance_keeps_the_40_mode_uncertainty(seed):
+    """Eigenvalues to MODE_TOL instead of machine precision: the same 40 modes, so the same spread (measured
+    within 1e-5 on the top decile, rank correlation >= 0.9997) and the same AUSE against the depth's error."""
+    scene, args, exact = _three_glasses(seed)
+    fast = posterior_std(*args, residual_std=1.0, modes=40)  # MODE_TOL
+    assert MODE_TOL > 0
+    rho, shared, ratio, top = _ranking(fast, exact)
+    assert rho > 0.999 and shared >= 0.99
+    assert np.abs(top - 1.0).max() < 1e-3 and abs(np.median(ratio) - 1.0) < 1e-4
+    depth = complete_depth(*args)
+    as_image = lambda x: torch.from_numpy(np.asarray(x, dtype=np.float64))[None, None]  # noqa: E731
+    glass = torch.from_numpy(scene.sphere_mask)[None, None]
+    (ause_exact, _), (ause_fast, _) = (
+        per_image_uncertainty(as_image(depth), as_image(std), as_image(scene.depth), glass)[0][0].tolist()
+        for std in (exact, fast)
+    )
+    assert ause_fast == pytest.approx(ause_exact, rel=0.005)
+
+
+@pytest.mark.parametrize("modes", FEWER_MODES)
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_fewer_modes_rank_the_pixels_as_the_40_modes(modes, seed):
+    """The pipeline's modes (at MODE_TOL) against the 40 exact ones: the pixels ranked alike (Spearman > 0.985,
+    measured 0.993-0.996 at 25 modes; 80% of the top decile kept, measured 86-87%) and the values lower by the
+    modes left out, never higher: median ratio >= 0.95 over the block (0.96-0.98) and >= 0.85 over the top
+    decile (0.88-0.94). 20 modes fail it (ratio 0.93-0.96, top decile 76-83%). On 300 synthetic frames the
+    refined uncertainty's AUSE moved by +0.1% at 25 modes, +1.1% at 20 (+3.0% on test-known); the spread alone
+    ranks this scene's sub-millimetre errors worse at 25 modes (AUSE +20-50%: the modes left out carry them)."""
+    _, args, exact = _three_glasses(seed)
+    fast = posterior_std(*args, residual_std=1.0, modes=modes)
+    rho, shared, ratio, top = _ranking(fast, exact)
+    assert rho > 0.985
+    assert shared >= 0.8
+    assert np.median(ratio) >= 0.95 and np.median(top) >= 0.85
+    assert top.max() <= 1.0 + 1e-3  # a truncated sum of positive terms: the modes left out only lower it

@@ -155,7 +155,9 @@ def tested_module(model: PlatformModel, settings: Mapping | None = None) -> L.Li
     if isinstance(model, TransDiff):
         return PipelineEvaluation(TransDiffPipeline(model, **dict(settings or {})))
     if settings:
-        raise ValueError(f"pipeline settings {sorted(settings)} apply to a TransDiff model, not to {model.stage}")
+        raise ValueError(
+            f"pipeline settings {sorted(settings)} apply to a TransDiff model, not to {model.stage}"
+        )
     return model
 
 

@@ -187,7 +187,9 @@ class TransDiffPipeline:
             )
             model.refiner.use_priors(priors, str(priors_checkpoint) if priors_checkpoint else None)
         if settings is None:
-            settings = PipelineSettings.from_mapping(index.get("pipeline"), f"{folder or 'weights'}: pipeline")
+            settings = PipelineSettings.from_mapping(
+                index.get("pipeline"), f"{folder or 'weights'}: pipeline"
+            )
         return cls(model.eval(), device, settings, **options)
 
     def save_pretrained(self, folder: str | Path, dtype: str = "float16", card: str = "") -> Path:

@@ -218,9 +218,7 @@ def _start(plan: Plan, stage: Stage) -> _Running:
     log.flush()
     threads = str(stage.cores)
     env = os.environ | {"OMP_NUM_THREADS": threads, "MKL_NUM_THREADS": threads}
-    process = subprocess.Popen(
-        command, stdout=log, stderr=subprocess.STDOUT, env=env, cwd=PROJECT_ROOT
-    )
+    process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=env, cwd=PROJECT_ROOT)
     print(
         f"[{time.strftime('%H:%M:%S')}] start {stage.name} ({stage.cores} cores): log {log_path}", flush=True
     )

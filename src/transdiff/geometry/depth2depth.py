@@ -181,6 +181,12 @@ def _assemble_system(
     return _System(diag=diag, east=east, south=south, rhs=rhs)
 
 
+def _block_factor(system: _System, block: np.ndarray):
+    """The factorisation of ``M`` restricted to ``block``: the ring solver's and :func:`posterior_std`'s, one
+    call, so that either may hand it to the other bit for bit."""
+    return _factorise(system.matrix(block))
+
+
 def _solve_full(system: _System) -> np.ndarray:
     factor = _factorise(system.matrix())
     return factor.solve(system.rhs.ravel()).reshape(system.diag.shape)
@@ -217,7 +223,7 @@ class _Stencil:
 
 
 def _solve_ring(
-    system: _System, block: np.ndarray, initial: np.ndarray, tol: float, max_sweeps: int = 500
+    system: _System, block: np.ndarray, initial: np.ndarray, tol: float, factor=None, max_sweeps: int = 500
 ) -> tuple[np.ndarray, int]:
     """Block Gauss-Seidel: exact solve on ``block`` (holes + ring), red-black Gauss-Seidel on the rest.
 
@@ -226,6 +232,7 @@ def _solve_ring(
     system's solution (for any SPD matrix; fast when the rest is diagonally dominant). Errors on the rest decay
     geometrically away from the holes, so 2 to 5 outer iterations reach ``tol`` at ClearGrasp's weights (~15 at a
     Gershgorin ratio of 0.9). Red-black ordering makes each half-sweep one vectorised update of a colour.
+    ``factor``: the block's factorisation (:func:`_block_factor`) when the caller has it already.
     """
     h, w = initial.shape
     x = np.zeros((h + 2) * (w + 2))
@@ -237,7 +244,8 @@ def _solve_ring(
     for colour in (~block & ~checker, ~block & checker):
         stencil = _Stencil(system, colour)
         colours.append((stencil, system.rhs[colour], 1.0 / system.diag[colour]))
-    factor = _factorise(system.matrix(block)) if block.any() else None
+    if factor is None and block.any():
+        factor = _block_factor(system, block)
     held = _Stencil(system, block, exclude=block)  # the block pixels' couplings to the held rest
     block_rhs = system.rhs[block]
     sweeps, outer = 0, 0
@@ -406,6 +414,19 @@ def complete_depth_with_info(
     start = time.perf_counter()
     config = Depth2DepthConfig(**settings)
     depth, system, block = _prepare(raw_depth, normals, boundary_weight, K, delete_mask, data_weight, config)
+    return _solve(depth, system, block, config, start)
+
+
+def _solve(
+    depth: np.ndarray,
+    system: _System,
+    block: np.ndarray,
+    config: Depth2DepthConfig,
+    start: float,
+    factor=None,
+) -> tuple[np.ndarray, SolveInfo]:
+    """:func:`complete_depth_with_info` on prepared inputs; ``factor``: the block's (:func:`_block_factor`) when
+    the caller has it already (the ring solver takes it instead of its own)."""
     observed = depth > 0
     n_block = int(np.count_nonzero(block))
     chosen: Literal["ring", "full"] = "full" if config.solver == "full" else "ring"
@@ -419,7 +440,7 @@ def complete_depth_with_info(
     result, outer = None, 1
     if chosen == "ring":
         try:
-            result, outer = _solve_ring(system, block, np.where(observed, depth, 0.0), config.tol)
+            result, outer = _solve_ring(system, block, np.where(observed, depth, 0.0), config.tol, factor)
         except _NotConverged:
             if config.solver == "ring":
                 raise
@@ -472,6 +493,14 @@ def complete_depth(
     return depth.astype(np.float32)
 
 
+#: Relative accuracy of the eigenvalues of :func:`posterior_std`'s Lanczos iteration (ARPACK's ``tol``; 0:
+#: machine precision, as before): the one place its default lives. On 300 synthetic 320x240 frames (the shipped
+#: priors) 1e-3 takes 22% fewer solves at 40 modes, with the std unchanged at the median frame (rank correlation
+#: over the block 0.996 with the machine-precision std, its top decile the same) and the refined uncertainty's
+#: AUSE 0.2% lower; where modes cluster at the cut, the 40th may be another one of the cluster.
+MODE_TOL = 1e-3
+
+
 def posterior_std(
     raw_depth: np.ndarray,
     normals: np.ndarray,
@@ -481,7 +510,8 @@ def posterior_std(
     data_weight: np.ndarray | None = None,
     *,
     residual_std: float,
-    modes: int = 40,
+    modes: int,
+    mode_tol: float = MODE_TOL,
     **settings,
 ) -> np.ndarray:
     """How loosely the energy holds each completed pixel: (H, W) float32 metres; 0 beyond ``ring_width`` of the
@@ -490,24 +520,67 @@ def posterior_std(
     Read as a Gaussian, ``exp(-E / (2 residual_std^2))``, the energy gives the depth the covariance
     ``residual_std^2 M^-1`` (``M``: its normal equations), taken here for the unknown pixels given the rest (the
     block: holes plus ring). Only its low-rank part is kept: the ``modes`` loosest eigenmodes of the block
-    (shift-invert Lanczos on its factorisation), the deformations the energy barely resists, such as the scale
+    (shift-invert Lanczos on its factorisation, eigenvalues to a relative ``mode_tol``; 0: machine precision;
+    the pipeline's count is ``ClearGraspBaseline``'s ``uncertainty_modes``), the deformations the energy barely
+    resists, such as the scale
     along the rays of a glass that touches the scene through no contact edge (held only by the boundary floor and
     any weak data: such glasses come out centimetres off). The rest of ``M^-1``, each pixel's own stiffness
     against its neighbours, is alike wherever normals tie the surface and says nothing about where it is wrong.
     ``residual_std`` is not a sensor noise: it sets this spread against other sources of error (the caller's
     calibration). A surface that is held firmly but wrongly (a depth jump left uncut) does not show here.
     ``settings`` are :class:`Depth2DepthConfig`'s fields, as for :func:`complete_depth` (nothing is solved here,
-    so ``solver`` and ``tol`` do not matter).
+    so ``solver`` and ``tol`` do not matter). :func:`complete_depth_with_std` gives the depth too, sharing the
+    work.
     """
-    from scipy.sparse.linalg import LinearOperator, eigsh
-
-    if not residual_std > 0 or modes < 1:
-        raise ValueError(
-            f"posterior_std: residual_std must be > 0 and modes >= 1, got {residual_std}, {modes}"
-        )
+    _check_uncertainty(residual_std, modes, mode_tol)
     config = Depth2DepthConfig(**settings)
     depth, system, block = _prepare(raw_depth, normals, boundary_weight, K, delete_mask, data_weight, config)
-    variance = np.zeros(depth.shape)
+    return _posterior_std(system, block, residual_std, modes, mode_tol)
+
+
+def complete_depth_with_std(
+    raw_depth: np.ndarray,
+    normals: np.ndarray,
+    boundary_weight: np.ndarray,
+    K: np.ndarray,
+    delete_mask: np.ndarray | None = None,
+    data_weight: np.ndarray | None = None,
+    *,
+    residual_std: float,
+    modes: int,
+    mode_tol: float = MODE_TOL,
+    **settings,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`complete_depth` and :func:`posterior_std` of the same inputs at once: (depth, std), both (H, W)
+    float32 metres, each as the two functions give it (the depth bit for bit, the std too at the same settings).
+
+    The inputs are checked and the system assembled once, and where the ring solver runs (most frames) its
+    factorisation of the block is the one the Lanczos iteration needs: it is made once, for both.
+    """
+    _check_uncertainty(residual_std, modes, mode_tol)
+    start = time.perf_counter()
+    config = Depth2DepthConfig(**settings)
+    depth, system, block = _prepare(raw_depth, normals, boundary_weight, K, delete_mask, data_weight, config)
+    factor = _block_factor(system, block) if block.any() else None
+    result, _ = _solve(depth, system, block, config, start, factor)
+    return result.astype(np.float32), _posterior_std(system, block, residual_std, modes, mode_tol, factor)
+
+
+def _check_uncertainty(residual_std: float, modes: int, mode_tol: float) -> None:
+    if not residual_std > 0 or modes < 1 or not mode_tol >= 0:
+        raise ValueError(
+            f"posterior_std: residual_std must be > 0, modes >= 1 and mode_tol >= 0, got {residual_std}, "
+            f"{modes}, {mode_tol}"
+        )
+
+
+def _posterior_std(
+    system: _System, block: np.ndarray, residual_std: float, modes: int, mode_tol: float, factor=None
+) -> np.ndarray:
+    """:func:`posterior_std` on prepared inputs; ``factor``: the block's (:func:`_block_factor`) if made."""
+    from scipy.sparse.linalg import LinearOperator, eigsh
+
+    variance = np.zeros(block.shape)
     n = int(np.count_nonzero(block))
     if n == 0:
         return variance.astype(np.float32)
@@ -515,11 +588,11 @@ def posterior_std(
     if n <= 2 * modes + 1:  # too few pixels for Lanczos: the exact inverse
         variance[block] = np.diag(np.linalg.inv(matrix.toarray()))
     else:
-        factor = _factorise(matrix)
+        factor = _factorise(matrix) if factor is None else factor  # as _block_factor makes it
         inverse = LinearOperator(matrix.shape, matvec=factor.solve, dtype=np.float64)
         # ARPACK's own start is random: a seeded one gives the same frame the same answer
         start = np.random.default_rng(0).standard_normal(n)
-        values, vectors = eigsh(matrix, k=modes, sigma=0.0, which="LM", OPinv=inverse, v0=start)
+        values, vectors = eigsh(matrix, k=modes, sigma=0.0, which="LM", OPinv=inverse, v0=start, tol=mode_tol)
         variance[block] = (vectors**2 / values).sum(axis=1)
     return (residual_std * np.sqrt(np.clip(variance, 0.0, None))).astype(np.float32)
 

@@ -36,7 +36,9 @@ def run_from_config(cfg) -> dict[str, float]:
     where = f"sources.{cfg.method}"
     pipeline_options = None
     if cfg.method == "transdiff":
-        PipelineSettings.from_mapping({k: v for k, v in settings.items() if v is not None}, where)  # refuse typos
+        PipelineSettings.from_mapping(
+            {k: v for k, v in settings.items() if v is not None}, where
+        )  # refuse typos
         pipeline_options = settings
     elif settings:
         raise ValueError(f"{where}: unknown key(s) {sorted(settings)}; this method takes only a checkpoint")

@@ -41,7 +41,13 @@ from scipy import ndimage
 
 from transdiff.data.refined_cache import CACHE_FORMAT
 from transdiff.data.sample import OCCLUSION
-from transdiff.geometry.depth2depth import Depth2DepthConfig, Solver, complete_depth, posterior_std
+from transdiff.geometry.depth2depth import (
+    MODE_TOL,
+    Depth2DepthConfig,
+    Solver,
+    complete_depth,
+    complete_depth_with_std,
+)
 from transdiff.geometry.silhouette import round_profile_normals
 from transdiff.geometry.support import SurfaceHitsConfig, support_plane, surface_hits
 from transdiff.io import file_sha256
@@ -120,7 +126,7 @@ class ClearGraspBaseline(DepthCompletionModel):
         solver: Solver = Depth2DepthConfig.solver,
         surface_hits: SurfaceHitsConfig | None = DEFAULT_SURFACE_HITS,
         outline_band_px: int = 4,
-        uncertainty_modes: int = 40,
+        uncertainty_modes: int = 25,
         uncertainty_residual_std: float = 1000.0,
     ):
         super().__init__()
@@ -190,7 +196,7 @@ class ClearGraspBaseline(DepthCompletionModel):
             "depth2depth": asdict(self.depth2depth),
             "surface_hits": asdict(self.surface_hits) if self.surface_hits is not None else None,
             "outline_band_px": self.outline_band_px,
-            "uncertainty": [self.uncertainty_modes, self.uncertainty_residual_std],
+            "uncertainty": [self.uncertainty_modes, self.uncertainty_residual_std, MODE_TOL],
             "image_size": list(image_size) if image_size is not None else None,
         }
 
@@ -310,14 +316,13 @@ class ClearGraspBaseline(DepthCompletionModel):
             )
             hits &= np.abs(depth - raw) <= config.outlier_m
             delete, data_weight = delete & ~hits, np.where(hits, config.weight, 1.0)
-        depth = complete_depth(raw, normals, weight, K, delete, data_weight, **settings)
         if not with_uncertainty:
-            return depth, None
-        spread = posterior_std(
+            return complete_depth(raw, normals, weight, K, delete, data_weight, **settings), None
+        # the last solve and its spread share their inputs' checks, the system and the block's factorisation
+        return complete_depth_with_std(
             raw, normals, weight, K, delete, data_weight, residual_std=self.uncertainty_residual_std,
             modes=self.uncertainty_modes, **settings,
         )  # fmt: skip
-        return depth, spread
 
     def _surface_hits(self, raw: np.ndarray, K: np.ndarray, delete: np.ndarray, mask: np.ndarray):
         """The raw depths on the predicted glass kept as weak data, or None (off, no support plane, no hit)."""

@@ -33,6 +33,8 @@ surface_hits:
 outline_band_px: 4
 # the refined depth's uncertainty (transdiff.models.cleargrasp.refined_uncertainty): the energy's looseness from the
 # lowest `uncertainty_modes` eigenmodes of its system (0: no uncertainty), in metres at `uncertainty_residual_std`
-# (chosen on the cpu set's val split, where it ranked errors best against the mask's doubt), plus that doubt
-uncertainty_modes: 40
+# (chosen on the cpu set's val split, where it ranked errors best against the mask's doubt), plus that doubt.
+# 25 modes: the AUSE within 2% of 40 modes' on every split of the cpu set (+0.1% overall, 300 frames), the
+# uncertainty 1.8-2.5x cheaper (benchmarks/bench_globalopt.py); fewer fail test-known
+uncertainty_modes: 25
 uncertainty_residual_std: 1000.0
