@@ -522,9 +522,8 @@ def posterior_std(
     block: holes plus ring). Only its low-rank part is kept: the ``modes`` loosest eigenmodes of the block
     (shift-invert Lanczos on its factorisation, eigenvalues to a relative ``mode_tol``; 0: machine precision;
     the pipeline's count is ``ClearGraspBaseline``'s ``uncertainty_modes``), the deformations the energy barely
-    resists, such as the scale
-    along the rays of a glass that touches the scene through no contact edge (held only by the boundary floor and
-    any weak data: such glasses come out centimetres off). The rest of ``M^-1``, each pixel's own stiffness
+    resists, such as the scale along the rays of a glass that touches the scene through no contact edge (held
+    only by the boundary floor and any weak data: such glasses come out centimetres off). The rest of ``M^-1``, each pixel's own stiffness
     against its neighbours, is alike wherever normals tie the surface and says nothing about where it is wrong.
     ``residual_std`` is not a sensor noise: it sets this spread against other sources of error (the caller's
     calibration). A surface that is held firmly but wrongly (a depth jump left uncut) does not show here.
