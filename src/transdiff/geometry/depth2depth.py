@@ -523,8 +523,9 @@ def posterior_std(
     (shift-invert Lanczos on its factorisation, eigenvalues to a relative ``mode_tol``; 0: machine precision;
     the pipeline's count is ``ClearGraspBaseline``'s ``uncertainty_modes``), the deformations the energy barely
     resists, such as the scale along the rays of a glass that touches the scene through no contact edge (held
-    only by the boundary floor and any weak data: such glasses come out centimetres off). The rest of ``M^-1``, each pixel's own stiffness
-    against its neighbours, is alike wherever normals tie the surface and says nothing about where it is wrong.
+    only by the boundary floor and any weak data: such glasses come out centimetres off). The rest of
+    ``M^-1``, each pixel's own stiffness against its neighbours, is alike wherever normals tie the surface and
+    says nothing about where it is wrong.
     ``residual_std`` is not a sensor noise: it sets this spread against other sources of error (the caller's
     calibration). A surface that is held firmly but wrongly (a depth jump left uncut) does not show here.
     ``settings`` are :class:`Depth2DepthConfig`'s fields, as for :func:`complete_depth` (nothing is solved here,

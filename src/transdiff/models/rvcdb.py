@@ -191,13 +191,14 @@ class RVCDB(nn.Module):
         return F.conv2d(condition.to(weight.dtype), weight, padding=self.fuse.padding)
 
     def denoise(self, noisy: torch.Tensor, timesteps: torch.Tensor, features: torch.Tensor) -> torch.Tensor:
-        """The network on ``noisy`` given :meth:`condition_features` of its condition (one per sample)."""
+        """The network on ``noisy`` given :meth:`condition_features` of its condition: one per frame, the
+        samples of a frame's chains consecutive in ``noisy``."""
         time = self.time_embedding(self.time_projection(timesteps).to(noisy.dtype))
         weight = self.fuse.weight[:, : noisy.shape[1]]
         fused = F.conv2d(
             noisy, weight.to(noisy.dtype), self.fuse.bias.to(noisy.dtype), padding=self.fuse.padding
         )
-        h = self.attention(fused + features.to(fused.dtype))
+        h = self.attention(add_per_frame(fused, features.to(fused.dtype)))
         for block in self.blocks:
             h = block(h, time)
         return self.out(h)
@@ -241,8 +242,12 @@ class FrameFeatures(NamedTuple):
     base: torch.Tensor
     guide: torch.Tensor
 
-    def repeat_interleave(self, n: int) -> FrameFeatures:
-        return FrameFeatures(*(t.repeat_interleave(n, dim=0) for t in self))
+
+def add_per_frame(chains: torch.Tensor, per_frame: torch.Tensor) -> torch.Tensor:
+    """``chains`` (B * n, ...: each frame's n chains consecutive) plus ``per_frame`` (B, ...), broadcast over
+    the chains without copying it n times."""
+    frames = per_frame.shape[0]
+    return (chains.unflatten(0, (frames, -1)) + per_frame[:, None]).flatten(0, 1)
 
 
 class GuidedDepthDecoder(nn.Module):
@@ -303,12 +308,11 @@ class GuidedDepthDecoder(nn.Module):
         return FrameFeatures(base, F.conv2d(guide, weight.to(guide.dtype), first.bias, padding=first.padding))
 
     def decode(self, latent: torch.Tensor, frame: FrameFeatures) -> torch.Tensor:
-        """Depth from latents and the :meth:`frame_features` of their frames (one per latent)."""
+        """Depth from latents and the :meth:`frame_features` of their frames (one per frame, each frame's
+        chains consecutive in ``latent``)."""
         features = resize_to(self.latent_path(latent), frame.base.shape[-2:])
         first = self.head[0]
         weight = first.weight[:, : features.shape[1]]
-        h = F.conv2d(features, weight.to(features.dtype), padding=first.padding) + frame.guide.to(
-            features.dtype
-        )
-        residual = self.head[1:](h)
-        return (frame.base.float() + self.max_residual * torch.tanh(residual)).clamp(min=0.0)
+        h = F.conv2d(features, weight.to(features.dtype), padding=first.padding)
+        residual = self.head[1:](add_per_frame(h, frame.guide.to(features.dtype)))
+        return add_per_frame(self.max_residual * torch.tanh(residual), frame.base.float()).clamp(min=0.0)

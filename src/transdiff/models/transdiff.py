@@ -260,8 +260,7 @@ class TransDiff(DepthCompletionModel):
         """:meth:`decode` of ``n`` chains' latents per frame (B * n, in frame order), the guided decoder's
         features of each frame computed once for its chains."""
         if isinstance(self.decoder, GuidedDepthDecoder):
-            frame = self.decoder.frame_features(rgb, refined_depth).repeat_interleave(n)
-            return self.decoder.decode(latent, frame)
+            return self.decoder.decode(latent, self.decoder.frame_features(rgb, refined_depth))
         guide = refined_depth.repeat_interleave(n, dim=0) if refined_depth is not None else None
         return self.decode(latent, rgb.repeat_interleave(n, dim=0), guide)
 
@@ -329,7 +328,7 @@ class TransDiff(DepthCompletionModel):
         with stage("condition"):
             condition = self.condition(batch, refined_depth)
             # the condition's part of the denoiser's input, once for every step of every chain
-            features = self.denoiser.condition_features(condition).repeat_interleave(n, dim=0)
+            features = self.denoiser.condition_features(condition)
         b, _, h, w = condition.shape
         if generator is None:
             generator = torch.Generator(device=condition.device).manual_seed(self.sampling_seed)
