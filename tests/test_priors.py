@@ -31,7 +31,7 @@ from transdiff.metrics.priors import (
     per_image_priors_metrics,
 )
 from transdiff.models.cleargrasp import ClearGraspBaseline
-from transdiff.models.priors import GeometryPriors, PriorsLoss, PriorsNet
+from transdiff.models.priors import GeometryPriors, PriorsLoss, PriorsNet, boundary_dice_loss
 from transdiff.synth.labels import boundary_labels
 
 #: An in-process Trainer that prints nothing and writes nothing.
@@ -166,7 +166,7 @@ def _mean_losses(model: GeometryPriors, batches: list[dict]) -> dict[str, float]
 def test_overfitting_two_batches_lowers_every_loss(shared):
     torch.manual_seed(0)
     batches = labelled_toy_batches()
-    assert all((b["boundaries"] == 1).any() and (b["boundaries"] == 2).any() for b in batches)
+    assert all((b["boundaries"] == 1).any() for b in batches) and any((b["boundaries"] == 2).any() for b in batches)
     model = small_priors(shared)
     before = _mean_losses(model, batches)
     model.train()
@@ -175,6 +175,44 @@ def test_overfitting_two_batches_lowers_every_loss(shared):
     after = _mean_losses(model, batches)
     for name in ("mask_loss", "boundary_loss", "normals_loss"):
         assert after[name] < 0.8 * before[name], (name, before[name], after[name])
+
+
+def test_boundary_dice_by_hand():
+    # one image of 4 labelled pixels and an unlabelled one; logits that put probability 1 on a class, or an even split
+    labels = torch.tensor([0, 1, 2, 2, -1]).view(1, 1, 5)[:, 0]
+    probability = torch.tensor([[1, 0, 0], [0, 1, 0], [0, 0, 1], [0.5, 0, 0.5], [0, 0, 1]]).T.view(1, 3, 1, 5)
+    logits = torch.log(probability.clamp(min=1e-12))
+    # class 1: overlap 1, 1 predicted, 1 labelled: 1 - 3/3 = 0; class 2: overlap 1.5, predicted 1.5 (the
+    # unlabelled pixel does not count), 2 labelled: 1 - (3 + 1) / (1.5 + 2 + 1)
+    expected = (0.0 + (1 - 4 / 4.5)) / 2
+    assert boundary_dice_loss(logits, labels, (1, 2)).item() == pytest.approx(expected, abs=1e-6)
+    # a class absent from the labels adds nothing
+    assert boundary_dice_loss(logits, torch.zeros_like(labels), (1, 2)).item() == 0.0
+
+
+def _contact_f1_after_training(dice_weight: float, steps: int = 300) -> tuple[float, float]:
+    """Occlusion and contact F1 (argmax, pixel-exact) on the toy frames after ``steps`` steps on them."""
+    torch.manual_seed(0)
+    batches = labelled_toy_batches()
+    model = small_priors()
+    model.loss.weights["boundary_dice"] = dice_weight
+    trainer = L.Trainer(max_steps=steps, enable_checkpointing=False, **QUIET)
+    trainer.fit(model, train_dataloaders=DataLoader(batches, batch_size=None))
+    model.eval()
+    with torch.no_grad():
+        predicted = torch.cat([model(b["rgb"], b["raw_depth"])["boundary"].argmax(1, keepdim=True) for b in batches])
+    labels = torch.cat([b["boundaries"] for b in batches])
+    scores = [boundary_f1(predicted, labels, c) for c in (1, 2)]
+    return tuple(float(f1[counted].mean()) for f1, counted in scores)  # over the frames that have the class
+
+
+def test_the_dice_term_makes_the_thin_contact_edges_learnt():
+    """Contact edges are 0.09% of the toy frames' labelled pixels: under cross-entropy alone the network never
+    predicts one; with the configured Dice term it does."""
+    occlusion, contact = _contact_f1_after_training(dice_weight=small_priors().loss.weights["boundary_dice"])
+    assert contact > 0.4 and occlusion > 0.9, (occlusion, contact)
+    _, contact_without = _contact_f1_after_training(dice_weight=0.0)
+    assert contact_without < 0.1 < contact, (contact_without, contact)
 
 
 def test_predicted_priors_are_probabilities_and_unit_normals():

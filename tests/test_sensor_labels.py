@@ -101,7 +101,43 @@ def test_a_rim_over_the_glass_own_inside_is_an_occlusion_boundary():
     depth[1:7, 9:15] = 0.45 + 0.015 * np.arange(6)  # the steep wall, farther to the right
     labels = boundary_labels(depth, instance, [1, 2], jump=0.01, thickness_px=0, self_jump=0.02)
     assert (labels[4, 2:6] == OCCLUSION).all()  # the rim: the inside behind it is 5 cm farther
-    assert (labels[3, 2:6] == BACKGROUND).all()  # the inside is not an edge of its own
+    assert (labels[3, 2:6] == OCCLUSION).all()  # and the inside's edge behind it: both sides of the jump
+    assert (labels[2, 2:6] == BACKGROUND).all()  # the rest of the inside is no edge
     assert (labels[2:5, 10:14] == BACKGROUND).all()  # 1.5 cm steps stay one surface
     without = boundary_labels(depth, instance, [1, 2], jump=0.01, thickness_px=0, self_jump=np.inf)
     assert (without[4, 2:6] == BACKGROUND).all()
+
+
+def test_a_glass_hidden_in_part_by_another_carries_the_occlusion_label_on_both_outlines():
+    """Rendered: a tall glass in front of a second one, seen from the side, so that the front glass hides part of
+    the back one. Along every pixel pair where the two glasses meet, both pixels are occlusion boundaries (before
+    the lines are widened): the back glass's outline too, or the optimization would join the two surfaces."""
+    import trimesh
+
+    from transdiff.synth.render import render
+    from transdiff.synth.scene import Camera, GlassMaterial, Light, PlacedObject, Scene, Table, look_at
+
+    def cylinder(radius, height, x, y, instance_id):
+        mesh = trimesh.creation.cylinder(radius=radius, height=height, sections=48)
+        mesh.apply_translation((0.0, 0.0, height / 2))
+        pose = np.eye(4)
+        pose[:3, 3] = (x, y, 0.0)
+        return PlacedObject(f"glass{instance_id}", mesh, pose, GlassMaterial(ior=1.5), instance_id)
+
+    width, height = 80, 60
+    K = np.array([[72.0, 0.0, 39.5], [0.0, 72.0, 29.5], [0.0, 0.0, 1.0]])
+    camera = Camera(K, width, height, look_at(np.array([0.45, 0.0, 0.12]), np.array([0.0, 0.0, 0.07])))
+    objects = [cylinder(0.03, 0.12, 0.12, 0.035, 1), cylinder(0.04, 0.16, -0.08, 0.0, 2)]
+    environment = np.full((16, 32, 3), 0.6, np.float32)
+    scene = Scene(objects, Table(np.full((8, 8, 3), 0.5)), camera, [Light("area", (0.2, -0.3, 0.9), (8.0,) * 3)],
+                  environment, seed=1)
+    rendered = render(scene, spp=4)
+    instance = rendered.instance
+    labels = boundary_labels(rendered.depth, instance, [1, 2], jump=0.01, thickness_px=0)
+    meet = (instance[:, :-1] == 1) & (instance[:, 1:] == 2) | (instance[:, :-1] == 2) & (instance[:, 1:] == 1)
+    rows, cols = np.nonzero(meet)
+    assert len(rows) >= 10, "the scene must show the two glasses side by side along an edge"
+    pair = np.stack([labels[rows, cols], labels[rows, cols + 1]])
+    assert (pair == OCCLUSION).all()
+    gap = np.abs(rendered.depth[rows, cols] - rendered.depth[rows, cols + 1])
+    assert (gap > 0.05).all()  # a real occlusion: the back glass lies about 20 cm behind the front one

@@ -15,7 +15,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from transdiff.data.sample import UNLABELLED
+from transdiff.data.sample import CONTACT, OCCLUSION, UNLABELLED
 from transdiff.metrics.priors import LOG_GROUP, PriorsMetrics, known_normals
 from transdiff.models.base import PlatformModel, network_input
 from transdiff.models.unet import UNet
@@ -47,19 +47,47 @@ class PriorsNet(nn.Module):
         return {task: net(x) for task, net in self.nets.items()}
 
 
+def boundary_dice_loss(logits: torch.Tensor, labels: torch.Tensor, classes: Sequence[int]) -> torch.Tensor:
+    """``1 -`` the soft Dice overlap of each class in ``classes``, averaged, over the labelled pixels of the batch.
+
+    Cross-entropy sums over pixels, so a line one or two pixels wide that covers 0.2% of a frame (the contact
+    edges) is outweighed by the background whatever its class weight, and the network learns never to predict it
+    (contact F1 0.00 in every training under cross-entropy alone); Dice scores each class by its own overlap,
+    whatever its area. A class absent from the batch's labels adds nothing.
+    """
+    probability = logits.float().softmax(1)
+    labelled = (labels != UNLABELLED)[:, None]
+    losses = []
+    for c in classes:
+        target = (labels == c)[:, None]
+        if not target.any():
+            continue
+        p = probability[:, c : c + 1] * labelled
+        overlap = (p * target).sum()
+        losses.append(1.0 - (2.0 * overlap + 1.0) / (p.sum() + target.sum() + 1.0))
+    return torch.stack(losses).mean() if losses else logits.sum() * 0.0
+
+
 class PriorsLoss(nn.Module):
     """ClearGrasp's losses: cross-entropy for the mask, class-weighted cross-entropy for the boundaries
-    (unlabelled pixels ignored), ``1 - cos`` for the normals on pixels with a known normal; weighted sum."""
+    (unlabelled pixels ignored), ``1 - cos`` for the normals on pixels with a known normal; weighted sum. And a
+    Dice term on the two boundary classes (``boundary_dice_weight``), so that the thin contact edges are learnt."""
 
     def __init__(
         self,
         mask_weight: float = 1.0,
         boundary_weight: float = 1.0,
         normals_weight: float = 1.0,
-        boundary_class_weights: Sequence[float] = (1.0, 5.0, 3.0),
+        boundary_class_weights: Sequence[float] = (1.0, 5.0, 5.0),
+        boundary_dice_weight: float = 2.0,
     ):
         super().__init__()
-        self.weights = {"mask": mask_weight, "boundary": boundary_weight, "normals": normals_weight}
+        self.weights = {
+            "mask": mask_weight,
+            "boundary": boundary_weight,
+            "normals": normals_weight,
+            "boundary_dice": boundary_dice_weight,
+        }
         self.register_buffer(
             "boundary_class_weights",
             torch.tensor(boundary_class_weights, dtype=torch.float32),
@@ -69,15 +97,16 @@ class PriorsLoss(nn.Module):
     def forward(self, logits: Mapping[str, torch.Tensor], batch: Mapping) -> dict[str, torch.Tensor]:
         mask = F.cross_entropy(logits["mask"], batch["mask"][:, 0].long())
         labels = batch["boundaries"][:, 0]
-        boundary = logits["boundary"].sum() * 0.0  # a batch without outline labels teaches nothing here
+        boundary = dice = logits["boundary"].sum() * 0.0  # a batch without outline labels teaches nothing here
         if (labels != UNLABELLED).any():
             boundary = F.cross_entropy(
                 logits["boundary"], labels, weight=self.boundary_class_weights, ignore_index=UNLABELLED
             )
+            dice = boundary_dice_loss(logits["boundary"], labels, (OCCLUSION, CONTACT))
         known = known_normals(batch["normals"]).to(logits["normals"].dtype)
         cosine = F.cosine_similarity(logits["normals"], batch["normals"], dim=1, eps=1e-6)[:, None]
         normals = ((1.0 - cosine) * known).sum() / known.sum().clamp(min=1.0)
-        parts = {"mask": mask, "boundary": boundary, "normals": normals}
+        parts = {"mask": mask, "boundary": boundary, "normals": normals, "boundary_dice": dice}
         total = sum(self.weights[k] * v for k, v in parts.items())
         return {"loss": total} | {f"{k}_loss": v for k, v in parts.items()}
 

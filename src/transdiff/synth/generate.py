@@ -51,7 +51,7 @@ from transdiff.synth.sensor import SensorConfig, simulate_depth
 
 log = logging.getLogger(__name__)
 
-GENERATOR_VERSION = "1.1"  # 1.1: occlusion boundaries inside a glass (labels.boundary_labels' self_jump)
+GENERATOR_VERSION = "1.2"  # 1.1: occlusion boundaries inside a glass (self_jump); 1.2: on both sides of a jump
 SPLITS = ("train", "val", "test-known", "test-novel")
 SAMPLE_FILES = (
     "rgb.png",

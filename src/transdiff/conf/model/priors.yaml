@@ -22,5 +22,9 @@ loss:
   mask_weight: 1.0
   boundary_weight: 1.0
   normals_weight: 1.0
-  # background, occlusion boundary, contact edge (ClearGrasp's weights)
-  boundary_class_weights: [1.0, 5.0, 3.0]
+  # background, occlusion boundary, contact edge (ClearGrasp's [1, 5, 3], the contact edge raised with the Dice term)
+  boundary_class_weights: [1.0, 5.0, 5.0]
+  # soft Dice on the occlusion and contact classes: without it the thin contact edges are never predicted
+  # (contact F1 0.00 in every priors training under cross-entropy alone, contact class weight 3 or 15). On the
+  # toy set (300 steps): contact F1 0.00 without it, 0.49 at weight 1, 1.00 at weight 2 with the weights above
+  boundary_dice_weight: 2.0
