@@ -109,7 +109,7 @@ def test_toy_set_is_read_by_the_cleargrasp_reader(toy_root):
     assert sample["mask"].any() and (sample["raw_depth"][sample["mask"]] == 0).any()
 
 
-def test_train_frames_keeps_the_first_frames_of_the_train_split_only(toy_root):
+def test_train_frames_keeps_the_first_frames_or_a_range_of_the_train_split_only(toy_root):
     from functools import partial
 
     from transdiff.data.datamodule import DepthDataModule
@@ -121,12 +121,18 @@ def test_train_frames_keeps_the_first_frames_of_the_train_split_only(toy_root):
     assert seen == [0, 1, 2, 3, 4]
     assert len(data.train_dataloader().dataset) == 5
     assert sum(len(b["index"]) for b in data.val_dataloader()) == 4  # val keeps its whole split
-    with pytest.raises(ValueError, match="train_frames=13 but the train split .* has 12 frames"):
-        DepthDataModule(
-            partial(ClearGrasp), str(toy_root), image_size=None, train_frames=13
-        ).train_dataloader()
-    with pytest.raises(ValueError, match="positive number"):
-        DepthDataModule(partial(ClearGrasp), str(toy_root), train_frames=0)
+    held_apart = DepthDataModule(
+        partial(ClearGrasp), str(toy_root), image_size=None, batch_size=1, num_workers=0, train_frames=[5, 9]
+    )
+    assert sorted(int(i) for batch in held_apart.train_dataloader() for i in batch["index"]) == [5, 6, 7, 8]
+    for too_many in (13, [5, 13]):
+        with pytest.raises(ValueError, match="frames up to 13 but the train split .* has 12 frames"):
+            DepthDataModule(
+                partial(ClearGrasp), str(toy_root), image_size=None, train_frames=too_many
+            ).train_dataloader()
+    for bad in (0, [5, 5], [-1, 3], [1, 2, 3]):
+        with pytest.raises(ValueError, match="positive number"):
+            DepthDataModule(partial(ClearGrasp), str(toy_root), train_frames=bad)
 
 
 # ---------------------------------------------------------------- bad input: each names the file and what to do

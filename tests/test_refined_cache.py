@@ -49,6 +49,15 @@ def test_cache_holds_the_refined_depth_and_priors_and_resumes(toy_root, tmp_path
         cache["no/such/sample"]
 
 
+def test_a_cache_of_part_of_the_train_split_holds_just_those_frames(toy_root, tmp_path):
+    """What ``transdiff-refine data.train_frames=[8,12]`` builds: the denoiser's held-apart train frames only."""
+    dataset = ClearGrasp(toy_root, "train", image_size=(64, 80))
+    held_apart = torch.utils.data.Subset(dataset, range(8, 12))
+    assert build_cache(_oracle(), [held_apart], tmp_path / "cache") == {"computed": 4, "skipped": 0}
+    stored = sorted(p.stem for p in (tmp_path / "cache").glob("*.npz"))
+    assert stored == sorted(safe_name(dataset.frames[i].sample_id) for i in range(8, 12))
+
+
 def test_a_cache_made_with_other_settings_or_priors_is_refused(toy_root, tmp_path):
     dataset = ClearGrasp(toy_root, "val", image_size=(64, 80))
     build_cache(_oracle(), [dataset], tmp_path / "cache")

@@ -6,10 +6,12 @@ import json
 import subprocess
 
 import pytest
+import yaml
 
 from conftest import REPO
+from transdiff.data.datamodule import frame_range
 from transdiff.report import read_metrics
-from transdiff.stages import DONE_FILE, PlanError, command_line, load_plan, order, run_plan
+from transdiff.stages import DONE_FILE, PlanError, command_line, load_plan, order, print_plan, run_plan
 
 
 def _write(path, text):
@@ -31,10 +33,47 @@ def test_the_cpu_plan_orders_every_stage_after_what_it_reads():
     k2, main, only_rgb = (plan.stages[n].args for n in ("transdiff-k2", "transdiff", "transdiff-only_rgb"))
     assert main[: len(k2) - 1] == k2[:-1] and only_rgb[: len(main) - 1] == main[:-1]
     assert "model.conditioning=only_rgb" in only_rgb[len(main) - 1 :]
-    # the trainings read the train frames the data stage makes, and the critical path's priors get every core
-    cap = next(a for a in plan.stages["data"].args if a.startswith("train_scenes="))
-    assert f"data.train_frames={cap.split('=')[1]}" in plan.train_args
+    # the critical path's priors get every core
     assert plan.stages["priors"].cores == plan.cores and order(plan)[1] == "priors"
+
+
+def _train_frames(stage) -> range:
+    value = [a.split("=", 1)[1] for a in stage.args if a.startswith("data.train_frames=")][-1]
+    return frame_range(yaml.safe_load(value))
+
+
+def test_no_train_frame_of_the_priors_feeds_the_denoiser():
+    """The denoiser learns the refined depth's errors on frames the priors never saw: the refine cache and every
+    TransDiff training read a range of the train split disjoint from the priors', and every range is one the
+    data stage makes."""
+    plan = load_plan("cpu")
+    made = int(next(a for a in plan.stages["data"].args if a.startswith("train_scenes=")).split("=")[1])
+    priors = set(_train_frames(plan.stages["priors"]))
+    denoiser = [n for n, s in plan.stages.items() if s.command == "refine" or "experiment=transdiff" in s.args]
+    assert len(denoiser) == 4
+    for name in denoiser:
+        frames = _train_frames(plan.stages[name])
+        assert len(frames) >= 100 and not priors & set(frames), name
+    for name, stage in plan.stages.items():
+        if stage.command in ("train", "refine"):
+            assert _train_frames(stage).stop <= made, name
+
+
+def test_a_stage_whose_input_is_missing_is_left_out_and_said(tmp_path, capsys):
+    plan_file = _write(
+        tmp_path / "p.yaml",
+        f"""out_dir: {tmp_path / 'out'}
+stages:
+  there: {{command: eval, requires: {tmp_path}, args: []}}
+  gone: {{command: eval, requires: {tmp_path / 'no-such-folder'}, args: []}}
+  after-gone: {{command: eval, args: [], after: [gone]}}
+""",
+    )
+    plan = load_plan(plan_file)
+    assert set(plan.stages) == {"there", "after-gone"} and plan.stages["after-gone"].needs == set()
+    assert plan.missing == {"gone": str(tmp_path / "no-such-folder")}
+    print_plan(plan)
+    assert "gone" in capsys.readouterr().out.split("left out")[0].splitlines()[-1]
 
 
 def test_the_results_plan_measures_the_published_weights_and_trains_nothing():

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from torch.utils.data import DataLoader
+from torch.utils.data import DataLoader, Subset
 from tqdm import tqdm
 
 from transdiff.data.dataset import FrameDataset
@@ -20,15 +20,17 @@ from transdiff.models.cleargrasp import ClearGraspBaseline
 
 def build_cache(
     model: ClearGraspBaseline,
-    datasets: list[FrameDataset],
+    datasets: list[FrameDataset | Subset],
     directory: str | Path,
     batch_size: int = 4,
     overwrite: bool = False,
 ) -> dict[str, int]:
-    """Refine every sample of ``datasets`` into ``directory``; samples already there (same key) are skipped, so
-    an interrupted build continues. Returns counts of computed and skipped samples."""
+    """Refine every sample of ``datasets`` (readers, or a ``Subset`` of one: the train frames a stage trains on)
+    into ``directory``; samples already there (same key) are skipped, so an interrupted build continues. Returns
+    counts of computed and skipped samples."""
     directory = Path(directory)
-    key = model.cache_key(datasets[0].image_size if datasets else None)
+    parts = [(d.dataset, list(d.indices)) if isinstance(d, Subset) else (d, range(len(d))) for d in datasets]
+    key = model.cache_key(parts[0][0].image_size if parts else None)
     if (directory / KEY_FILE).is_file():
         try:
             check_key(directory, key)
@@ -40,14 +42,10 @@ def build_cache(
     write_atomic(directory / KEY_FILE, lambda tmp: tmp.write_text(json.dumps(key, indent=1, sort_keys=True)))
     model.setup("predict")
     counts = {"computed": 0, "skipped": 0}
-    for dataset in datasets:
-        todo = [
-            i
-            for i, f in enumerate(dataset.frames)
-            if not (directory / f"{safe_name(f.sample_id)}.npz").is_file()
-        ]
-        counts["skipped"] += len(dataset) - len(todo)
-        loader = DataLoader(torch.utils.data.Subset(dataset, todo), batch_size=batch_size)
+    for dataset, indices in parts:
+        todo = [i for i in indices if not (directory / f"{safe_name(dataset.frames[i].sample_id)}.npz").is_file()]
+        counts["skipped"] += len(indices) - len(todo)
+        loader = DataLoader(Subset(dataset, todo), batch_size=batch_size)
         for batch in tqdm(loader, desc=f"refined depth ({dataset.split}) -> {directory}", unit="batch"):
             with torch.no_grad():
                 refined = model.refine(batch)

@@ -61,6 +61,9 @@ class Stage:
     multirun: bool = False
     #: run only when named with ``--with`` (the hour-long grasp table)
     optional: bool = False
+    #: a path (relative to the checkout) the stage reads and the project does not make, e.g. the fixture frames
+    #: beside the checkout: without it the stage is left out, and the plan says so
+    requires: str | None = None
 
     @property
     def needs(self) -> set[str]:
@@ -76,6 +79,8 @@ class Plan:
     cores: int
     #: overrides added to every ``train`` stage (a GPU trainer, more epochs)
     train_args: list[str]
+    #: stages left out because what they ``require`` is missing, with the path
+    missing: dict[str, str] = field(default_factory=dict)
 
     def folder(self, stage: str) -> Path:
         return self.out_dir / stage
@@ -104,18 +109,21 @@ def load_plan(name_or_path: str, overrides: list[str] = (), include: list[str] =
         raise PlanError(f"{path}: no such plan; the plans are {known}")
     cfg = OmegaConf.merge(OmegaConf.load(path), OmegaConf.from_dotlist(list(overrides)))
     cfg = OmegaConf.to_container(cfg, resolve=True)
-    stages, left_out = {}, set()
+    stages, left_out, missing = {}, set(), {}
     for name, node in (cfg.get("stages") or {}).items():
         if node is None:
             continue  # a stage taken out by an override (stages.bench=null)
-        unknown = set(node) - {"command", "args", "after", "cores", "multirun", "optional"}
+        unknown = set(node) - {"command", "args", "after", "cores", "multirun", "optional", "requires"}
         if unknown:
             raise PlanError(f"{path}: stage {name}: unknown keys {sorted(unknown)}")
         if node.get("command") not in COMMANDS:
             raise PlanError(f"{path}: stage {name}: command must be one of {sorted(COMMANDS)}")
         args = _flat(node.pop("args", []))
         stage = Stage(name=name, args=args, **node)
-        if not stage.optional or name in include:
+        if stage.requires is not None and not (PROJECT_ROOT / stage.requires).exists():
+            missing[name] = stage.requires
+            left_out.add(name)
+        elif not stage.optional or name in include:
             stages[name] = stage
         else:
             left_out.add(name)
@@ -128,6 +136,7 @@ def load_plan(name_or_path: str, overrides: list[str] = (), include: list[str] =
         stages=stages,
         cores=int(cfg.get("cores") or os.cpu_count() or 1),
         train_args=list(cfg.get("train_args") or []),
+        missing=missing,
     )
     unknown = set(include) - set(stages)
     if unknown:
@@ -251,7 +260,9 @@ def print_plan(plan: Plan) -> None:
         stage = plan.stages[name]
         state = "done, skipped" if plan.is_done(name) else "to run"
         needs = f" after {', '.join(sorted(stage.needs))}" if stage.needs else ""
-        print(f"  {name:<22} {stage.command:<8} {stage.cores} cores{needs}: {state}")
+        print(f"  {name:<26} {stage.command:<8} {stage.cores} cores{needs}: {state}")
+    for name, path in plan.missing.items():
+        print(f"  {name:<26} left out: it reads {PROJECT_ROOT / path}, which is not there")
 
 
 def run_plan(plan: Plan, poll_s: float = 1.0) -> Path:
@@ -310,7 +321,9 @@ def write_report(plan: Plan) -> Path:
         f"# Profile `{plan.name}`\n",
         f"- written at commit `{_commit()}`, {time.strftime('%Y-%m-%d %H:%M:%S')}, {plan.cores} cores; each stage's "
         "commit is in its row",
-        f"- stages in `{plan.out_dir}`; rerun `make {plan.name}` to redo only what is missing\n",
+        f"- stages in `{plan.out_dir}`; rerun `make {plan.name}` to redo only what is missing",
+        *[f"- stage `{name}` left out: `{path}` is not there" for name, path in plan.missing.items()],
+        "",
         "## Stages\n",
         stage_times(plan),
         "Commands:\n",

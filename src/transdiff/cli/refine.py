@@ -17,9 +17,9 @@ def main(cfg: DictConfig) -> dict:
 
     model = build_model(cfg.model)
     datamodule = instantiate(cfg.data)
-    counts = build_cache(
-        model, [datamodule.split(s) for s in cfg.splits], cfg.out_dir, cfg.batch_size, cfg.overwrite
-    )
+    # of the train split, only the frames a training reads (data.train_frames)
+    datasets = [datamodule.training_frames() if s == "train" else datamodule.split(s) for s in cfg.splits]
+    counts = build_cache(model, datasets, cfg.out_dir, cfg.batch_size, cfg.overwrite)
     logging.getLogger(__name__).info("refined-depth cache %s: %s", cfg.out_dir, counts)
     return counts
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import lightning as L
 from torch.utils.data import DataLoader, Dataset, Subset
@@ -13,12 +13,27 @@ from transdiff.data.refined_cache import RefinedDepthCache
 from transdiff.data.sample import DEFAULT_IMAGE_SIZE
 
 
+def frame_range(train_frames: int | Sequence[int] | None) -> range | None:
+    """``data.train_frames`` as the frame indices it names: ``N`` the first N, ``[start, stop]`` that range."""
+    if train_frames is None:
+        return None
+    bounds = [0, train_frames] if isinstance(train_frames, int) else list(train_frames)
+    if len(bounds) != 2 or not all(isinstance(b, int) for b in bounds) or not 0 <= bounds[0] < bounds[1]:
+        raise ValueError(
+            "data.train_frames must be a positive number of frames N (the first N), [start, stop] with "
+            f"0 <= start < stop, or null (all of them); got {train_frames}"
+        )
+    return range(*bounds)
+
+
 class DepthDataModule(L.LightningDataModule):
     """``dataset(root=..., split=..., image_size=...)`` builds the reader of one split; ``prepare(root)``, when
     given, makes the data first (once, on rank 0), e.g. the toy set of the smoke experiment. ``refined_cache``, a
     folder written by ``transdiff-refine``, adds each sample's initially refined depth (``refined_depth``).
-    ``train_frames`` trains on the first N frames of the train split only (in the reader's order), for a learning
-    curve against the amount of data; validation and test keep their whole splits."""
+    ``train_frames`` trains on part of the train split only (in the reader's order): ``N``, its first N frames (a
+    learning curve against the amount of data); ``[start, stop]``, frames ``start..stop-1`` (a stage that must not
+    see the frames an earlier stage trained on: the denoiser learns the refined depth's errors on frames the priors
+    never saw). Validation and test keep their whole splits."""
 
     def __init__(
         self,
@@ -32,7 +47,7 @@ class DepthDataModule(L.LightningDataModule):
         augment: BatchAugmentation | None = None,
         prepare: Callable[[str], None] | None = None,
         refined_cache: str | None = None,
-        train_frames: int | None = None,
+        train_frames: int | Sequence[int] | None = None,
     ):
         super().__init__()
         self.dataset_factory = dataset
@@ -45,11 +60,7 @@ class DepthDataModule(L.LightningDataModule):
         self.augment = augment
         self.prepare = prepare
         self.refined_cache = refined_cache
-        if train_frames is not None and train_frames < 1:
-            raise ValueError(
-                f"data.train_frames must be a positive number of frames or null, got {train_frames}"
-            )
-        self.train_frames = train_frames
+        self.train_frames = frame_range(train_frames)
         self.datasets: dict[str, FrameDataset] = {}
 
     def split(self, name: str) -> FrameDataset:
@@ -71,16 +82,16 @@ class DepthDataModule(L.LightningDataModule):
             self.split(name)
 
     def training_frames(self) -> Dataset:
-        """The train split, or its first ``train_frames`` frames."""
+        """The train split, or its ``train_frames``."""
         train = self.split("train")
         if self.train_frames is None:
             return train
-        if self.train_frames > len(train):
+        if self.train_frames.stop > len(train):
             raise ValueError(
-                f"data.train_frames={self.train_frames} but the train split of {self.root} has {len(train)} frames: "
-                "ask for fewer, or null for all of them"
+                f"data.train_frames asks for frames up to {self.train_frames.stop} but the train split of "
+                f"{self.root} has {len(train)} frames: ask for fewer, or null for all of them"
             )
-        return Subset(train, range(self.train_frames))
+        return Subset(train, self.train_frames)
 
     def _loader(self, dataset: Dataset, train: bool) -> DataLoader:
         return DataLoader(

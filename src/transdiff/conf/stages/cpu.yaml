@@ -8,16 +8,21 @@ data_root: data/synthetic-cpu
 cores: 2
 # added to every training stage (e.g. [trainer=gpu] or [trainer.max_time=null]); min_epochs=0 lets max_time stop
 # a training inside its first epoch (Lightning trains min_epochs whatever the time)
-# data.train_frames: every training uses the first 175 train frames, so a set made in full trains as one made with
-# the data stage's cap (train_scenes). 175 frames because the priors' learning curve (README) is flat in frames:
-# at 462 steps 175 and 700 frames both give 0.50 cm median glass error; the 90-minute budget goes to steps instead.
-train_args: [logger=csv, data.num_workers=1, trainer.min_epochs=0, data.train_frames=175]
+# data.train_frames: the first 175 train frames train the priors (and the autoencoder and the regression), and
+# the next 175 the denoiser, with the refined depth of priors that never saw them: trained on the priors' own
+# frames, the condition is better than at test and the denoiser learns to copy it. 175 frames each because the
+# priors' learning curve (README) is flat in frames: at 462 steps 175 and 700 frames both give 0.50 cm median glass
+# error; the 90-minute budget goes to steps instead. A set made in full trains as one made with the data stage's cap.
+train_args: [logger=csv, data.num_workers=1, trainer.min_epochs=0]
+# the public-format fixture frames beside the checkout (a real ClearGrasp D435 frame and a Blender render): the
+# eval-fixtures stages measure the models on frames nobody here rendered, when the folder is there
+fixtures: ${oc.env:TRANSDIFF_FIXTURES,../shared/fixtures}/cleargrasp
 stages:
   data:
     command: generate
     # the whole set's val and test scenes, and only the train scenes the trainings use (a later make data adds the
-    # rest): 475 of the 1000 scenes, 17 min
-    args: [profile=cpu, "out_dir=${data_root}", train_scenes=175]
+    # rest): 650 of the 1000 scenes, 23 min
+    args: [profile=cpu, "out_dir=${data_root}", train_scenes=350]
     cores: 2
   priors:
     # first: the critical path (priors -> refined-depth cache -> TransDiff), on both cores (3.4 s a step, 26 min;
@@ -29,15 +34,17 @@ stages:
     cores: 2
     args: [experiment=priors, data=synthetic, "data.root=${data_root}", "model.net.widths=[16,32,64,128]",
            model.use_raw_depth=true, trainer.max_steps=462, trainer.max_epochs=100,
-           trainer.check_val_every_n_epoch=3, "trainer.max_time=00:00:35:00"]
+           trainer.check_val_every_n_epoch=3, "trainer.max_time=00:00:35:00", data.train_frames=175]
     after: [data]
   refine:
     command: refine
-    args: [data=synthetic, "data.root=${data_root}", "checkpoints.priors={priors.best}", "out_dir={refine.dir}/cache"]
+    # the denoiser's train frames (not the priors'), and val and test
+    args: [data=synthetic, "data.root=${data_root}", "checkpoints.priors={priors.best}", "out_dir={refine.dir}/cache",
+           "data.train_frames=[175,350]"]
   autoencoder:
     command: train
     args: [experiment=autoencoder, data=synthetic, "data.root=${data_root}", trainer.max_epochs=3,
-           "trainer.max_time=00:00:05:00"]
+           "trainer.max_time=00:00:05:00", data.train_frames=175]
     after: [priors]   # not before: it would hold a core the priors need
   # TransDiff's trainings: short wall-time budgets (one core each; a step takes 15-30 s on one core). Their test
   # is most of their time: 200 frames x steps x chains
@@ -47,7 +54,8 @@ stages:
     args: &transdiff [experiment=transdiff, data=synthetic, "data.root=${data_root}",
            "checkpoints.priors={priors.best}", "checkpoints.autoencoder={autoencoder.best}",
            "data.refined_cache={refine.dir}/cache", model.training_mode=target_steps, model.target_steps=2,
-           model.num_inference_steps=2, trainer.max_epochs=40, "trainer.max_time=00:00:12:00"]
+           model.num_inference_steps=2, trainer.max_epochs=40, "trainer.max_time=00:00:12:00",
+           "data.train_frames=[175,350]"]
   # the ablations: the same, with the change named last (the last value of a Hydra override wins)
   transdiff:
     # full DDPM training, 5 DDIM steps, one chain at test (the steps sweep below runs its checkpoint at 20..2)
@@ -61,7 +69,7 @@ stages:
   regression:
     command: train
     args: [model=regression, data=synthetic, "data.root=${data_root}", trainer.max_epochs=40,
-           "trainer.max_time=00:00:04:00"]
+           "trainer.max_time=00:00:04:00", data.train_frames=175]
     after: [priors]
   eval-raw:
     command: eval
@@ -74,6 +82,20 @@ stages:
     command: eval
     args: [model=cleargrasp_oracle, data=synthetic, "data.root=${data_root}"]
     after: [priors]
+  eval-fixtures-cleargrasp:
+    # the trained priors + global optimization on the fixture frames, and TransDiff as shipped (the weights'
+    # pipeline settings: the raw depth kept outside the mask, a 5 px median on the glass); after the bench, so
+    # that a fault here stops nothing else
+    command: eval
+    requires: ${fixtures}
+    after: [bench]
+    args: [model=cleargrasp, data=cleargrasp, "data.root=${fixtures}", "checkpoints.priors={priors.best}"]
+  eval-fixtures-transdiff:
+    command: eval
+    requires: ${fixtures}
+    after: [bench]
+    args: ["ckpt_path={transdiff.best}", data=cleargrasp, "data.root=${fixtures}", ++pipeline.keep_raw_outside_mask=true,
+           ++pipeline.glass_median_px=5]
   steps:
     # paper table III, upper half: the transdiff checkpoint with 20..2 DDIM steps, one chain, on the first 48 test
     # frames (test-known; 37 DDIM steps a frame in all, 200 frames would take 25 min on one core)

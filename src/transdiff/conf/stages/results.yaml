@@ -9,6 +9,8 @@ weights: weights/cpu
 # the full-precision checkpoint the published priors were exported from (weights/candidates/README.md): ClearGrasp
 # loads its priors from a checkpoint
 priors: weights/candidates/priors-462.ckpt
+# the public-format fixture frames beside the checkout: eval-fixtures-transdiff runs when the folder is there
+fixtures: ${oc.env:TRANSDIFF_FIXTURES,../shared/fixtures}/cleargrasp
 cores: 2
 train_args: []
 stages:
@@ -35,6 +37,11 @@ stages:
     command: eval
     args: ["weights=${weights}", data=synthetic, "data.root=${data_root}"]
     after: [data]
+  eval-fixtures-transdiff:
+    # the same on frames nobody here rendered (a real D435 frame and a ClearGrasp Blender render)
+    command: eval
+    requires: ${fixtures}
+    args: ["weights=${weights}", data=cleargrasp, "data.root=${fixtures}"]
   bench:
     command: bench
     cores: 2
