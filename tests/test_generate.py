@@ -241,6 +241,26 @@ def test_a_capped_train_split_is_the_whole_sets_first_scenes_and_fills_in_later(
     assert json.loads((out / "manifest.json").read_text()) == whole
 
 
+def test_the_photo_model_changes_the_rgb_and_nothing_else(generated, cache_dir, tmp_path):
+    """``photo.enabled=true``: the same scenes through a camera model (transdiff.synth.photo); the depth, the
+    sensor's raw depth and the labels are the reference set's, and the manifest records the setting."""
+    out = tmp_path / "set"
+    result = run_generate(
+        out, cache_dir, "workers=1", "train_scenes=1", "contact_sheet=false", "photo.enabled=true"
+    )
+    assert result.returncode == 0, result.stderr[-4000:]
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["config"]["photo"]["enabled"] is True
+    for sample_id in (s for ids in manifest["splits"].values() for s in ids):
+        (rgb, *geometry), (reference_rgb, *reference_geometry) = (
+            _arrays(out, sample_id),
+            _arrays(generated, sample_id),
+        )
+        assert np.abs(rgb - reference_rgb).mean() > 0.003, sample_id
+        for ours, reference in zip(geometry, reference_geometry, strict=True):
+            np.testing.assert_array_equal(ours, reference)
+
+
 def test_other_settings_in_the_same_folder_are_refused(generated, cache_dir):
     result = run_generate(generated, cache_dir, "spp=8")
     assert result.returncode != 0 and "generated with other settings" in result.stderr

@@ -31,6 +31,10 @@ def test_per_glass_median_by_hand():
     assert glass.tolist() == [3, 7] and image.tolist() == [0, 0]
     # glass 3: 20 pixels at 4 cm, 30 at 0.5 cm -> median 0.5 cm; glass 7: 40 at 6 cm, 10 exact -> 6 cm
     assert errors.tolist() == pytest.approx([0.005, 0.06], abs=1e-6)
+    # signed: glass 3 placed too near by 0.5 cm instead (its pixels the other side of the truth), glass 7 as is
+    pred[..., 0:10, 0:5] = 2 * gt[..., 0:10, 0:5] - pred[..., 0:10, 0:5]
+    signed, _, _ = per_glass_errors(pred, gt, ids, signed=True)
+    assert signed.tolist() == pytest.approx([-0.005, 0.06], abs=1e-6)
 
 
 def test_summary_shares_and_missing_ground_truth():

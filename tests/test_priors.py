@@ -179,7 +179,7 @@ def test_overfitting_two_batches_lowers_every_loss(shared):
 
 def test_boundary_dice_by_hand():
     # one image of 4 labelled pixels and an unlabelled one; logits that put probability 1 on a class, or an even split
-    labels = torch.tensor([0, 1, 2, 2, -1]).view(1, 1, 5)[:, 0]
+    labels = torch.tensor([0, 1, 2, 2, -1]).view(1, 1, 5)
     probability = torch.tensor([[1, 0, 0], [0, 1, 0], [0, 0, 1], [0.5, 0, 0.5], [0, 0, 1]]).T.view(1, 3, 1, 5)
     logits = torch.log(probability.clamp(min=1e-12))
     # class 1: overlap 1, 1 predicted, 1 labelled: 1 - 3/3 = 0; class 2: overlap 1.5, predicted 1.5 (the
@@ -203,9 +203,10 @@ def _contact_f1_after_training(dice_weight: float, steps: int = 300) -> tuple[fl
         predicted = torch.cat([model(b["rgb"], b["raw_depth"])["boundary"].argmax(1, keepdim=True) for b in batches])
     labels = torch.cat([b["boundaries"] for b in batches])
     scores = [boundary_f1(predicted, labels, c) for c in (1, 2)]
-    return tuple(float(f1[counted].mean()) for f1, counted in scores)  # over the frames that have the class
+    return tuple(float(f1[counted].mean()) for f1, counted in scores)  # over the frames where F1 is defined
 
 
+@pytest.mark.slow
 def test_the_dice_term_makes_the_thin_contact_edges_learnt():
     """Contact edges are 0.09% of the toy frames' labelled pixels: under cross-entropy alone the network never
     predicts one; with the configured Dice term it does."""

@@ -5,6 +5,7 @@ import shutil
 import numpy as np
 import pytest
 import torch
+from omegaconf import OmegaConf
 
 from transdiff.data.cleargrasp import ClearGrasp
 from transdiff.data.transcg import TransCG
@@ -121,8 +122,9 @@ def test_train_frames_keeps_the_first_frames_or_a_range_of_the_train_split_only(
     assert seen == [0, 1, 2, 3, 4]
     assert len(data.train_dataloader().dataset) == 5
     assert sum(len(b["index"]) for b in data.val_dataloader()) == 4  # val keeps its whole split
-    held_apart = DepthDataModule(
-        partial(ClearGrasp), str(toy_root), image_size=None, batch_size=1, num_workers=0, train_frames=[5, 9]
+    held_apart = DepthDataModule(  # as Hydra passes it
+        partial(ClearGrasp), str(toy_root), image_size=None, batch_size=1, num_workers=0,
+        train_frames=OmegaConf.create([5, 9]),
     )
     assert sorted(int(i) for batch in held_apart.train_dataloader() for i in batch["index"]) == [5, 6, 7, 8]
     for too_many in (13, [5, 13]):
@@ -130,7 +132,7 @@ def test_train_frames_keeps_the_first_frames_or_a_range_of_the_train_split_only(
             DepthDataModule(
                 partial(ClearGrasp), str(toy_root), image_size=None, train_frames=too_many
             ).train_dataloader()
-    for bad in (0, [5, 5], [-1, 3], [1, 2, 3]):
+    for bad in (0, True, [5, 5], [-1, 3], [1, 2, 3], [0.5, 3]):
         with pytest.raises(ValueError, match="positive number"):
             DepthDataModule(partial(ClearGrasp), str(toy_root), train_frames=bad)
 

@@ -73,7 +73,8 @@ stages:
     assert set(plan.stages) == {"there", "after-gone"} and plan.stages["after-gone"].needs == set()
     assert plan.missing == {"gone": str(tmp_path / "no-such-folder")}
     print_plan(plan)
-    assert "gone" in capsys.readouterr().out.split("left out")[0].splitlines()[-1]
+    lines = capsys.readouterr().out.splitlines()
+    assert any(line.split()[0] == "gone" and "left out" in line for line in lines[1:]), lines
 
 
 def test_the_results_plan_measures_the_published_weights_and_trains_nothing():

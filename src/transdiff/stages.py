@@ -27,7 +27,7 @@ from omegaconf import OmegaConf
 
 from transdiff.conf import CONFIG_DIR
 from transdiff.io import write_atomic
-from transdiff.report import read_metrics
+from transdiff.report import glass_table, metrics_table, read_metrics
 
 #: the folder of the plans, beside the other Hydra configs
 PLANS_DIR = Path(CONFIG_DIR) / "stages"
@@ -142,9 +142,9 @@ def load_plan(name_or_path: str, overrides: list[str] = (), include: list[str] =
     if unknown:
         raise PlanError(f"{path}: --with names stages that the plan lacks: {sorted(unknown)}")
     for stage in stages.values():
-        missing = stage.needs - set(stages)
-        if missing:
-            raise PlanError(f"{path}: stage {stage.name} names unknown stages {sorted(missing)}")
+        unknown_needs = stage.needs - set(stages)
+        if unknown_needs:
+            raise PlanError(f"{path}: stage {stage.name} names unknown stages {sorted(unknown_needs)}")
     order(plan)  # fails on a circle
     return plan
 
@@ -330,6 +330,15 @@ def write_report(plan: Plan) -> Path:
         *[f"- `{name}`: `{plan.record(name)['command']}`" for name in order(plan)],
         "",
     ]
+    outside = {name: read_metrics(plan.folder(name)) for name in order(plan) if plan.stages[name].requires}
+    if outside:
+        sections.append(
+            "## Frames the project did not make\n\nStages that read data from outside (their `requires`), "
+            "transparent pixels:\n\n"
+            + metrics_table(outside, label="stage")
+            + "\n"
+            + glass_table(outside, label="stage")
+        )
     for name in order(plan):
         if plan.stages[name].command == "grasp":
             sections.append(f"## Grasping (`{name}`)\n\n{(plan.folder(name) / 'grasp_table.md').read_text()}")

@@ -18,7 +18,8 @@ def frame_range(train_frames: int | Sequence[int] | None) -> range | None:
     if train_frames is None:
         return None
     bounds = [0, train_frames] if isinstance(train_frames, int) else list(train_frames)
-    if len(bounds) != 2 or not all(isinstance(b, int) for b in bounds) or not 0 <= bounds[0] < bounds[1]:
+    whole = all(isinstance(b, int) and not isinstance(b, bool) for b in bounds)
+    if len(bounds) != 2 or not whole or not 0 <= bounds[0] < bounds[1]:
         raise ValueError(
             "data.train_frames must be a positive number of frames N (the first N), [start, stop] with "
             f"0 <= start < stop, or null (all of them); got {train_frames}"

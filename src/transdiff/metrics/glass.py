@@ -27,9 +27,10 @@ ID_STRIDE = 1 << 16
 
 
 def per_glass_errors(
-    pred: torch.Tensor, gt: torch.Tensor, glass_ids: torch.Tensor
+    pred: torch.Tensor, gt: torch.Tensor, glass_ids: torch.Tensor, signed: bool = False
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Median |pred - gt| of every glass of every image of a batch.
+    """Median |pred - gt| of every glass of every image of a batch (``signed``: median pred - gt, positive where
+    the glass is placed too far).
 
     pred, gt: (B, 1, H, W) metres; glass_ids: (B, 1, H, W) integers, 0 = no glass. Returns ``errors`` (G,) float64
     metres, ``image`` (G,) the batch position of each glass and ``glass`` (G,) its id, for the G glasses with at
@@ -43,10 +44,11 @@ def per_glass_errors(
     errors, images, glasses = [], [], []
     for b in range(pred.shape[0]):
         valid = torch.isfinite(gt[b]) & (gt[b] > 0) & (glass_ids[b] > 0)
-        absolute = (pred[b][valid].to(torch.float64) - gt[b][valid].to(torch.float64)).abs()
+        error = pred[b][valid].to(torch.float64) - gt[b][valid].to(torch.float64)
+        error = error if signed else error.abs()
         ids = glass_ids[b][valid].to(torch.long)
         for glass in torch.unique(ids):
-            own = absolute[ids == glass]
+            own = error[ids == glass]
             if own.numel() >= MIN_GLASS_PIXELS:
                 errors.append(torch.quantile(own, 0.5))
                 images.append(b)

@@ -36,6 +36,7 @@ from transdiff.io import write_atomic, write_exr, write_image
 from transdiff.synth import glassware
 from transdiff.synth.appearance import environment_map, table_texture
 from transdiff.synth.labels import boundary_labels
+from transdiff.synth.photo import PhotoConfig, photograph
 from transdiff.synth.physics import Body, settle
 from transdiff.synth.scene import (
     Camera,
@@ -51,7 +52,9 @@ from transdiff.synth.sensor import SensorConfig, simulate_depth
 
 log = logging.getLogger(__name__)
 
-GENERATOR_VERSION = "1.2"  # 1.1: occlusion boundaries inside a glass (self_jump); 1.2: on both sides of a jump
+# 1.1: occlusion boundaries inside a glass (self_jump); 1.2: on both sides of a jump. The photo model changes no
+# pixel while off; the manifest's config records it
+GENERATOR_VERSION = "1.2"
 SPLITS = ("train", "val", "test-known", "test-novel")
 SAMPLE_FILES = (
     "rgb.png",
@@ -101,6 +104,8 @@ class GeneratorConfig:
     )
     scene: SceneConfig = field(default_factory=SceneConfig)
     sensor: SensorConfig = field(default_factory=SensorConfig)
+    #: the colour camera's marks on the RGB (transdiff.synth.photo): off unless photo.enabled
+    photo: PhotoConfig = field(default_factory=PhotoConfig)
     boundary_jump: float = 0.01
     boundary_thickness_px: int = 1
     boundary_self_jump: float = 0.02
@@ -301,7 +306,7 @@ def generate_sample(config: GeneratorConfig, sample_id: str, split: str, seed: i
         rendered.depth, rendered.depth_behind, rendered.instance, glass_ids, rendered.rgb, rng, config.sensor
     )
     frame = {
-        "rgb": rendered.rgb,
+        "rgb": photograph(rendered.rgb, np.random.default_rng([seed, 2]), config.photo),
         "depth": rendered.depth,
         "raw_depth": raw,
         "normals": rendered.normals,

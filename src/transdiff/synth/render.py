@@ -60,6 +60,7 @@ import numpy as np
 import trimesh
 
 from transdiff.io import write_atomic
+from transdiff.synth.photo import srgb_decode, srgb_encode
 from transdiff.synth.scene import (
     Camera,
     GlassMaterial,
@@ -299,7 +300,7 @@ def _render(scene: Scene, spp: int, max_depth: int, exposure: float, variant: st
         }
     )
     linear = np.asarray(mi.render(mi_scene, seed=int(scene.seed), spp=int(spp)), dtype=np.float32)[..., :3]
-    rgb = _srgb_encode(np.clip(np.nan_to_num(linear * exposure, nan=0.0, posinf=1.0), 0.0, 1.0))
+    rgb = srgb_encode(np.clip(np.nan_to_num(linear * exposure, nan=0.0, posinf=1.0), 0.0, 1.0))
 
     return _geometry(scene, table_shapes, object_shapes, rgb, variant)
 
@@ -368,19 +369,6 @@ def _geometry(
 
 
 # ----------------------------------------------------------------------------------------------------- colours
-
-
-def _srgb_encode(linear: np.ndarray) -> np.ndarray:
-    return np.where(linear <= 0.0031308, 12.92 * linear, 1.055 * np.power(linear, 1.0 / 2.4) - 0.055).astype(
-        np.float32
-    )
-
-
-def _srgb_decode(encoded: np.ndarray) -> np.ndarray:
-    encoded = np.clip(np.asarray(encoded, dtype=np.float32), 0.0, 1.0)
-    return np.where(encoded <= 0.04045, encoded / 12.92, ((encoded + 0.055) / 1.055) ** 2.4).astype(
-        np.float32
-    )
 
 
 def _rgb(value: tuple[float, float, float] | np.ndarray) -> dict:
@@ -518,7 +506,7 @@ def _bsdf(material: GlassMaterial | OpaqueMaterial) -> dict:
         }
     return {
         "type": "principled",
-        "base_color": _rgb(_srgb_decode(np.asarray(material.color))),
+        "base_color": _rgb(srgb_decode(np.asarray(material.color))),
         "roughness": float(material.roughness),
     }
 
@@ -538,7 +526,7 @@ def _table_shapes(table: Table) -> dict[str, mi.Mesh]:
     """The table as a slab: a textured top quad at z = 0 (kept separate so that its texture coordinates are
     exactly the table's extent) and untextured sides and bottom in the texture's mean colour."""
     half, thick = table.size / 2.0, table.thickness
-    texture = _srgb_decode(np.asarray(table.texture)[..., :3])
+    texture = srgb_decode(np.asarray(table.texture)[..., :3])
     top_vertices = np.array([[-half, half, 0.0], [half, half, 0.0], [half, -half, 0.0], [-half, -half, 0.0]])
     top_uvs = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
     top_faces = np.array([[0, 3, 2], [0, 2, 1]])  # counter-clockwise seen from above: normal +z
