@@ -206,3 +206,38 @@ def test_variant_falls_back_to_scalar_with_the_fix_and_obeys_the_environment(mon
     monkeypatch.setenv(render_module.VARIANT_ENV, "scalar")
     with pytest.raises(ValueError, match=r"'scalar' \(from \$TRANSDIFF_MITSUBA_VARIANT\)"):
         resolve_variant("auto")
+
+
+def test_a_room_puts_a_floor_and_walls_beyond_the_table_with_the_camera_inside(tmp_path):
+    """``scene.room=true``: a low view along the table sees past its edge onto the floor and a wall, each
+    where its geometry says (depth back-projected to the world), and every wall stands beyond the camera."""
+    from transdiff.synth.generate import GeneratorConfig, SceneConfig
+    from transdiff.synth.generate import build_scene as sample_scene
+    from transdiff.synth.render import render_geometry
+
+    config = GeneratorConfig(
+        out_dir="unused",
+        width=W,
+        height=H,
+        scene=SceneConfig(room=True, min_elevation_deg=25, max_elevation_deg=30),
+    )
+    scene = sample_scene(config, "train", 11, tmp_path / "convex-decompositions")
+    room, camera = scene.room, scene.camera
+    for wall in room.walls:
+        out = np.array([math.cos(wall.azimuth), math.sin(wall.azimuth)])
+        assert camera.position[:2] @ out < wall.distance - 0.2
+    depth = render_geometry(scene).depth.reshape(-1)
+    v, u = np.mgrid[0:H, 0:W]
+    origin, dirs = pixel_rays(camera.K, camera.world_from_camera, np.column_stack([u.ravel(), v.ravel()]))
+    # directions of unit camera z: the depth is the distance along them
+    points = origin + dirs * depth[:, None]
+    hit = depth > 0
+    # a ray this steep meets the floor within 4 m if nothing nearer
+    steep = dirs[:, 2] / np.linalg.norm(dirs, axis=1) < -0.3
+    assert hit[steep].all(), "a ray that looks down must meet the table or the floor"
+    floor_share = np.mean(hit & (np.abs(points[:, 2] - room.floor_z) < 0.01))
+    on_wall = np.zeros_like(hit)
+    for wall in room.walls:
+        out = np.array([math.cos(wall.azimuth), math.sin(wall.azimuth), 0.0])
+        on_wall |= hit & (np.abs(points @ out - wall.distance) < 0.01)
+    assert floor_share > 0.02 and np.mean(on_wall) > 0.02, (floor_share, np.mean(on_wall))

@@ -44,8 +44,10 @@ from transdiff.synth.scene import (
     Light,
     OpaqueMaterial,
     PlacedObject,
+    Room,
     Scene,
     Table,
+    Wall,
     look_at,
 )
 from transdiff.synth.sensor import SensorConfig, simulate_depth
@@ -84,6 +86,13 @@ class SceneConfig:
     min_elevation_deg: float = 35.0
     max_elevation_deg: float = 90.0
     horizontal_fov_deg: float = 60.0
+    #: a floor and 1..max_walls walls around a table of table_size (m, drawn), as real frames show beyond the
+    #: glass; off: a 1.6 m table alone before the environment map (generator 1.2)
+    room: bool = False
+    table_size: tuple[float, float] = (0.7, 1.4)
+    max_walls: int = 3
+    #: how far (m) a wall stands beyond the table's edge, drawn per wall
+    wall_gap: tuple[float, float] = (0.2, 1.5)
 
 
 @dataclass
@@ -215,6 +224,9 @@ def _onto_table(mesh: trimesh.Trimesh, pose: np.ndarray, margin: float = 0.004) 
 def build_scene(config: GeneratorConfig, split: str, seed: int, cache_dir: Path) -> Scene:
     """Sample, drop and settle one scene; retried with the next random draws if every glass fell off."""
     rng = np.random.default_rng(seed)
+    room_rng = np.random.default_rng(
+        [seed, 3]
+    )  # its own stream: without a room, the scene is generator 1.2's
     scene_config = config.scene
     shapes = glassware.NOVEL_SHAPES if split == "test-novel" else glassware.KNOWN_SHAPES
     for _ in range(10):
@@ -238,6 +250,8 @@ def build_scene(config: GeneratorConfig, split: str, seed: int, cache_dir: Path)
             objects.append(PlacedObject(f"{name}#{variant}", mesh, pose, material, index + 1))
             bodies.append(Body(collision, float(mesh.volume * 1500), pose, mesh.center_mass))
         table = Table(table_texture(rng))
+        if scene_config.room:
+            table.size = float(room_rng.uniform(*scene_config.table_size))
         poses = settle(bodies, table.size / 2)
         objects = [
             PlacedObject(o.name, o.mesh, _onto_table(o.mesh, p), o.material, o.instance_id)
@@ -258,7 +272,21 @@ def build_scene(config: GeneratorConfig, split: str, seed: int, cache_dir: Path)
     camera = Camera(
         intrinsics(config), config.width, config.height, look_at(centre + distance * direction, centre)
     )
-    return Scene(objects, table, camera, sample_lights(rng), environment_map(rng), seed=seed)
+    room = sample_room(room_rng, scene_config, table, camera) if scene_config.room else None
+    return Scene(objects, table, camera, sample_lights(rng), environment_map(rng), seed=seed, room=room)
+
+
+def sample_room(rng: np.random.Generator, config: SceneConfig, table: Table, camera: Camera) -> Room:
+    """A floor at table height below the top and walls at right angles, as the corner of a room: each beyond the
+    table's edge and behind the camera's position where the camera looks that way."""
+    first = rng.uniform(0, 2 * np.pi)
+    walls = []
+    for i in range(int(rng.integers(1, config.max_walls + 1))):
+        azimuth = first + i * np.pi / 2
+        out = np.array([np.cos(azimuth), np.sin(azimuth)])
+        distance = max(table.size / 2 + rng.uniform(*config.wall_gap), float(camera.position[:2] @ out) + 0.3)
+        walls.append(Wall(float(azimuth), float(distance), table_texture(rng)))
+    return Room(floor_z=-float(rng.uniform(0.70, 0.78)), floor_texture=table_texture(rng), walls=walls)
 
 
 def sample_lights(rng: np.random.Generator) -> list[Light]:
@@ -338,6 +366,13 @@ def generate_sample(config: GeneratorConfig, sample_id: str, split: str, seed: i
             }
             for o in scene.objects
         ],
+        "room": None
+        if scene.room is None
+        else {
+            "floor_z": scene.room.floor_z,
+            "table_size": scene.table.size,
+            "walls": [{"azimuth": w.azimuth, "distance": w.distance} for w in scene.room.walls],
+        },
         "sensor_fractions": {str(k): v for k, v in fractions.items()},
         "variant": rendered.variant,
         "seconds": round(time.perf_counter() - started, 3),

@@ -67,6 +67,7 @@ from transdiff.synth.scene import (
     Light,
     OpaqueMaterial,
     PlacedObject,
+    Room,
     Scene,
     Table,
     look_at,
@@ -285,7 +286,7 @@ def render(
 def _render(scene: Scene, spp: int, max_depth: int, exposure: float, variant: str) -> RenderOutput:
     """:func:`render` in the variant already selected."""
     cam = scene.camera
-    table_shapes = _table_shapes(scene.table)
+    table_shapes = _background_shapes(scene)
     object_shapes = {f"object_{o.instance_id}": _object_shape(o) for o in scene.objects}
 
     mi_scene = mi.load_dict(
@@ -310,7 +311,7 @@ def render_geometry(scene: Scene, variant: str = "auto", threads: int | None = N
     without path tracing: ``rgb`` is black. For users of the geometry alone (the grasp benchmark's raw and
     ground-truth depth), at a fraction of the cost of a render."""
     chosen = choose_variant(variant, threads)
-    table_shapes = _table_shapes(scene.table)
+    table_shapes = _background_shapes(scene)
     object_shapes = {f"object_{o.instance_id}": _object_shape(o) for o in scene.objects}
     rgb = np.zeros((scene.camera.height, scene.camera.width, 3), np.float32)
     return _geometry(scene, table_shapes, object_shapes, rgb, chosen)
@@ -319,11 +320,11 @@ def render_geometry(scene: Scene, variant: str = "auto", threads: int | None = N
 def _geometry(
     scene: Scene, table_shapes: dict, object_shapes: dict, rgb: np.ndarray, variant: str
 ) -> RenderOutput:
-    """Cast the camera's pixel rays at the table and the objects, then again behind the glass."""
+    """Cast the camera's pixel rays at the table (and its room) and the objects, then again behind the glass."""
     cam = scene.camera
-    # Geometry is asked of scenes that hold only the table and the objects, so the emitters' rectangles never
+    # Geometry is asked of scenes that hold only the table, the room and the objects, so the emitters' rectangles never
     # count as surfaces; the shapes themselves are shared with the render scene rather than rebuilt.
-    instance_of = {"table_top": 0, "table_sides": 0} | {
+    instance_of = dict.fromkeys(table_shapes, 0) | {
         f"object_{o.instance_id}": o.instance_id for o in scene.objects
     }
     origin, dirs_world, dir_z = _pixel_rays(cam)
@@ -520,6 +521,56 @@ def _object_shape(obj: PlacedObject) -> mi.Mesh:
     normals = shaded.vertex_normals @ np.linalg.inv(pose[:3, :3])
     normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
     return _mesh(vertices, shaded.faces, _bsdf(obj.material), normals=normals)
+
+
+def _background_shapes(scene: Scene) -> dict[str, mi.Mesh]:
+    """What is not an object: the table, and the floor and walls where the scene has a room (instance 0)."""
+    return _table_shapes(scene.table) | (_room_shapes(scene.room) if scene.room is not None else {})
+
+
+def _textured_quad(corners: np.ndarray, texture: np.ndarray, roughness: float) -> mi.Mesh:
+    """A flat quad over ``corners`` (4, 3), counter-clockwise seen from the side it faces, ``texture`` stretched
+    over it."""
+    bsdf = {
+        "type": "principled",
+        "base_color": {
+            "type": "bitmap",
+            "bitmap": mi.Bitmap(np.ascontiguousarray(srgb_decode(np.asarray(texture)[..., :3]))),
+            "wrap_mode": "clamp",
+        },
+        "roughness": float(roughness),
+    }
+    uvs = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    return _mesh(corners, np.array([[0, 1, 2], [0, 2, 3]]), bsdf, uvs=uvs)
+
+
+#: half the side (m) of the floor quad, and half the width of a wall
+ROOM_HALF_EXTENT = 6.0
+
+
+def _room_shapes(room: Room) -> dict[str, mi.Mesh]:
+    """The floor as one quad under the table and each wall as a vertical quad facing the table centre."""
+    e, z = ROOM_HALF_EXTENT, room.floor_z
+    shapes = {
+        "room_floor": _textured_quad(
+            np.array([[-e, -e, z], [e, -e, z], [e, e, z], [-e, e, z]]), room.floor_texture, 0.7
+        )
+    }
+    for i, wall in enumerate(room.walls):
+        out = np.array([np.cos(wall.azimuth), np.sin(wall.azimuth), 0.0])  # from the table towards the wall
+        along = np.array([-out[1], out[0], 0.0])
+        centre = wall.distance * out
+        low, high = np.array([0.0, 0.0, z]), np.array([0.0, 0.0, z + room.height])
+        corners = np.array(
+            [
+                centre - e * along + high,
+                centre + e * along + high,
+                centre + e * along + low,
+                centre - e * along + low,
+            ]
+        )
+        shapes[f"room_wall_{i}"] = _textured_quad(corners, wall.texture, 0.9)
+    return shapes
 
 
 def _table_shapes(table: Table) -> dict[str, mi.Mesh]:

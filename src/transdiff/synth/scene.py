@@ -58,6 +58,27 @@ class Table:
 
 
 @dataclass
+class Wall:
+    """A vertical wall facing the table: its plane lies ``distance`` metres from the table centre in the horizontal
+    direction ``azimuth`` (radians from +x), textured with ``texture`` (h, w, 3) in [0, 1]."""
+
+    azimuth: float
+    distance: float
+    texture: np.ndarray
+
+
+@dataclass
+class Room:
+    """What lies around the table in a real frame: a floor ``floor_z`` metres from the table top (negative) and
+    walls up to ``height`` above the floor; the environment map shows only where neither does."""
+
+    floor_z: float
+    floor_texture: np.ndarray
+    walls: list[Wall]
+    height: float = 2.6
+
+
+@dataclass
 class Light:
     """``kind`` is "point" (``position``, ``intensity`` in W/sr per channel) or "area" (a square emitter of side
     ``size`` at ``position`` facing the table, ``intensity`` radiance)."""
@@ -90,6 +111,8 @@ class Scene:
     environment: np.ndarray
     seed: int = 0
     metadata: dict = field(default_factory=dict)
+    #: the floor and walls around the table; None: the table alone before the environment map
+    room: Room | None = None
 
     @property
     def glass(self) -> list[PlacedObject]:

@@ -21,5 +21,6 @@ augment:
 prepare: null
 # a transdiff-refine folder: adds each sample's initially refined depth (the diffusion stage reads it)
 refined_cache: null
-# the first N frames of the train split only (a learning curve against the amount of data); null: all
+# part of the train split only: N, its first N frames (a learning curve against the amount of data); [start, stop],
+# those frames (make cpu: the denoiser on frames the priors never saw); null: all
 train_frames: null
