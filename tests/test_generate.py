@@ -266,6 +266,32 @@ def test_other_settings_in_the_same_folder_are_refused(generated, cache_dir):
     assert result.returncode != 0 and "generated with other settings" in result.stderr
 
 
+def test_a_set_made_before_a_setting_existed_is_extended_while_that_setting_is_at_its_default(tmp_path):
+    """A manifest from before ``photo`` and ``scene.room`` existed: the same data as theirs switched off."""
+    from dataclasses import replace
+
+    from transdiff.synth.generate import (
+        GENERATOR_VERSION,
+        GeneratorConfig,
+        _check_compatible,
+        _content_config,
+    )
+
+    config = GeneratorConfig(out_dir=str(tmp_path), spp=16)
+    older = json.loads(json.dumps(_content_config(config)))
+    del older["photo"]
+    for key in ("room", "table_size", "max_walls", "wall_gap"):
+        del older["scene"][key]
+    manifest = {"generator_version": GENERATOR_VERSION, "config": older}
+    (tmp_path / "manifest.json").write_text(json.dumps(manifest))
+    _check_compatible(config)
+    photo_on = replace(config, photo=replace(config.photo, enabled=True))
+    room_on = replace(config, scene=replace(config.scene, room=True))
+    for other in (photo_on, room_on, replace(config, spp=32)):
+        with pytest.raises(ValueError, match="generated with other settings"):
+            _check_compatible(other)
+
+
 #: one scene in one worker, no contact sheet: the cheapest run that renders
 ONE_SCENE = ("num_scenes=1", "workers=1", "contact_sheet=false")
 

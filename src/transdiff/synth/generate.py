@@ -418,16 +418,30 @@ def _content_config(config: GeneratorConfig) -> dict:
     return {k: v for k, v in asdict(config).items() if k not in where}
 
 
+def _same_data(previous: dict, current: dict, defaults: dict) -> bool:
+    """Whether a manifest's settings and this run's make the same data: equal, where a setting the manifest
+    lacks (added to the generator since) is at its default, which changes no pixel (``photo``, ``scene.room``)."""
+    for key, value in current.items():
+        if key not in previous:
+            if value != defaults.get(key):
+                return False
+        elif isinstance(value, dict) and isinstance(previous[key], dict):
+            if not _same_data(previous[key], value, defaults.get(key) or {}):
+                return False
+        elif previous[key] != value:
+            return False
+    return set(previous) <= set(current)
+
+
 def _check_compatible(config: GeneratorConfig) -> None:
     """Refuse to extend a folder made with other settings: mixing them would make the set irreproducible."""
     path = Path(config.out_dir) / "manifest.json"
     if not path.is_file():
         return
     previous = json.loads(path.read_text())
-    if (
-        previous.get("config") != json.loads(json.dumps(_content_config(config)))
-        or previous.get("generator_version") != GENERATOR_VERSION
-    ):
+    as_json = lambda c: json.loads(json.dumps(_content_config(c)))  # noqa: E731 - tuples as lists
+    same = _same_data(previous.get("config") or {}, as_json(config), as_json(GeneratorConfig(out_dir="")))
+    if not same or previous.get("generator_version") != GENERATOR_VERSION:
         raise ValueError(
             f"{path}: this folder was generated with other settings or generator version; "
             "choose another out_dir or delete the folder to regenerate it"
