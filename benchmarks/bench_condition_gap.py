@@ -81,7 +81,7 @@ def main(argv: list[str] | None = None) -> dict:
     results = {}
     for name, frames in groups.items():
         absolute, signed = glass_errors(model, frames)
-        everyone = torch.ones(absolute.numel(), 1, dtype=torch.bool)
+        everyone = torch.ones(absolute.numel(), dtype=torch.bool)
         summary = summarize_glasses(absolute[:, None], everyone)
         results[name] = {
             "frames": len(frames),
