@@ -200,6 +200,9 @@ def main(argv: list[str] | None = None) -> Path:
         "--replace", action="store_true", help="overwrite the published set in --out (compare its card first)"
     )
     args = parser.parse_args(argv)
+    args.out = (
+        args.out.resolve()
+    )  # weights/cpu is a link to the package's folder: stage and replace the folder
     published = (args.out / INDEX_FILE).is_file()
     if published and not args.replace and (args.base is None or args.base.resolve() != args.out.resolve()):
         parser.error(
@@ -240,7 +243,9 @@ def main(argv: list[str] | None = None) -> Path:
         extra = {"half_precision_median_error_mm": error_mm}
     if args.card is not None:
         card = args.card.read_text()
-    extra["sources"] = {p: str(c) for p, c in checkpoints.items()} | {p: f"{args.base}" for p in base_parts}
+    extra["sources"] = {p: portable_command(str(c)) for p, c in checkpoints.items()} | {
+        p: f"{args.base}" for p in base_parts
+    }
     extra["pipeline"] = settings
     reference_arrays = frame | {"depth": reference, "num_inference_steps": np.array(REFERENCE_STEPS)}
     out = export_weights(parts, args.out, args.dtype, card, extra, reference_arrays)
