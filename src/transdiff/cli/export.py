@@ -44,6 +44,9 @@ from transdiff.weights import (
 )
 
 PARTS = ("transdiff", "priors", "regression")
+#: the ``make cpu`` stage each part comes from, where its name differs: the published TransDiff is the K = 2
+#: training, whose 2 DDIM steps x 5 chains are the weights' setting
+PLAN_STAGES = {"transdiff": "transdiff-k2"}
 #: DDIM steps and chains of the reference depth (one chain: the comparison needs no sampling spread)
 REFERENCE_STEPS = 5
 
@@ -173,7 +176,10 @@ def main(argv: list[str] | None = None) -> Path:
     parser = argparse.ArgumentParser(prog="transdiff-export", description=__doc__.splitlines()[0])
     parser.add_argument("plan_dir", nargs="?", type=Path, help="a `make cpu` folder (outputs/cpu)")
     for part in PARTS:
-        parser.add_argument(f"--{part}", type=Path, help=f"the {part} checkpoint (default: the plan's best)")
+        stage = PLAN_STAGES.get(part, part)
+        parser.add_argument(
+            f"--{part}", type=Path, help=f"the {part} checkpoint (default: the plan's {stage} best)"
+        )
     parser.add_argument(
         "--base",
         type=Path,
@@ -214,8 +220,9 @@ def main(argv: list[str] | None = None) -> Path:
     checkpoints = {p: getattr(args, p) for p in PARTS if getattr(args, p)}
     if args.plan_dir is not None:
         for part in PARTS:
-            if part not in checkpoints and (args.plan_dir / part / DONE_FILE).is_file():
-                checkpoints[part] = best_checkpoint(args.plan_dir / part)
+            stage = args.plan_dir / PLAN_STAGES.get(part, part)
+            if part not in checkpoints and (stage / DONE_FILE).is_file():
+                checkpoints[part] = best_checkpoint(stage)
     base_parts = (
         [] if args.base is None else [p for p in read_index(args.base)["parts"] if p not in checkpoints]
     )
