@@ -80,7 +80,7 @@ data: install ## generate the cpu synthetic set (data/synthetic-cpu); resumable:
 demo: install ## the main job end to end on generated data; writes outputs/demo/REPORT.md
 	$(BIN)/python -m transdiff.demo $(ARGS)
 
-cpu: install ## the whole cpu profile (conf/stages/cpu.yaml): data, every model, evaluation, bench -> outputs/cpu/REPORT.md (80 min on 2 cores)
+cpu: install ## the whole cpu profile (conf/stages/cpu.yaml): data, every model, evaluation, bench -> outputs/cpu/REPORT.md (85-90 min on 2 cores)
 	$(BIN)/python -m transdiff.stages cpu $(ARGS)
 
 cpu-grasp: install ## make cpu, then the 120-scene grasp table of its models (2-3 hours more on 2 cores)

@@ -1,4 +1,5 @@
-# make cpu: the whole cpu profile (python -m transdiff.stages cpu), 78 min on 2 cores from a fresh clone (README);
+# make cpu: the whole cpu profile (python -m transdiff.stages cpu), about 85 min on 2 cores (89 min measured at
+# 8f67206, the cores shared with other work a while; README);
 # each stage a folder of out_dir; a rerun skips what is done (<stage>/stage.json) and continues an interrupted
 # stage. {stage.best}: that stage's best checkpoint; {stage.dir}: its folder.
 # Overrides: make cpu ARGS='train_args=[trainer=gpu] stages.priors.args=[...]'.
