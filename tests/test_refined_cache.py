@@ -78,15 +78,20 @@ def test_a_cache_made_with_other_settings_or_priors_is_refused(toy_root, tmp_pat
     assert file_sha256(checkpoint) != first
 
 
-def test_the_refine_command_builds_a_cache(toy_root, tmp_path):
+def test_the_refine_command_builds_a_cache_of_the_train_frames_it_names(toy_root, tmp_path):
     run_cli(
         "refine",
         "model=cleargrasp_oracle",
         "data=cleargrasp",
         f"data.root={toy_root}",
         "data.image_size=[64,80]",
-        "splits=[val]",
+        "data.train_frames=[10,12]",
+        "splits=[train,val]",
         f"out_dir={tmp_path / 'cache'}",
         f"hydra.run.dir={tmp_path / 'run'}",
     )
-    assert len(list((tmp_path / "cache").glob("*.npz"))) == 4 and (tmp_path / "cache" / "key.json").is_file()
+    train, val = (ClearGrasp(toy_root, split, image_size=(64, 80)) for split in ("train", "val"))
+    expected = [train.frames[10], train.frames[11], *val.frames]  # 2 of the 12 train frames, all 4 of val
+    stored = sorted(p.stem for p in (tmp_path / "cache").glob("*.npz"))
+    assert stored == sorted(safe_name(f.sample_id) for f in expected)
+    assert (tmp_path / "cache" / "key.json").is_file()
