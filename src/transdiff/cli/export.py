@@ -206,11 +206,10 @@ def main(argv: list[str] | None = None) -> Path:
         "--replace", action="store_true", help="overwrite the published set in --out (compare its card first)"
     )
     args = parser.parse_args(argv)
-    args.out = (
-        args.out.resolve()
-    )  # weights/cpu is a link to the package's folder: stage and replace the folder
+    # weights/cpu is a link to the package's folder: stage beside, and replace, the folder itself
+    args.out = args.out.resolve()
     published = (args.out / INDEX_FILE).is_file()
-    if published and not args.replace and (args.base is None or args.base.resolve() != args.out.resolve()):
+    if published and not args.replace and (args.base is None or args.base.resolve() != args.out):
         parser.error(
             f"{args.out} already holds a published set (its figures: {args.out / CARD_FILE}); a new one replaces "
             "it only when it measures better: compare, then pass --replace (make weights ARGS=--replace), or "

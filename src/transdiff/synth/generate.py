@@ -54,8 +54,8 @@ from transdiff.synth.sensor import SensorConfig, simulate_depth
 
 log = logging.getLogger(__name__)
 
-# 1.1: occlusion boundaries inside a glass (self_jump); 1.2: on both sides of a jump. The photo model changes no
-# pixel while off; the manifest's config records it
+# 1.1: occlusion boundaries inside a glass (self_jump); 1.2: on both sides of a jump. The photo model and the room
+# change no pixel while off; the manifest's config records them
 GENERATOR_VERSION = "1.2"
 SPLITS = ("train", "val", "test-known", "test-novel")
 SAMPLE_FILES = (
@@ -224,9 +224,8 @@ def _onto_table(mesh: trimesh.Trimesh, pose: np.ndarray, margin: float = 0.004) 
 def build_scene(config: GeneratorConfig, split: str, seed: int, cache_dir: Path) -> Scene:
     """Sample, drop and settle one scene; retried with the next random draws if every glass fell off."""
     rng = np.random.default_rng(seed)
-    room_rng = np.random.default_rng(
-        [seed, 3]
-    )  # its own stream: without a room, the scene is generator 1.2's
+    # the room draws from its own stream: without a room, the scene is generator 1.2's
+    room_rng = np.random.default_rng([seed, 3])
     scene_config = config.scene
     shapes = glassware.NOVEL_SHAPES if split == "test-novel" else glassware.KNOWN_SHAPES
     for _ in range(10):

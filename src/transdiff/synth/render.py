@@ -322,8 +322,8 @@ def _geometry(
 ) -> RenderOutput:
     """Cast the camera's pixel rays at the table (and its room) and the objects, then again behind the glass."""
     cam = scene.camera
-    # Geometry is asked of scenes that hold only the table, the room and the objects, so the emitters' rectangles never
-    # count as surfaces; the shapes themselves are shared with the render scene rather than rebuilt.
+    # Geometry is asked of scenes that hold only the table, its room and the objects, so the emitters' rectangles
+    # never count as surfaces; the shapes themselves are shared with the render scene rather than rebuilt.
     instance_of = dict.fromkeys(table_shapes, 0) | {
         f"object_{o.instance_id}": o.instance_id for o in scene.objects
     }
@@ -528,18 +528,23 @@ def _background_shapes(scene: Scene) -> dict[str, mi.Mesh]:
     return _table_shapes(scene.table) | (_room_shapes(scene.room) if scene.room is not None else {})
 
 
-def _textured_quad(corners: np.ndarray, texture: np.ndarray, roughness: float) -> mi.Mesh:
-    """A flat quad over ``corners`` (4, 3), counter-clockwise seen from the side it faces, ``texture`` stretched
-    over it."""
-    bsdf = {
+def _textured_bsdf(linear_texture: np.ndarray, roughness: float) -> dict:
+    """A ``principled`` BSDF whose base colour is ``linear_texture`` (h, w, 3), clamped at its edges."""
+    return {
         "type": "principled",
         "base_color": {
             "type": "bitmap",
-            "bitmap": mi.Bitmap(np.ascontiguousarray(srgb_decode(np.asarray(texture)[..., :3]))),
+            "bitmap": mi.Bitmap(np.ascontiguousarray(linear_texture)),
             "wrap_mode": "clamp",
         },
         "roughness": float(roughness),
     }
+
+
+def _textured_quad(corners: np.ndarray, texture: np.ndarray, roughness: float) -> mi.Mesh:
+    """A flat quad over ``corners`` (4, 3), counter-clockwise seen from the side it faces, ``texture`` (sRGB)
+    stretched over it."""
+    bsdf = _textured_bsdf(srgb_decode(np.asarray(texture)[..., :3]), roughness)
     uvs = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
     return _mesh(corners, np.array([[0, 1, 2], [0, 2, 3]]), bsdf, uvs=uvs)
 
@@ -581,15 +586,7 @@ def _table_shapes(table: Table) -> dict[str, mi.Mesh]:
     top_vertices = np.array([[-half, half, 0.0], [half, half, 0.0], [half, -half, 0.0], [-half, -half, 0.0]])
     top_uvs = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
     top_faces = np.array([[0, 3, 2], [0, 2, 1]])  # counter-clockwise seen from above: normal +z
-    top_bsdf = {
-        "type": "principled",
-        "base_color": {
-            "type": "bitmap",
-            "bitmap": mi.Bitmap(np.ascontiguousarray(texture)),
-            "wrap_mode": "clamp",
-        },
-        "roughness": float(table.roughness),
-    }
+    top_bsdf = _textured_bsdf(texture, table.roughness)
     slab = trimesh.creation.box(extents=(table.size, table.size, thick))
     slab.apply_translation((0.0, 0.0, -thick / 2.0))
     sides = slab.faces[slab.face_normals[:, 2] < 0.5]
