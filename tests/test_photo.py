@@ -8,7 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from transdiff.synth.photo import PhotoConfig, photograph, srgb_decode, srgb_encode
+from transdiff.synth.photo import PhotoConfig, photograph, remove_fireflies, srgb_decode, srgb_encode
 
 #: every mark off but the one a test looks at (JPEG at quality 100 is near-lossless)
 PLAIN = PhotoConfig(
@@ -49,3 +49,13 @@ def test_each_scene_draws_its_own_camera_and_the_same_seed_the_same_photo():
     other = photograph(rgb, np.random.default_rng([8, 2]), config)
     np.testing.assert_array_equal(first, again)
     assert np.abs(first - other).mean() > 0.005
+
+
+def test_fireflies_take_their_neighbourhoods_median_and_smooth_images_are_left_alone():
+    gradient = np.tile(np.linspace(0.2, 0.6, 32, dtype=np.float32)[None, :, None], (24, 1, 3))
+    np.testing.assert_array_equal(remove_fireflies(gradient, 0.06), gradient)
+    speckled = gradient.copy()
+    speckled[5, 7], speckled[12, 20], speckled[18, 3] = 1.0, 0.0, 0.95  # bright and dark speckle
+    cleaned = remove_fireflies(speckled, 0.06)
+    np.testing.assert_allclose(cleaned, gradient, atol=0.02)  # each speckle is its neighbours' median again
+    assert remove_fireflies(speckled, 0.0) is speckled

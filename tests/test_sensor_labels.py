@@ -1,5 +1,7 @@
-"""The depth-sensor model and the boundary labels, on scenes whose answer is known."""
+"""The depth-sensor models (glass only, and the active stereo camera) and the boundary labels, on scenes whose
+answer is known."""
 
+import cv2
 import numpy as np
 import pytest
 
@@ -8,9 +10,11 @@ from transdiff.synth.labels import boundary_labels
 from transdiff.synth.sensor import (
     EDGE_DROPOUT,
     HOLE,
+    MATCH_DROPOUT,
     NOISY_SURFACE,
     OBSERVED,
     SEE_THROUGH,
+    STEREO_SHADOW,
     SensorConfig,
     depth_edges,
     simulate_depth,
@@ -141,3 +145,49 @@ def test_a_glass_hidden_in_part_by_another_carries_the_occlusion_label_on_both_o
     assert (pair == OCCLUSION).all()
     gap = np.abs(rendered.depth[rows, cols] - rendered.depth[rows, cols + 1])
     assert (gap > 0.05).all()  # a real occlusion: the back glass lies about 20 cm behind the front one
+
+
+def _plane_and_box(h=60, w=120, plane=1.0, box=0.5):
+    """A wall at ``plane`` m and a box at ``box`` m in front of it (rows 20-40, columns 60-80); no glass."""
+    depth = np.full((h, w), plane)
+    depth[20:40, 60:80] = box
+    return depth, depth.copy(), np.zeros((h, w), np.int32), np.full((h, w, 3), 0.5)
+
+
+#: the stereo camera's shadows alone: no matching failures, no edge dropouts
+SHADOWS_ONLY = SensorConfig(stereo=True, baseline_m=0.05, dropout_fraction=(0.0, 0.0), edge_dropout_probability=0.0)
+
+
+def test_the_stereo_shadow_lies_left_of_the_box_and_in_the_frames_left_band_where_the_geometry_puts_it():
+    """fx 100 px, baseline 5 cm: the right imager misses fx*B/z = 5 px at the frame's left edge (the wall at 1 m)
+    and fx*B*(1/0.5 - 1/1.0) = 5 px of wall beside the box's left side, which the box hides from it."""
+    depth, behind, instance, rgb = _plane_and_box()
+    raw, outcome, _ = simulate_depth(depth, behind, instance, [], rgb, np.random.default_rng(0), SHADOWS_ONLY, fx=100.0)
+    expected = np.zeros(depth.shape, bool)
+    expected[:, :5] = True
+    expected[20:40, 55:60] = True
+    np.testing.assert_array_equal(outcome == STEREO_SHADOW, expected)
+    assert (raw[expected] == 0).all()
+    # where there is depth it is the surface's, within the model's noise (std 0.5 mm + 1.5 mm z^2) and 1 mm steps
+    seen = raw > 0
+    assert seen.sum() == depth.size - expected.sum()
+    error = raw[seen] - depth[seen]
+    assert np.abs(error).max() < 5 * (0.0005 + 0.0015) + 0.0005
+    assert 0.0005 < error[depth[seen] == 1.0].std() < 0.0035
+    with pytest.raises(ValueError, match="focal length"):
+        simulate_depth(depth, behind, instance, [], rgb, np.random.default_rng(0), SHADOWS_ONLY)
+
+
+def test_stereo_matching_failures_are_blobs_of_the_drawn_share_and_favour_far_surfaces():
+    depth, behind, instance, rgb = _plane_and_box(h=120, w=240)
+    depth[:, 120:] -= 0.4  # the right half of the wall at 0.6 m, the left half at 1.0 m
+    config = SensorConfig(stereo=True, baseline_m=0.0, dropout_fraction=(0.3, 0.3), edge_dropout_probability=0.0)
+    raw, outcome, _ = simulate_depth(depth, depth, instance, [], rgb, np.random.default_rng(1), config, fx=100.0)
+    failed = outcome == MATCH_DROPOUT
+    assert failed.mean() == pytest.approx(0.3, abs=0.01) and (raw[failed] == 0).all()
+    count, _, stats, _ = cv2.connectedComponentsWithStats(failed.astype(np.uint8), connectivity=4)
+    assert np.median(stats[1:, cv2.CC_STAT_AREA]) >= 8  # blobs, not salt
+    assert failed[:, :120].mean() > 1.15 * failed[:, 120:].mean()  # 0.4 m farther: more failures
+    # the glass-only model of generator 1.2 is the default and is untouched by the stereo settings
+    plain = simulate_depth(depth, depth, instance, [], rgb, np.random.default_rng(1), fx=100.0)[1]
+    assert not np.isin(plain, [STEREO_SHADOW, MATCH_DROPOUT]).any()

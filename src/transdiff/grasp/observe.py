@@ -78,7 +78,14 @@ def observe(
         frame = render_geometry(scene, variant=variant, threads=threads)
     glass_ids = [o.instance_id for o in scene.glass]
     raw, _, _ = simulate_depth(
-        frame.depth, frame.depth_behind, frame.instance, glass_ids, frame.rgb, rng, sensor or SensorConfig()
+        frame.depth,
+        frame.depth_behind,
+        frame.instance,
+        glass_ids,
+        frame.rgb,
+        rng,
+        sensor or SensorConfig(),
+        fx=float(scene.camera.K[0, 0]),
     )
     return Observation(
         rgb=frame.rgb,

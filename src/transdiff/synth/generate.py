@@ -55,8 +55,10 @@ from transdiff.synth.sensor import SensorConfig, simulate_depth
 log = logging.getLogger(__name__)
 
 # 1.1: occlusion boundaries inside a glass (self_jump); 1.2: on both sides of a jump. The photo model and the room
-# change no pixel while off; the manifest's config records them
-GENERATOR_VERSION = "1.2"
+# change no pixel while off; the manifest's config records them. 1.3: the stereo sensor (sensor.stereo) and the photo
+# model's firefly removal (photo.firefly_threshold); a 1.2 set with photo.enabled would differ, so 1.2 sets are not
+# extended
+GENERATOR_VERSION = "1.3"
 SPLITS = ("train", "val", "test-known", "test-novel")
 SAMPLE_FILES = (
     "rgb.png",
@@ -330,7 +332,14 @@ def generate_sample(config: GeneratorConfig, sample_id: str, split: str, seed: i
     glass_ids = [o.instance_id for o in scene.glass]
     rng = np.random.default_rng([seed, 1])
     raw, outcome, fractions = simulate_depth(
-        rendered.depth, rendered.depth_behind, rendered.instance, glass_ids, rendered.rgb, rng, config.sensor
+        rendered.depth,
+        rendered.depth_behind,
+        rendered.instance,
+        glass_ids,
+        rendered.rgb,
+        rng,
+        config.sensor,
+        fx=float(scene.camera.K[0, 0]),
     )
     frame = {
         "rgb": photograph(rendered.rgb, np.random.default_rng([seed, 2]), config.photo),

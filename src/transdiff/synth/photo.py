@@ -5,15 +5,16 @@ real frame carries the camera's marks, and a network trained on renders alone me
 :func:`photograph` takes the render (sRGB-encoded, in [0, 1]) through the steps of a camera, each drawn per scene
 from :class:`PhotoConfig`'s ranges:
 
+0. the path tracer's fireflies removed: a pixel whose luminance is more than ``firefly_threshold`` from its 5x5
+   median's takes the median (the speckle on glass that no camera makes, and a network could learn as "glass");
 1. exposure and white balance: one gain, and a gain per channel about it;
 2. vignetting: the corners darker by ``strength * (r / r_corner)^2``;
 3. optical blur: a Gaussian of ``blur_px`` standard deviation;
 4. sensor noise: shot noise (variance ``shot_noise * signal``) and read noise (``read_noise`` std), per channel;
 5. the sRGB curve, 8 bits and JPEG compression at ``jpeg_quality``.
 
-The path tracer's own speckle on glass (16-32 samples a pixel) is not removed here: Intel Open Image Denoise
-(``pyoidn`` 2.5, with and without albedo and normal images) changed the cpu profile's renders by 0.04% a pixel and
-left the speckle where it was.
+Intel Open Image Denoise (``pyoidn`` 2.5, with and without albedo and normal images) changed the cpu profile's
+renders by 0.04% a pixel and left the speckle on glass where it was, hence step 0.
 """
 
 from __future__ import annotations
@@ -28,6 +29,9 @@ import numpy as np
 class PhotoConfig:
     #: off: the render as it is (generator 1.2 and before)
     enabled: bool = False
+    #: luminance difference from the 5x5 median above which a pixel is a firefly (0: keep them); at 0.06 a third of
+    #: the cpu profile's glass pixels change and 0.5% of the rest
+    firefly_threshold: float = 0.06
     #: exposure change in stops, drawn from this range
     exposure_ev: tuple[float, float] = (-0.4, 0.3)
     #: standard deviation of the log gain of each channel (white balance off by a few percent)
@@ -58,12 +62,24 @@ def srgb_decode(encoded: np.ndarray) -> np.ndarray:
     )
 
 
+def remove_fireflies(rgb: np.ndarray, threshold: float) -> np.ndarray:
+    """``rgb`` with every pixel whose luminance is more than ``threshold`` from that of its 5x5 median replaced by
+    the median (bright and dark speckle alike; the speckle on glass is too dense for a 3x3 one); unchanged for
+    ``threshold`` 0."""
+    if threshold <= 0:
+        return rgb
+    median = cv2.medianBlur(np.ascontiguousarray(rgb, dtype=np.float32), 5)
+    weights = np.array([0.2126, 0.7152, 0.0722], np.float32)
+    firefly = np.abs((rgb - median) @ weights) > threshold
+    return np.where(firefly[..., None], median, rgb).astype(np.float32)
+
+
 def photograph(rgb: np.ndarray, rng: np.random.Generator, config: PhotoConfig) -> np.ndarray:
     """(H, W, 3) float32 sRGB in [0, 1]: ``rgb`` (a render, sRGB-encoded) as a camera would give it; unchanged
     when ``config.enabled`` is off. Every random draw comes from ``rng``, so a scene's photo is reproducible."""
     if not config.enabled:
         return rgb
-    linear = srgb_decode(rgb)
+    linear = srgb_decode(remove_fireflies(rgb, config.firefly_threshold))
     gain = 2.0 ** rng.uniform(*config.exposure_ev) * np.exp(rng.normal(0.0, config.white_balance, 3))
     height, width = linear.shape[:2]
     y, x = np.mgrid[0:height, 0:width].astype(np.float32)

@@ -4,7 +4,19 @@ On glass pixels each object gets a random mix of three failures, in spatially co
 show them: holes (no depth), the depth of the surface behind the glass (the sensor sees through it), and hits on
 the glass surface that are noisy (more likely near the silhouette and on specular highlights, where real sensors
 do get a return). Everywhere: depth-dependent Gaussian noise, quantisation, dropouts on depth edges, a range limit.
-All the numbers are :class:`SensorConfig` fields, set from the generator's config.
+
+With ``stereo`` on, the failures of an active stereo camera such as a RealSense D435 (whose depth is seen from its
+left imager) come on top, everywhere in the frame and not only on glass, as the real fixture frame shows them
+(27% of its off-glass pixels have no depth):
+
+- the second imager's shadow: a point the right imager (``baseline_m`` to the right) cannot see has no disparity,
+  so a band beside the left edge of every nearer surface, ``fx * baseline * (1/z_near - 1/z_far)`` pixels wide,
+  and the frame's left band of ``fx * baseline / z`` pixels are holes;
+- matching failures on surfaces without texture or return (white cloth, dark or far surfaces): holes in blobs of
+  ``dropout_sigma_px``, covering a share of the frame drawn from ``dropout_fraction``, more of them far away.
+
+All the numbers are :class:`SensorConfig` fields, set from the generator's config (``sensor=d435`` selects the
+stereo camera's settings; the default is the glass-only model of generator 1.2).
 """
 
 from __future__ import annotations
@@ -15,10 +27,10 @@ import cv2
 import numpy as np
 
 #: What happened at each pixel (the ``outcome`` map of :func:`simulate_depth`).
-OBSERVED, HOLE, SEE_THROUGH, NOISY_SURFACE, EDGE_DROPOUT, OUT_OF_RANGE = range(6)
+OBSERVED, HOLE, SEE_THROUGH, NOISY_SURFACE, EDGE_DROPOUT, OUT_OF_RANGE, STEREO_SHADOW, MATCH_DROPOUT = range(8)
 
 
-@dataclass(frozen=True)
+@dataclass
 class SensorConfig:
     #: share of an object's glass pixels without depth, drawn per object from this range
     hole_fraction: tuple[float, float] = (0.2, 0.6)
@@ -43,6 +55,16 @@ class SensorConfig:
     #: working range (m); returns outside it are 0
     min_depth: float = 0.15
     max_depth: float = 3.0
+    #: the active stereo camera's failures off the glass too (module docstring); off: generator 1.2's model
+    stereo: bool = False
+    #: distance (m) from the imager the depth is seen from to the second imager, on its right (D435: 50 mm)
+    baseline_m: float = 0.05
+    #: share of the frame's pixels lost to matching failures, drawn per frame from this range
+    dropout_fraction: tuple[float, float] = (0.0, 0.4)
+    #: size (px) of the matching-failure blobs
+    dropout_sigma_px: float = 3.0
+    #: how much more likely a far pixel fails: the blob score rises by this much per metre of depth
+    dropout_per_metre: float = 1.0
 
 
 def depth_edges(depth: np.ndarray, threshold: float) -> np.ndarray:
@@ -57,6 +79,21 @@ def depth_edges(depth: np.ndarray, threshold: float) -> np.ndarray:
     return edges
 
 
+def stereo_shadow(depth: np.ndarray, fx: float, baseline_m: float) -> np.ndarray:
+    """Pixels of ``depth`` (seen from the left imager) that an imager ``baseline_m`` to its right cannot see: a
+    pixel at column u appears there at u - fx * baseline / z, and is hidden when a pixel to its right lands on or
+    left of that (a nearer surface), or when it falls outside the second image (the left band)."""
+    columns = np.arange(depth.shape[1], dtype=np.float64)
+    with np.errstate(divide="ignore"):
+        disparity = np.where(depth > 0, fx * baseline_m / depth, 0.0)
+    seen_at = columns[None, :] - disparity
+    # the leftmost place each pixel's right-hand neighbours land, from the right edge leftwards
+    right_of = np.minimum.accumulate(seen_at[:, ::-1], axis=1)[:, ::-1]
+    hidden = np.zeros(depth.shape, bool)
+    hidden[:, :-1] = seen_at[:, :-1] >= right_of[:, 1:] - 1e-6
+    return (hidden | (seen_at < 0)) & (depth > 0)
+
+
 def _patch_field(shape: tuple[int, int], sigma: float, rng: np.random.Generator) -> np.ndarray:
     field = cv2.GaussianBlur(rng.standard_normal(shape).astype(np.float32), (0, 0), sigma)
     return field / (field.std() + 1e-9)
@@ -69,13 +106,16 @@ def simulate_depth(
     transparent_ids: list[int],
     rgb: np.ndarray,
     rng: np.random.Generator,
-    config: SensorConfig = SensorConfig(),
+    config: SensorConfig | None = None,
+    fx: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray, dict[int, dict[str, float]]]:
     """Raw sensor depth (H, W) float32 metres from the exact first-hit ``depth`` and the ``depth_behind`` glass.
+    ``fx`` (the camera's focal length in pixels) is needed by the ``stereo`` model's shadows.
 
     Returns ``(raw, outcome, fractions)``: ``outcome`` labels each pixel (OBSERVED, HOLE, ...), and
     ``fractions[instance_id]`` gives the hole and see-through shares drawn for each glass object.
     """
+    config = config or SensorConfig()
     raw = depth.astype(np.float64).copy()
     outcome = np.full(depth.shape, OBSERVED, np.uint8)
     luminance = rgb @ np.array([0.2126, 0.7152, 0.0722])
@@ -116,4 +156,32 @@ def simulate_depth(
     out_of_range = (raw < config.min_depth) | (raw > config.max_depth)
     outcome[out_of_range & (outcome != HOLE)] = OUT_OF_RANGE
     raw[(outcome == HOLE) | dropped | out_of_range] = 0.0
+    if config.stereo:
+        # the second imager sees the surfaces the first one ranges: the background through see-through glass
+        _stereo_failures(raw, np.where(through, depth_behind, depth), outcome, rng, config, fx)
     return raw.astype(np.float32), outcome, fractions
+
+
+def _stereo_failures(
+    raw: np.ndarray,
+    surfaces: np.ndarray,
+    outcome: np.ndarray,
+    rng: np.random.Generator,
+    config: SensorConfig,
+    fx: float | None,
+) -> None:
+    """The stereo camera's holes off and on the glass (module docstring), in place on ``raw``; the shadows from
+    the exact ``surfaces`` that the two imagers see."""
+    if fx is None:
+        raise ValueError("the stereo sensor model needs the camera's focal length: simulate_depth(..., fx=K[0, 0])")
+    shadow = stereo_shadow(surfaces, fx, config.baseline_m) & (raw > 0)
+    outcome[shadow] = STEREO_SHADOW
+    share = rng.uniform(*config.dropout_fraction)
+    score = _patch_field(raw.shape, config.dropout_sigma_px, rng) + config.dropout_per_metre * raw
+    returned = raw > 0
+    if share > 0 and returned.any():
+        threshold = np.quantile(score[returned], 1.0 - share)
+        failed = returned & (score > threshold) & ~shadow
+        outcome[failed] = MATCH_DROPOUT
+        raw[failed] = 0.0
+    raw[shadow] = 0.0
