@@ -355,3 +355,25 @@ def test_the_reader_yields_the_sample_contract_with_known_and_novel_subsets(gene
     assert sample["K"][0, 0].item() == pytest.approx(16 / np.tan(np.radians(30)), rel=1e-3)
     norms = sample["normals"].norm(dim=0)
     assert ((norms - 1).abs() < 1e-2)[sample["gt_depth"][0] > 0].float().mean() > 0.99
+
+
+def test_a_set_like_real_tabletops_is_the_same_pixels_for_the_same_seed(cache_dir, tmp_path):
+    """The cpu profile's kind of set (the stereo sensor, the room, the photo model): two runs, the same files;
+    its raw depth misses depth off the glass too, as a stereo camera's does."""
+    like_real = ("train_scenes=1", "contact_sheet=false", "workers=1", "sensor=d435", "scene.room=true",
+                 "photo.enabled=true", "scene.min_elevation_deg=20")  # fmt: skip
+    runs = [tmp_path / "first", tmp_path / "second"]
+    for out in runs:
+        result = run_generate(out, cache_dir, *like_real)
+        assert result.returncode == 0, result.stderr[-4000:]
+    manifest = json.loads((runs[0] / "manifest.json").read_text())
+    assert manifest["config"]["sensor"]["stereo"] is True
+    missing_off_glass = []
+    for sample_id in (s for ids in manifest["splits"].values() for s in ids):
+        first, second = (_arrays(out, sample_id) for out in runs)
+        for ours, again in zip(first, second, strict=True):
+            np.testing.assert_array_equal(ours, again)
+        raw = read_exr_depth(runs[0] / "samples" / sample_id / "raw_depth.exr")
+        mask = read_png(runs[0] / "samples" / sample_id / "mask.png") > 0
+        missing_off_glass.append(np.mean(raw[~mask] == 0))
+    assert np.mean(missing_off_glass) > 0.05

@@ -216,3 +216,16 @@ def test_help_and_usage_errors_load_none_of_the_models_libraries():
     result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     assert result.stdout.splitlines()[-1] == "[]", f"imported by --help: {result.stdout.splitlines()[-1]}"
+
+
+def test_a_run_without_grasps_loads_no_grasp_planner():
+    """What a frame's completion and its files need leaves out the planner and PyBullet (a second of start-up):
+    they load when --grasps asks for them."""
+    probe = (
+        "import sys\n"
+        "import transdiff.cli.infer, transdiff.inference.api, transdiff.inference.outputs\n"
+        "print(sorted(name for name in ('pybullet', 'transdiff.grasp.planner') if name in sys.modules))\n"
+    )
+    result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.splitlines()[-1] == "[]", f"imported without --grasps: {result.stdout.splitlines()[-1]}"

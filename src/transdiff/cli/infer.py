@@ -19,6 +19,7 @@ import dataclasses
 import logging
 import sys
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import TYPE_CHECKING, NamedTuple
 
@@ -306,10 +307,16 @@ def _read_or_skip(pending: PendingFrame, failed: dict[str, str]) -> RGBDFrame | 
         return None
 
 
+def _written(pending: PendingFrame, files: Future, progress: tqdm) -> Path:
+    """The folder of a frame whose files were being written, once they are (a write's error raised here)."""
+    count = len(files.result())
+    progress.write(f"{PROG}: {pending.name}: {count} files in {pending.directory}")
+    return pending.directory
+
+
 def run(args: argparse.Namespace, formats: list[str]) -> tuple[list[Path], dict[str, str]]:
     """Read and check the input, load the model, complete and write every frame that reads; returns the output
     folders and the frames that failed to read, with why."""
-    from transdiff.grasp.planner import PlannerConfig
     from transdiff.inference.api import infer_frame
     from transdiff.inference.outputs import write_frame_outputs
     from transdiff.io import DataFormatError
@@ -327,9 +334,13 @@ def run(args: argparse.Namespace, formats: list[str]) -> tuple[list[Path], dict[
             if reason:
                 raise UsageError(f"--overwrite: {reason}; move it away, or pass another --out")
     pipeline = load_pipeline(args)
-    planner = PlannerConfig(
-        **({} if args.uncertainty_weight is None else {"uncertainty_weight": args.uncertainty_weight})
-    )
+    planner = None
+    if args.grasps:
+        from transdiff.grasp.planner import PlannerConfig
+
+        planner = PlannerConfig(
+            **({} if args.uncertainty_weight is None else {"uncertainty_weight": args.uncertainty_weight})
+        )
     settings = {
         "checkpoint": str(args.checkpoint) if args.checkpoint else None,
         "weights": None if args.checkpoint else str(args.weights),
@@ -338,31 +349,39 @@ def run(args: argparse.Namespace, formats: list[str]) -> tuple[list[Path], dict[
     }
     written = []
     progress = tqdm(frames, desc=PROG, unit="frame", disable=args.folder is None)
-    for pending in progress:
-        frame = _read_or_skip(pending, failed)
-        if frame is None:
-            continue
-        result = infer_frame(
-            pipeline,
-            frame.rgb,
-            frame.depth,
-            frame.K,
-            tuple(args.image_size),
-            args.grasps,
-            args.table_plane,
-            planner,
-        )
-        files = write_frame_outputs(
-            pending.directory,
-            frame,
-            result,
-            formats,
-            settings | {"inputs": pending.inputs},
-            args.uncertainty_max,
-            replace=args.overwrite,
-        )
-        progress.write(f"{PROG}: {frame.name}: {len(files)} files in {pending.directory}")
-        written.append(pending.directory)
+    # a frame's files are written in the background while the next frame computes (one write in flight: a
+    # failed write stops the run at the next frame, and every frame before it is complete on disk)
+    with ThreadPoolExecutor(max_workers=1) as writer:
+        writing: tuple[PendingFrame, Future] | None = None
+        for pending in progress:
+            frame = _read_or_skip(pending, failed)
+            if frame is None:
+                continue
+            result = infer_frame(
+                pipeline,
+                frame.rgb,
+                frame.depth,
+                frame.K,
+                tuple(args.image_size),
+                args.grasps,
+                args.table_plane,
+                planner,
+            )
+            if writing is not None:
+                written.append(_written(*writing, progress))
+            files = writer.submit(
+                write_frame_outputs,
+                pending.directory,
+                frame,
+                result,
+                formats,
+                settings | {"inputs": pending.inputs},
+                args.uncertainty_max,
+                replace=args.overwrite,
+            )
+            writing = (pending, files)
+        if writing is not None:
+            written.append(_written(*writing, progress))
     return written, failed
 
 

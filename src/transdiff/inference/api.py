@@ -15,15 +15,18 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-from transdiff.grasp.planner import PlannerConfig
 from transdiff.inference.grasping import plan_frame_grasps
 from transdiff.io import DataFormatError
 from transdiff.pipeline import TransDiffPipeline, keep_sensor_depth
+
+if TYPE_CHECKING:  # the planner (and PyBullet's hand model behind it) loads only when grasps are asked for
+    from transdiff.grasp.planner import PlannerConfig
 
 log = logging.getLogger(__name__)
 

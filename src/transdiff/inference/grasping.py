@@ -10,13 +10,17 @@ the camera and x along the camera's x axis. Grasps come back in the camera frame
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from transdiff.geometry.camera import backproject
 from transdiff.geometry.support import fit_plane
 from transdiff.grasp.grasp_format import GRASP_COLUMNS, rotations, translations
-from transdiff.grasp.planner import PlannerConfig, PlanResult, plan_grasps
 from transdiff.io import DataFormatError
+
+if TYPE_CHECKING:  # the planner (and PyBullet's hand model behind it) loads when a frame's grasps are planned
+    from transdiff.grasp.planner import PlannerConfig, PlanResult
 
 #: a plane holding less than this share of the valid pixels is not taken for the table
 MIN_TABLE_SHARE = 0.1
@@ -85,6 +89,8 @@ def plan_frame_grasps(
     config: PlannerConfig | None = None,
 ) -> tuple[PlanResult, np.ndarray]:
     """Antipodal grasps (camera frame) on a completed depth image, and the ``world_from_camera`` they assumed."""
+    from transdiff.grasp.planner import plan_grasps
+
     plane = fit_table_plane(depth, K) if table_plane is None else table_plane
     world_from_camera = table_world_from_camera(plane, depth, K)
     return plan_grasps(depth, K, world_from_camera, config, uncertainty), world_from_camera
