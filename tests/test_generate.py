@@ -377,3 +377,22 @@ def test_a_set_like_real_tabletops_is_the_same_pixels_for_the_same_seed(cache_di
         mask = read_png(runs[0] / "samples" / sample_id / "mask.png") > 0
         missing_off_glass.append(np.mean(raw[~mask] == 0))
     assert np.mean(missing_off_glass) > 0.05
+
+
+def test_the_domain_gap_report_counts_the_test_splits_raw_depth(generated):
+    """``domain_gap.json``: the raw depth's failure shares over the test frames, as counted from the files."""
+    report = json.loads((generated / "domain_gap.json").read_text())
+    manifest = json.loads((generated / "manifest.json").read_text())
+    test_ids = manifest["splits"]["test-known"] + manifest["splits"]["test-novel"]
+    assert report["frames"] == len(test_ids) and report["split"] == "test"
+    glass = missing_on_glass = rest = missing_rest = 0
+    for sample_id in test_ids:
+        folder = generated / "samples" / sample_id
+        raw, gt = read_exr_depth(folder / "raw_depth.exr"), read_exr_depth(folder / "depth.exr")
+        mask = (read_png(folder / "mask.png") > 0) & (gt > 0)
+        glass, missing_on_glass = glass + mask.sum(), missing_on_glass + (mask & (raw == 0)).sum()
+        others = ~mask & (gt > 0)
+        rest, missing_rest = rest + others.sum(), missing_rest + (others & (raw == 0)).sum()
+    assert report["glass_missing"] == pytest.approx(missing_on_glass / glass)
+    assert report["rest_missing"] == pytest.approx(missing_rest / rest)
+    assert report["rest_missing"] < 0.1 < report["glass_missing"]  # the glass-only sensor: holes on the glass

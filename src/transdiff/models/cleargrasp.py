@@ -47,6 +47,7 @@ from transdiff.geometry.depth2depth import (
     Solver,
     complete_depth,
     complete_depth_with_std,
+    posterior_std,
 )
 from transdiff.geometry.silhouette import round_profile_normals
 from transdiff.geometry.support import SurfaceHitsConfig, support_plane, surface_hits
@@ -307,6 +308,7 @@ class ClearGraspBaseline(DepthCompletionModel):
             )
             return raw, np.zeros_like(raw) if with_uncertainty else None
         settings = asdict(self.depth2depth)
+        spread = {"residual_std": self.uncertainty_residual_std, "modes": self.uncertainty_modes}
         hits = self._surface_hits(raw, K, delete, mask)
         data_weight = None
         if hits is not None:
@@ -314,15 +316,16 @@ class ClearGraspBaseline(DepthCompletionModel):
             depth = complete_depth(
                 raw, normals, weight, K, delete & ~hits, np.where(hits, config.weight, 1.0), **settings
             )
-            hits &= np.abs(depth - raw) <= config.outlier_m
-            delete, data_weight = delete & ~hits, np.where(hits, config.weight, 1.0)
+            kept = hits & (np.abs(depth - raw) <= config.outlier_m)
+            delete, data_weight = delete & ~kept, np.where(kept, config.weight, 1.0)
+            if np.array_equal(kept, hits):  # no outlier dropped: a second solve would repeat this one
+                if not with_uncertainty:
+                    return depth, None
+                return depth, posterior_std(raw, normals, weight, K, delete, data_weight, **spread, **settings)
         if not with_uncertainty:
             return complete_depth(raw, normals, weight, K, delete, data_weight, **settings), None
         # the last solve and its spread share their inputs' checks, the system and the block's factorisation
-        return complete_depth_with_std(
-            raw, normals, weight, K, delete, data_weight, residual_std=self.uncertainty_residual_std,
-            modes=self.uncertainty_modes, **settings,
-        )  # fmt: skip
+        return complete_depth_with_std(raw, normals, weight, K, delete, data_weight, **spread, **settings)
 
     def _surface_hits(self, raw: np.ndarray, K: np.ndarray, delete: np.ndarray, mask: np.ndarray):
         """The raw depths on the predicted glass kept as weak data, or None (off, no support plane, no hit)."""

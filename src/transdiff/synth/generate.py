@@ -568,6 +568,9 @@ class GenerateCommand(GeneratorConfig):
     task_name: str = "generate"
     #: a picture of the first samples of every split, <out_dir>/contact_sheet.png
     contact_sheet: bool = True
+    #: how the raw depth fails on the test split, <out_dir>/domain_gap.json: the figures to hold against real
+    #: frames' (benchmarks/bench_domain_gap.py puts them side by side)
+    domain_gap: bool = True
     #: conf/paths (root, data and log folders)
     paths: Any = None
 
@@ -599,6 +602,22 @@ def write_contact_sheet(root: Path, per_split: int = 2) -> Path:
     return save_figure(contact_sheet(samples, title=str(root)), root / "contact_sheet.png", dpi=110)
 
 
+def write_domain_gap(root: Path, frames: int = 40) -> dict[str, float]:
+    """``<root>/domain_gap.json``: :class:`~transdiff.metrics.domain_gap.RawDepthGap` over up to ``frames`` test
+    frames spread over the split."""
+    from transdiff.data.synthetic import SyntheticGlass
+    from transdiff.metrics.domain_gap import RawDepthGap
+
+    test = SyntheticGlass(root, "test", image_size=None)
+    gap = RawDepthGap()
+    for i in np.unique(np.linspace(0, len(test) - 1, min(frames, len(test))).astype(int)):
+        sample = test[int(i)]
+        gap.update(sample["raw_depth"], sample["gt_depth"], sample["mask"])
+    result = gap.compute() | {"frames": min(frames, len(test)), "split": "test"}
+    write_atomic(root / "domain_gap.json", lambda path: path.write_text(json.dumps(result, indent=1)))
+    return result
+
+
 def generate_from_config(cfg) -> dict:
     config = config_from_hydra(cfg)
     started = time.perf_counter()
@@ -613,4 +632,10 @@ def generate_from_config(cfg) -> dict:
     )
     if cfg.get("contact_sheet") and manifest["complete"]:
         log.info("contact sheet: %s", write_contact_sheet(Path(config.out_dir)))
+    if cfg.get("domain_gap") and manifest["complete"] and manifest["splits"].get("test-known"):
+        gap = write_domain_gap(Path(config.out_dir))
+        log.info(
+            "raw depth on the test split (domain_gap.json; against real frames: benchmarks/bench_domain_gap.py): %s",
+            ", ".join(f"{k} {v:.3f}" for k, v in gap.items() if isinstance(v, float)),
+        )
     return manifest
