@@ -60,7 +60,7 @@ class SensorConfig:
     #: distance (m) from the imager the depth is seen from to the second imager, on its right (D435: 50 mm)
     baseline_m: float = 0.05
     #: share of the frame's pixels lost to matching failures, drawn per frame from this range
-    dropout_fraction: tuple[float, float] = (0.0, 0.4)
+    dropout_fraction: tuple[float, float] = (0.0, 0.35)
     #: size (px) of the matching-failure blobs
     dropout_sigma_px: float = 3.0
     #: how much more likely a far pixel fails: the blob score rises by this much per metre of depth
