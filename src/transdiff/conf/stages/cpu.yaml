@@ -94,9 +94,10 @@ stages:
   eval-fixtures-transdiff:
     command: eval
     requires: ${fixtures}
-    after: [bench]
-    args: ["ckpt_path={transdiff.best}", data=cleargrasp, "data.root=${fixtures}", ++pipeline.keep_raw_outside_mask=true,
-           ++pipeline.glass_median_px=5]
+    after: [bench, transdiff-k2]
+    # the published TransDiff (transdiff-export takes the K = 2 stage's): 2 steps x 5 chains
+    args: ["ckpt_path={transdiff-k2.best}", data=cleargrasp, "data.root=${fixtures}",
+           ++pipeline.keep_raw_outside_mask=true, ++pipeline.glass_median_px=5]
   steps:
     # paper table III, upper half: the transdiff checkpoint with 20..2 DDIM steps, one chain, on the first 48 test
     # frames (test-known; 37 DDIM steps a frame in all, 200 frames would take 25 min on one core)
