@@ -358,25 +358,46 @@ def test_the_reader_yields_the_sample_contract_with_known_and_novel_subsets(gene
 
 
 def test_a_set_like_real_tabletops_is_the_same_pixels_for_the_same_seed(cache_dir, tmp_path):
-    """The cpu profile's kind of set (the stereo sensor, the room, the photo model): two runs, the same files;
-    its raw depth misses depth off the glass too, as a stereo camera's does."""
-    like_real = ("train_scenes=1", "contact_sheet=false", "workers=1", "sensor=d435", "scene.room=true",
-                 "photo.enabled=true", "scene.min_elevation_deg=20")  # fmt: skip
+    """The cpu profile's kind of scene (the stereo sensor, the room, the photo model), composed as
+    ``transdiff-generate`` composes it: one scene made twice gives the same files; its raw depth misses depth off
+    the glass too, as a stereo camera's does."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.hydra_config import HydraConfig
+    from omegaconf import open_dict
+
+    from transdiff.cli import CONFIG_DIR
+    from transdiff.cli.schemas import register
+    from transdiff.synth.generate import config_from_hydra, generate_sample, wanted
+
+    register()
+    GlobalHydra.instance().clear()
+    like_real = ["sensor=d435", "scene.room=true", "photo.enabled=true", "scene.min_elevation_deg=20"]
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        cfg = compose(
+            "generate", overrides=[*SMALL, *like_real, f"cache_dir={cache_dir}"], return_hydra_config=True
+        )
+    GlobalHydra.instance().clear()
+    with open_dict(cfg):  # what Hydra fills in at run time
+        cfg.hydra.runtime.output_dir, cfg.hydra.runtime.cwd = str(tmp_path), str(REPO)
+        cfg.hydra.job.num, cfg.hydra.job.name = 0, "generate"
+    HydraConfig.instance().set_config(cfg)
+    with open_dict(cfg):
+        del cfg["hydra"]
+    sample_id, split, seed = wanted(config_from_hydra(cfg))[0]
     runs = [tmp_path / "first", tmp_path / "second"]
     for out in runs:
-        result = run_generate(out, cache_dir, *like_real)
-        assert result.returncode == 0, result.stderr[-4000:]
-    manifest = json.loads((runs[0] / "manifest.json").read_text())
-    assert manifest["config"]["sensor"]["stereo"] is True
-    missing_off_glass = []
-    for sample_id in (s for ids in manifest["splits"].values() for s in ids):
-        first, second = (_arrays(out, sample_id) for out in runs)
-        for ours, again in zip(first, second, strict=True):
-            np.testing.assert_array_equal(ours, again)
-        raw = read_exr_depth(runs[0] / "samples" / sample_id / "raw_depth.exr")
-        mask = read_png(runs[0] / "samples" / sample_id / "mask.png") > 0
-        missing_off_glass.append(np.mean(raw[~mask] == 0))
-    assert np.mean(missing_off_glass) > 0.05
+        cfg.out_dir = str(out)
+        (out / "samples").mkdir(parents=True)
+        config = config_from_hydra(cfg)
+        assert config.sensor.stereo and config.scene.room and config.photo.enabled
+        generate_sample(config, sample_id, split, seed)
+    first, second = (_arrays(out, sample_id) for out in runs)
+    for ours, again in zip(first, second, strict=True):
+        np.testing.assert_array_equal(ours, again)
+    raw = first[2]
+    mask = read_png(runs[0] / "samples" / sample_id / "mask.png") > 0
+    assert np.mean(raw[~mask] == 0) > 0.05
 
 
 def test_the_domain_gap_report_counts_the_test_splits_raw_depth(generated):
