@@ -18,9 +18,9 @@ import math
 from pathlib import Path
 
 import torch
+from common import fixtures_dir
 from torch.utils.data import DataLoader, Dataset, Subset
 
-from common import fixtures_dir
 from transdiff.data.cleargrasp import ClearGrasp
 from transdiff.data.synthetic import SyntheticGlass
 from transdiff.io import write_atomic
@@ -69,7 +69,9 @@ def cell(name: str, value: float | None) -> str:
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, action="append", default=[], help="a synthetic set (repeatable)")
-    parser.add_argument("--priors", type=Path, help="a priors checkpoint: its mask and boundaries on every set")
+    parser.add_argument(
+        "--priors", type=Path, help="a priors checkpoint: its mask and boundaries on every set"
+    )
     parser.add_argument("--frames", type=int, default=40, help="test frames per synthetic set")
     parser.add_argument("--out", type=Path, default=Path("outputs/domain_gap"))
     args = parser.parse_args(argv)
@@ -79,7 +81,10 @@ def main(argv: list[str] | None = None) -> dict:
         sets[f"{root.name} (test, our renders)"] = Subset(test, spread(args.frames, len(test)))
     fixtures = fixtures_dir() / "cleargrasp"
     if fixtures.is_dir():
-        for subset, label in (("real-*", "real D435 fixture frame"), ("synthetic-*", "Blender fixture frame")):
+        for subset, label in (
+            ("real-*", "real D435 fixture frame"),
+            ("synthetic-*", "Blender fixture frame"),
+        ):
             frames = ClearGrasp(fixtures, "test", subsets=[subset])
             if len(frames):
                 sets[label] = frames

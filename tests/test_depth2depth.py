@@ -450,3 +450,26 @@ def test_cli_module_exit_status(tmp_path: Path) -> None:
     assert proc.returncode == 1 and "does not exist" in proc.stderr
     proc = subprocess.run(argv[:4], capture_output=True, text=True, env=env, timeout=60)
     assert proc.returncode == 2 and "required" in proc.stderr
+
+
+def test_a_focused_spread_is_the_glass_regions_given_the_rest_and_zero_elsewhere() -> None:
+    """``focus`` around one of two floating spheres: the spread of its pixels given all others, no more than
+    their marginal spread and still large (nothing holds that sphere); nothing outside the focus."""
+    scene = sphere_scene(60, 100, spheres=((-0.12, 0.0, 0.7, 0.06), (0.12, 0.0, 0.7, 0.06)))
+    weight = np.where(scene.occlusion_boundary, 0.0, 1.0).clip(0.01)
+    glass = scene.sphere_mask
+    left = glass & (np.arange(100) < 50)[None, :]
+    focus = ndimage.binary_dilation(left, iterations=3)
+    args = (scene.depth, scene.normals, weight, scene.K, glass)
+    whole = posterior_std(*args, residual_std=1.0, modes=40)
+    focused = posterior_std(*args, residual_std=1.0, modes=40, focus=focus)
+    assert not focused[~focus].any()
+    # exactly, a conditional spread is at most the marginal one; the whole frame's 40 modes are shared by two
+    # spheres and miss a little of each one's (measured <= 1%), the focused ones all go to one
+    assert (focused[left] <= whole[left] * 1.03).all()
+    assert np.median(focused[left]) > 0.5 * np.median(whole[left])  # the sphere floats on its own
+    np.testing.assert_array_equal(
+        posterior_std(*args, residual_std=1.0, modes=40, focus=np.ones_like(glass)), whole
+    )
+    with pytest.raises(ValueError, match="focus"):
+        posterior_std(*args, residual_std=1.0, modes=40, focus=focus[:-1])

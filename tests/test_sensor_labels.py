@@ -133,8 +133,14 @@ def test_a_glass_hidden_in_part_by_another_carries_the_occlusion_label_on_both_o
     camera = Camera(K, width, height, look_at(np.array([0.45, 0.0, 0.12]), np.array([0.0, 0.0, 0.07])))
     objects = [cylinder(0.03, 0.12, 0.12, 0.035, 1), cylinder(0.04, 0.16, -0.08, 0.0, 2)]
     environment = np.full((16, 32, 3), 0.6, np.float32)
-    scene = Scene(objects, Table(np.full((8, 8, 3), 0.5)), camera, [Light("area", (0.2, -0.3, 0.9), (8.0,) * 3)],
-                  environment, seed=1)
+    scene = Scene(
+        objects,
+        Table(np.full((8, 8, 3), 0.5)),
+        camera,
+        [Light("area", (0.2, -0.3, 0.9), (8.0,) * 3)],
+        environment,
+        seed=1,
+    )
     rendered = render(scene, spp=4)
     instance = rendered.instance
     labels = boundary_labels(rendered.depth, instance, [1, 2], jump=0.01, thickness_px=0)
@@ -155,14 +161,18 @@ def _plane_and_box(h=60, w=120, plane=1.0, box=0.5):
 
 
 #: the stereo camera's shadows alone: no matching failures, no edge dropouts
-SHADOWS_ONLY = SensorConfig(stereo=True, baseline_m=0.05, dropout_fraction=(0.0, 0.0), edge_dropout_probability=0.0)
+SHADOWS_ONLY = SensorConfig(
+    stereo=True, baseline_m=0.05, dropout_fraction=(0.0, 0.0), edge_dropout_probability=0.0
+)
 
 
 def test_the_stereo_shadow_lies_left_of_the_box_and_in_the_frames_left_band_where_the_geometry_puts_it():
     """fx 100 px, baseline 5 cm: the right imager misses fx*B/z = 5 px at the frame's left edge (the wall at 1 m)
     and fx*B*(1/0.5 - 1/1.0) = 5 px of wall beside the box's left side, which the box hides from it."""
     depth, behind, instance, rgb = _plane_and_box()
-    raw, outcome, _ = simulate_depth(depth, behind, instance, [], rgb, np.random.default_rng(0), SHADOWS_ONLY, fx=100.0)
+    raw, outcome, _ = simulate_depth(
+        depth, behind, instance, [], rgb, np.random.default_rng(0), SHADOWS_ONLY, fx=100.0
+    )
     expected = np.zeros(depth.shape, bool)
     expected[:, :5] = True
     expected[20:40, 55:60] = True
@@ -181,8 +191,12 @@ def test_the_stereo_shadow_lies_left_of_the_box_and_in_the_frames_left_band_wher
 def test_stereo_matching_failures_are_blobs_of_the_drawn_share_and_favour_far_surfaces():
     depth, behind, instance, rgb = _plane_and_box(h=120, w=240)
     depth[:, 120:] -= 0.4  # the right half of the wall at 0.6 m, the left half at 1.0 m
-    config = SensorConfig(stereo=True, baseline_m=0.0, dropout_fraction=(0.3, 0.3), edge_dropout_probability=0.0)
-    raw, outcome, _ = simulate_depth(depth, depth, instance, [], rgb, np.random.default_rng(1), config, fx=100.0)
+    config = SensorConfig(
+        stereo=True, baseline_m=0.0, dropout_fraction=(0.3, 0.3), edge_dropout_probability=0.0
+    )
+    raw, outcome, _ = simulate_depth(
+        depth, depth, instance, [], rgb, np.random.default_rng(1), config, fx=100.0
+    )
     failed = outcome == MATCH_DROPOUT
     assert failed.mean() == pytest.approx(0.3, abs=0.01) and (raw[failed] == 0).all()
     count, _, stats, _ = cv2.connectedComponentsWithStats(failed.astype(np.uint8), connectivity=4)

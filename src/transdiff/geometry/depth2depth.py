@@ -512,6 +512,7 @@ def posterior_std(
     residual_std: float,
     modes: int,
     mode_tol: float = MODE_TOL,
+    focus: np.ndarray | None = None,
     **settings,
 ) -> np.ndarray:
     """How loosely the energy holds each completed pixel: (H, W) float32 metres; 0 beyond ``ring_width`` of the
@@ -528,6 +529,9 @@ def posterior_std(
     says nothing about where it is wrong.
     ``residual_std`` is not a sensor noise: it sets this spread against other sources of error (the caller's
     calibration). A surface that is held firmly but wrongly (a depth jump left uncut) does not show here.
+    ``focus`` (H, W) bool, the pixels whose spread is wanted (e.g. around the glass): the spread is then taken
+    over the block's pixels among them given all the others at their depth (their conditional spread, 0
+    elsewhere), so the modes go to them and not to holes elsewhere, and the eigenproblem shrinks with them.
     ``settings`` are :class:`Depth2DepthConfig`'s fields, as for :func:`complete_depth` (nothing is solved here,
     so ``solver`` and ``tol`` do not matter). :func:`complete_depth_with_std` gives the depth too, sharing the
     work.
@@ -535,7 +539,7 @@ def posterior_std(
     _check_uncertainty(residual_std, modes, mode_tol)
     config = Depth2DepthConfig(**settings)
     depth, system, block = _prepare(raw_depth, normals, boundary_weight, K, delete_mask, data_weight, config)
-    return _posterior_std(system, block, residual_std, modes, mode_tol)
+    return _posterior_std(system, _focused(block, focus), residual_std, modes, mode_tol)
 
 
 def complete_depth_with_std(
@@ -549,13 +553,15 @@ def complete_depth_with_std(
     residual_std: float,
     modes: int,
     mode_tol: float = MODE_TOL,
+    focus: np.ndarray | None = None,
     **settings,
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`complete_depth` and :func:`posterior_std` of the same inputs at once: (depth, std), both (H, W)
     float32 metres, each as the two functions give it (the depth bit for bit, the std too at the same settings).
 
     The inputs are checked and the system assembled once, and where the ring solver runs (most frames) its
-    factorisation of the block is the one the Lanczos iteration needs: it is made once, for both.
+    factorisation of the block is the one the Lanczos iteration needs: it is made once, for both (without a
+    ``focus``, whose smaller block takes its own).
     """
     _check_uncertainty(residual_std, modes, mode_tol)
     start = time.perf_counter()
@@ -563,7 +569,18 @@ def complete_depth_with_std(
     depth, system, block = _prepare(raw_depth, normals, boundary_weight, K, delete_mask, data_weight, config)
     factor = _block_factor(system, block) if block.any() else None
     result, _ = _solve(depth, system, block, config, start, factor)
+    if focus is not None:
+        block, factor = _focused(block, focus), None
     return result.astype(np.float32), _posterior_std(system, block, residual_std, modes, mode_tol, factor)
+
+
+def _focused(block: np.ndarray, focus: np.ndarray | None) -> np.ndarray:
+    if focus is None:
+        return block
+    focus = np.asarray(focus, dtype=bool)
+    if focus.shape != block.shape:
+        raise ValueError(f"focus must be (H, W) like the depth {block.shape}, got {focus.shape}")
+    return block & focus
 
 
 def _check_uncertainty(residual_std: float, modes: int, mode_tol: float) -> None:

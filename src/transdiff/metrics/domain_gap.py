@@ -56,7 +56,9 @@ class RawDepthGap(Metric):
 
     def compute(self) -> dict[str, float]:
         glass, missing, hit, behind, front, rest, rest_missing = self.counts.tolist()
-        errors = self.rest_errors if isinstance(self.rest_errors, torch.Tensor) else torch.cat(self.rest_errors)
+        errors = (
+            self.rest_errors if isinstance(self.rest_errors, torch.Tensor) else torch.cat(self.rest_errors)
+        )
         values = (
             share(missing, glass),
             share(hit, glass),

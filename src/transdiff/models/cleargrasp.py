@@ -129,6 +129,7 @@ class ClearGraspBaseline(DepthCompletionModel):
         outline_band_px: int = 4,
         uncertainty_modes: int = 25,
         uncertainty_residual_std: float = 1000.0,
+        uncertainty_band_px: int = 40,
     ):
         super().__init__()
         if oracle and priors_checkpoint:
@@ -146,6 +147,10 @@ class ClearGraspBaseline(DepthCompletionModel):
             )
         if outline_band_px < 0:
             raise ValueError(f"cleargrasp: outline_band_px must be >= 0 (0: off), got {outline_band_px}")
+        if uncertainty_band_px < 0:
+            raise ValueError(
+                f"cleargrasp: uncertainty_band_px must be >= 0 (0: everywhere), got {uncertainty_band_px}"
+            )
         self.priors_checkpoint = priors_checkpoint
         self.oracle = oracle
         self.mask_dilation_px = mask_dilation_px
@@ -161,6 +166,7 @@ class ClearGraspBaseline(DepthCompletionModel):
         self.outline_band_px = 0 if oracle else outline_band_px
         self.uncertainty_modes = uncertainty_modes
         self.uncertainty_residual_std = uncertainty_residual_std
+        self.uncertainty_band_px = uncertainty_band_px
         self.priors: GeometryPriors | None = None
 
     def _priors_model(self) -> GeometryPriors:
@@ -197,7 +203,8 @@ class ClearGraspBaseline(DepthCompletionModel):
             "depth2depth": asdict(self.depth2depth),
             "surface_hits": asdict(self.surface_hits) if self.surface_hits is not None else None,
             "outline_band_px": self.outline_band_px,
-            "uncertainty": [self.uncertainty_modes, self.uncertainty_residual_std, MODE_TOL],
+            "uncertainty": [self.uncertainty_modes, self.uncertainty_residual_std, MODE_TOL]
+            + ([self.uncertainty_band_px] if self.uncertainty_band_px else []),
             "image_size": list(image_size) if image_size is not None else None,
         }
 
@@ -308,7 +315,15 @@ class ClearGraspBaseline(DepthCompletionModel):
             )
             return raw, np.zeros_like(raw) if with_uncertainty else None
         settings = asdict(self.depth2depth)
-        spread = {"residual_std": self.uncertainty_residual_std, "modes": self.uncertainty_modes}
+        spread = {
+            "residual_std": self.uncertainty_residual_std,
+            "modes": self.uncertainty_modes,
+            "focus": None,
+        }
+        if self.uncertainty_band_px:
+            spread["focus"] = ndimage.binary_dilation(
+                mask, iterations=self.mask_dilation_px + self.uncertainty_band_px
+            )
         hits = self._surface_hits(raw, K, delete, mask)
         data_weight = None
         if hits is not None:
@@ -321,7 +336,9 @@ class ClearGraspBaseline(DepthCompletionModel):
             if np.array_equal(kept, hits):  # no outlier dropped: a second solve would repeat this one
                 if not with_uncertainty:
                     return depth, None
-                return depth, posterior_std(raw, normals, weight, K, delete, data_weight, **spread, **settings)
+                return depth, posterior_std(
+                    raw, normals, weight, K, delete, data_weight, **spread, **settings
+                )
         if not with_uncertainty:
             return complete_depth(raw, normals, weight, K, delete, data_weight, **settings), None
         # the last solve and its spread share their inputs' checks, the system and the block's factorisation

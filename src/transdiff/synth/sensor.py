@@ -27,7 +27,9 @@ import cv2
 import numpy as np
 
 #: What happened at each pixel (the ``outcome`` map of :func:`simulate_depth`).
-OBSERVED, HOLE, SEE_THROUGH, NOISY_SURFACE, EDGE_DROPOUT, OUT_OF_RANGE, STEREO_SHADOW, MATCH_DROPOUT = range(8)
+OBSERVED, HOLE, SEE_THROUGH, NOISY_SURFACE, EDGE_DROPOUT, OUT_OF_RANGE, STEREO_SHADOW, MATCH_DROPOUT = range(
+    8
+)
 
 
 @dataclass
@@ -173,7 +175,9 @@ def _stereo_failures(
     """The stereo camera's holes off and on the glass (module docstring), in place on ``raw``; the shadows from
     the exact ``surfaces`` that the two imagers see."""
     if fx is None:
-        raise ValueError("the stereo sensor model needs the camera's focal length: simulate_depth(..., fx=K[0, 0])")
+        raise ValueError(
+            "the stereo sensor model needs the camera's focal length: simulate_depth(..., fx=K[0, 0])"
+        )
     shadow = stereo_shadow(surfaces, fx, config.baseline_m) & (raw > 0)
     outcome[shadow] = STEREO_SHADOW
     share = rng.uniform(*config.dropout_fraction)

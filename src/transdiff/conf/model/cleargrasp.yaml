@@ -38,3 +38,9 @@ outline_band_px: 4
 # uncertainty 1.8-2.5x cheaper (benchmarks/bench_globalopt.py); fewer fail test-known
 uncertainty_modes: 25
 uncertainty_residual_std: 1000.0
+# the energy's looseness is taken within this many px of the (dilated) predicted glass, given the rest (0: over
+# every pixel without full data): the modes go to the glass, not to the holes an active stereo camera leaves all
+# over a frame. 40 px, with the priors of the tabletop-like cpu set: the global optimization 1.4x faster on the real
+# fixture frame and 1.6x on 10 test frames (1 thread), AUSE / random 0.955 -> 0.955 and 0.688 -> 0.693 (10 px:
+# 2.3x and 1.5x faster, 0.949 and 0.711)
+uncertainty_band_px: 40
