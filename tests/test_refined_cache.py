@@ -95,3 +95,19 @@ def test_the_refine_command_builds_a_cache_of_the_train_frames_it_names(toy_root
     stored = sorted(p.stem for p in (tmp_path / "cache").glob("*.npz"))
     assert stored == sorted(safe_name(f.sample_id) for f in expected)
     assert (tmp_path / "cache" / "key.json").is_file()
+
+
+def test_the_refined_uncertainty_is_taken_within_its_band_of_the_predicted_glass(toy_root):
+    """``uncertainty_band_px``: the energy's looseness near the glass (the oracle's mask here), none far from it,
+    where a hole in the raw depth (made here in a corner) is filled but is no glass."""
+    batch = torch.utils.data.default_collate([ClearGrasp(toy_root, "test", image_size=(64, 80))[0]])
+    batch["raw_depth"][..., :8, :8] = 0.0
+    assert not batch["mask"][..., :16, :16].any()
+    everywhere = _oracle(uncertainty_band_px=0).refine(batch)["uncertainty"][0, 0]
+    banded = _oracle(uncertainty_band_px=2).refine(batch)["uncertainty"][0, 0]
+    assert everywhere[:8, :8].min() > 0 and not banded[:8, :8].any()
+    glass = batch["mask"][0, 0]
+    assert banded[glass].median() > 0.3 * everywhere[glass].median()
+    assert _oracle(uncertainty_band_px=2).cache_key((64, 80)) != _oracle(uncertainty_band_px=0).cache_key(
+        (64, 80)
+    )
