@@ -18,7 +18,7 @@ from transdiff.configs import upgrade_model_config
 from transdiff.experiment import warm_start
 from transdiff.io import file_sha256
 from transdiff.models.checkpoint import build_model
-from transdiff.pipeline import TransDiffPipeline
+from transdiff.pipeline import PipelineSettings, TransDiffPipeline
 from transdiff.weights import (
     INDEX_FILE,
     REFERENCE_FILE,
@@ -204,10 +204,12 @@ def test_export_replaces_one_part_of_a_published_set_and_keeps_the_others_files(
     not (SHIPPED_WEIGHTS / INDEX_FILE).is_file(), reason=f"no shipped weights in {SHIPPED_WEIGHTS}"
 )
 def test_the_shipped_half_precision_weights_give_their_full_precision_depth():
-    """``reference.npz`` holds the full-precision run's depth on frames of the plane scene, written at export."""
+    """``reference.npz`` holds the full-precision model's depth on a test frame, written at export: the model's
+    own (the pipeline's default settings, not the folder's recommended post-processing, which keeps the sensor's
+    depth off the glass)."""
     reference = np.load(SHIPPED_WEIGHTS / REFERENCE_FILE)
     pipeline = TransDiffPipeline.from_pretrained(
-        num_samples=1, num_inference_steps=int(reference["num_inference_steps"])
+        settings=PipelineSettings(num_samples=1, num_inference_steps=int(reference["num_inference_steps"]))
     )
     rgb, depth, K = (reference[k] for k in ("rgb", "raw_depth", "K"))
     completed = pipeline(rgb, depth, K)["depth"]
