@@ -17,11 +17,11 @@ import argparse
 import json
 from pathlib import Path
 
-import numpy as np
 import torch
 from torch.utils.data import DataLoader, Subset
 from tqdm import tqdm
 
+from transdiff.data.dataset import spread_indices
 from transdiff.data.synthetic import SyntheticGlass
 from transdiff.io import write_atomic
 from transdiff.metrics.glass import per_glass_errors, summarize_glasses
@@ -37,11 +37,6 @@ def glass_errors(model: ClearGraspBaseline, frames: Subset) -> tuple[torch.Tenso
         absolute.append(per_glass_errors(depth, batch["gt_depth"], batch["glass_ids"])[0])
         signed.append(per_glass_errors(depth, batch["gt_depth"], batch["glass_ids"], signed=True)[0])
     return torch.cat(absolute), torch.cat(signed)
-
-
-def spread(count: int, total: int) -> list[int]:
-    """``count`` frame indices spread evenly over ``total`` (every subset of a split, not the first one only)."""
-    return sorted({int(i) for i in np.linspace(0, total - 1, min(count, total))})
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -70,11 +65,11 @@ def main(argv: list[str] | None = None) -> dict:
             f"< stop <= {len(train)} (the train frames of {args.data})"
         )
     groups = {
-        "priors' train frames": Subset(train, spread(args.frames, args.priors_frames)),
+        "priors' train frames": Subset(train, spread_indices(args.frames, args.priors_frames)),
         "held-apart train frames (the denoiser's)": Subset(
-            train, [start + i for i in spread(args.frames, stop - start)]
+            train, [start + i for i in spread_indices(args.frames, stop - start)]
         ),
-        "test split": Subset(test, spread(args.frames, len(test))),
+        "test split": Subset(test, spread_indices(args.frames, len(test))),
     }
     model = ClearGraspBaseline(priors_checkpoint=str(args.priors))
     model.setup("predict")

@@ -22,6 +22,7 @@ from common import fixtures_dir
 from torch.utils.data import DataLoader, Dataset, Subset
 
 from transdiff.data.cleargrasp import ClearGrasp
+from transdiff.data.dataset import spread_indices
 from transdiff.data.synthetic import SyntheticGlass
 from transdiff.io import write_atomic
 from transdiff.metrics.domain_gap import RawDepthGap
@@ -36,12 +37,6 @@ COLUMNS = {
     "mask_iou": "priors: mask IoU",
     "boundary_f1_occlusion": "priors: occlusion F1",
 }
-
-
-def spread(count: int, total: int) -> list[int]:
-    """``count`` indices spread evenly over ``total``."""
-    step = max(total / max(count, 1), 1.0)
-    return sorted({int(i * step) for i in range(min(count, total))})
 
 
 def measure(frames: Dataset, priors) -> dict[str, float]:
@@ -78,7 +73,7 @@ def main(argv: list[str] | None = None) -> dict:
     sets: dict[str, Dataset] = {}
     for root in args.data:
         test = SyntheticGlass(root, "test")
-        sets[f"{root.name} (test, our renders)"] = Subset(test, spread(args.frames, len(test)))
+        sets[f"{root.name} (test, our renders)"] = Subset(test, spread_indices(args.frames, len(test)))
     fixtures = fixtures_dir() / "cleargrasp"
     if fixtures.is_dir():
         for subset, label in (

@@ -12,6 +12,13 @@ from torch.utils.data import Dataset
 from transdiff.data.sample import DEFAULT_IMAGE_SIZE, DepthSample, resize_sample
 from transdiff.io import DataFormatError
 
+
+def spread_indices(count: int, total: int) -> list[int]:
+    """``count`` indices spread evenly over ``total`` items (first and last included): frames from every subset
+    of a split, not the first subset only."""
+    return sorted({int(i) for i in np.linspace(0, total - 1, min(count, total))})
+
+
 SPLITS = ("train", "val", "test")
 
 

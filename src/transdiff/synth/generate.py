@@ -605,15 +605,17 @@ def write_contact_sheet(root: Path, per_split: int = 2) -> Path:
 def write_domain_gap(root: Path, frames: int = 40) -> dict[str, float]:
     """``<root>/domain_gap.json``: :class:`~transdiff.metrics.domain_gap.RawDepthGap` over up to ``frames`` test
     frames spread over the split."""
+    from transdiff.data.dataset import spread_indices
     from transdiff.data.synthetic import SyntheticGlass
     from transdiff.metrics.domain_gap import RawDepthGap
 
     test = SyntheticGlass(root, "test", image_size=None)
     gap = RawDepthGap()
-    for i in np.unique(np.linspace(0, len(test) - 1, min(frames, len(test))).astype(int)):
-        sample = test[int(i)]
+    indices = spread_indices(frames, len(test))
+    for i in indices:
+        sample = test[i]
         gap.update(sample["raw_depth"], sample["gt_depth"], sample["mask"])
-    result = gap.compute() | {"frames": min(frames, len(test)), "split": "test"}
+    result = gap.compute() | {"frames": len(indices), "split": "test"}
     write_atomic(root / "domain_gap.json", lambda path: path.write_text(json.dumps(result, indent=1)))
     return result
 

@@ -24,6 +24,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+#: Rec. 709 luminance weights of RGB (the firefly test here, the sensor model's specular highlights)
+LUMINANCE_WEIGHTS = (0.2126, 0.7152, 0.0722)
+
 
 @dataclass
 class PhotoConfig:
@@ -69,8 +72,7 @@ def remove_fireflies(rgb: np.ndarray, threshold: float) -> np.ndarray:
     if threshold <= 0:
         return rgb
     median = cv2.medianBlur(np.ascontiguousarray(rgb, dtype=np.float32), 5)
-    weights = np.array([0.2126, 0.7152, 0.0722], np.float32)
-    firefly = np.abs((rgb - median) @ weights) > threshold
+    firefly = np.abs((rgb - median) @ np.array(LUMINANCE_WEIGHTS, np.float32)) > threshold
     return np.where(firefly[..., None], median, rgb).astype(np.float32)
 
 

@@ -26,6 +26,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from transdiff.synth.photo import LUMINANCE_WEIGHTS
+
 #: What happened at each pixel (the ``outcome`` map of :func:`simulate_depth`).
 OBSERVED, HOLE, SEE_THROUGH, NOISY_SURFACE, EDGE_DROPOUT, OUT_OF_RANGE, STEREO_SHADOW, MATCH_DROPOUT = range(
     8
@@ -120,7 +122,7 @@ def simulate_depth(
     config = config or SensorConfig()
     raw = depth.astype(np.float64).copy()
     outcome = np.full(depth.shape, OBSERVED, np.uint8)
-    luminance = rgb @ np.array([0.2126, 0.7152, 0.0722])
+    luminance = rgb @ np.array(LUMINANCE_WEIGHTS)
     fractions: dict[int, dict[str, float]] = {}
     field = _patch_field(depth.shape, config.patch_sigma_px, rng)
     for instance_id in transparent_ids:
