@@ -3,7 +3,8 @@ rendered, side by side, so that a change to the generator shows whether it moved
 
 Per set of frames (a synthetic set's test split, the real fixture frame, the Blender fixture frame): the raw
 depth's failure shares on and off the glass (:mod:`transdiff.metrics.domain_gap`) and, with ``--priors``, the
-priors' mask IoU and occlusion-boundary F1 there. ClearGrasp's Blender frames come with no sensor: their raw
+priors' mask IoU, occlusion-boundary F1 and glass normals' median angular error there (the normals are what
+the global optimization fills the glass from). ClearGrasp's Blender frames come with no sensor: their raw
 depth is the ground truth with the glass deleted, so off the glass they miss nothing by construction.
 
 Run: ``python benchmarks/bench_domain_gap.py --data data/synthetic-cpu [--data <another set> ...]
@@ -36,6 +37,7 @@ COLUMNS = {
     "rest_median_error_m": "off glass: median error (mm)",
     "mask_iou": "priors: mask IoU",
     "boundary_f1_occlusion": "priors: occlusion F1",
+    "normals_median_deg": "priors: glass normals, median error (deg)",
 }
 
 
@@ -58,6 +60,8 @@ def cell(name: str, value: float | None) -> str:
         return "-"
     if name == "rest_median_error_m":
         return f"{1000 * value:.1f}"
+    if name.startswith("normals"):
+        return f"{value:.1f}"
     return f"{value:.2f}" if name.startswith(("mask", "boundary")) else f"{100 * value:.1f}%"
 
 

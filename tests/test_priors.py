@@ -18,7 +18,7 @@ from torch.utils.data import DataLoader
 from conftest import run_cli, toy_data_args
 from transdiff.callbacks.panels import DepthPanelLogger
 from transdiff.cli import CONFIG_DIR
-from transdiff.data.sample import build_sample
+from transdiff.data.sample import UNLABELLED, build_sample
 from transdiff.data.toy import ToySceneConfig, render_toy_scene
 from transdiff.io import safe_name
 from transdiff.metrics.priors import (
@@ -166,7 +166,9 @@ def _mean_losses(model: GeometryPriors, batches: list[dict]) -> dict[str, float]
 def test_overfitting_two_batches_lowers_every_loss(shared):
     torch.manual_seed(0)
     batches = labelled_toy_batches()
-    assert all((b["boundaries"] == 1).any() for b in batches) and any((b["boundaries"] == 2).any() for b in batches)
+    assert all((b["boundaries"] == 1).any() for b in batches) and any(
+        (b["boundaries"] == 2).any() for b in batches
+    )
     model = small_priors(shared)
     before = _mean_losses(model, batches)
     model.train()
@@ -200,7 +202,9 @@ def _contact_f1_after_training(dice_weight: float, steps: int = 300) -> tuple[fl
     trainer.fit(model, train_dataloaders=DataLoader(batches, batch_size=None))
     model.eval()
     with torch.no_grad():
-        predicted = torch.cat([model(b["rgb"], b["raw_depth"])["boundary"].argmax(1, keepdim=True) for b in batches])
+        predicted = torch.cat(
+            [model(b["rgb"], b["raw_depth"])["boundary"].argmax(1, keepdim=True) for b in batches]
+        )
     labels = torch.cat([b["boundaries"] for b in batches])
     scores = [boundary_f1(predicted, labels, c) for c in (1, 2)]
     return tuple(float(f1[counted].mean()) for f1, counted in scores)  # over the frames where F1 is defined
@@ -234,6 +238,28 @@ def test_a_priors_loss_without_outline_labels_is_zero_not_nan():
     model = small_priors()
     losses = PriorsLoss()(model(batch["rgb"], batch["raw_depth"]), batch)
     assert losses["boundary_loss"].item() == 0.0 and torch.isfinite(losses["loss"])
+
+
+def test_the_glass_normals_term_averages_over_the_known_transparent_pixels_alone():
+    """Four pixels, normals 0, 60, 90 and 0 degrees off; the middle two are glass, the last has no known normal:
+    the frame's term is the mean of 1 - cos over the three known pixels, the glass term over the two glass ones."""
+    gt = _normals_at([0, 0, 0, 0]).float() / 2
+    gt[..., 3] = 0.0
+    logits = {
+        "mask": torch.zeros(1, 2, 1, 4),
+        "boundary": torch.zeros(1, 3, 1, 4),
+        "normals": _normals_at([0, 60, 90, 0]).float(),
+    }
+    batch = {
+        "mask": _row([0, 1, 1, 0]),
+        "boundaries": torch.full((1, 1, 1, 4), UNLABELLED),
+        "normals": gt,
+    }
+    losses = PriorsLoss(glass_normals_weight=3.0)(logits, batch)
+    assert losses["normals_loss"].item() == pytest.approx((0 + 0.5 + 1) / 3, abs=1e-6)
+    assert losses["glass_normals_loss"].item() == pytest.approx((0.5 + 1) / 2, abs=1e-6)
+    expected = math.log(2) + losses["normals_loss"].item() + 3.0 * 0.75
+    assert losses["loss"].item() == pytest.approx(expected, abs=1e-5)
 
 
 def test_depth_callbacks_are_refused_with_a_hint():

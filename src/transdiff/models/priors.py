@@ -71,7 +71,10 @@ def boundary_dice_loss(logits: torch.Tensor, labels: torch.Tensor, classes: Sequ
 class PriorsLoss(nn.Module):
     """ClearGrasp's losses: cross-entropy for the mask, class-weighted cross-entropy for the boundaries
     (unlabelled pixels ignored), ``1 - cos`` for the normals on pixels with a known normal; weighted sum. And a
-    Dice term on the two boundary classes (``boundary_dice_weight``), so that the thin contact edges are learnt."""
+    Dice term on the two boundary classes (``boundary_dice_weight``), so that the thin contact edges are learnt,
+    and the normals' ``1 - cos`` again over the transparent pixels alone (``glass_normals_weight``): the global
+    optimization fills the glass from its normals, but averaged over the frame the glass is a few percent of the
+    pixels and the table's easy normals rule the loss (glass normals 46-47 degrees off with it at 0)."""
 
     def __init__(
         self,
@@ -80,6 +83,7 @@ class PriorsLoss(nn.Module):
         normals_weight: float = 1.0,
         boundary_class_weights: Sequence[float] = (1.0, 5.0, 5.0),
         boundary_dice_weight: float = 2.0,
+        glass_normals_weight: float = 0.0,
     ):
         super().__init__()
         self.weights = {
@@ -87,6 +91,7 @@ class PriorsLoss(nn.Module):
             "boundary": boundary_weight,
             "normals": normals_weight,
             "boundary_dice": boundary_dice_weight,
+            "glass_normals": glass_normals_weight,
         }
         self.register_buffer(
             "boundary_class_weights",
@@ -97,16 +102,26 @@ class PriorsLoss(nn.Module):
     def forward(self, logits: Mapping[str, torch.Tensor], batch: Mapping) -> dict[str, torch.Tensor]:
         mask = F.cross_entropy(logits["mask"], batch["mask"][:, 0].long())
         labels = batch["boundaries"][:, 0]
-        boundary = dice = logits["boundary"].sum() * 0.0  # a batch without outline labels teaches nothing here
+        boundary = dice = (
+            logits["boundary"].sum() * 0.0
+        )  # a batch without outline labels teaches nothing here
         if (labels != UNLABELLED).any():
             boundary = F.cross_entropy(
                 logits["boundary"], labels, weight=self.boundary_class_weights, ignore_index=UNLABELLED
             )
             dice = boundary_dice_loss(logits["boundary"], labels, (OCCLUSION, CONTACT))
         known = known_normals(batch["normals"]).to(logits["normals"].dtype)
-        cosine = F.cosine_similarity(logits["normals"], batch["normals"], dim=1, eps=1e-6)[:, None]
-        normals = ((1.0 - cosine) * known).sum() / known.sum().clamp(min=1.0)
-        parts = {"mask": mask, "boundary": boundary, "normals": normals, "boundary_dice": dice}
+        known_glass = known * (batch["mask"] > 0.5)
+        angle_loss = 1.0 - F.cosine_similarity(logits["normals"], batch["normals"], dim=1, eps=1e-6)[:, None]
+        normals = (angle_loss * known).sum() / known.sum().clamp(min=1.0)
+        glass_normals = (angle_loss * known_glass).sum() / known_glass.sum().clamp(min=1.0)
+        parts = {
+            "mask": mask,
+            "boundary": boundary,
+            "normals": normals,
+            "boundary_dice": dice,
+            "glass_normals": glass_normals,
+        }
         total = sum(self.weights[k] * v for k, v in parts.items())
         return {"loss": total} | {f"{k}_loss": v for k, v in parts.items()}
 
