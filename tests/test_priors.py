@@ -232,6 +232,29 @@ def test_predicted_priors_are_probabilities_and_unit_normals():
     assert PriorsNet(5, [8, 16], shared=False).nets["normals"].encoders[0][0].in_channels == 5
 
 
+def test_grouped_priors_nets_give_each_task_its_maps_from_its_own_network():
+    torch.manual_seed(0)
+    net = PriorsNet(3, [8, 16], shared=[["mask", "boundary"], ["normals"]])
+    assert set(net.nets) == {"mask+boundary", "normals"}
+    x = torch.rand(2, 3, 16, 16)
+    out = net(x)
+    assert {k: tuple(v.shape[1:2]) for k, v in out.items()} == {
+        "mask": (2,),
+        "boundary": (3,),
+        "normals": (3,),
+    }
+    # the normals come from their own UNet: changing it leaves the mask and boundaries as they were
+    with torch.no_grad():
+        for p in net.nets["normals"].parameters():
+            p.add_(1.0)
+    changed = net(x)
+    torch.testing.assert_close(changed["mask"], out["mask"])
+    torch.testing.assert_close(changed["boundary"], out["boundary"])
+    assert not torch.allclose(changed["normals"], out["normals"])
+    with pytest.raises(ValueError, match="naming each of"):
+        PriorsNet(3, [8, 16], shared=[["mask"], ["normals"]])
+
+
 def test_a_priors_loss_without_outline_labels_is_zero_not_nan():
     batch = labelled_toy_batches(2, 2)[0]
     batch["boundaries"] = torch.full_like(batch["boundaries"], -1)

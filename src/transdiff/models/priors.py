@@ -26,25 +26,46 @@ HEADS = {"mask": 2, "boundary": 3, "normals": 3}
 
 
 class PriorsNet(nn.Module):
-    """The three tasks' maps from an image, as one shared UNet or one UNet per task.
+    """The three tasks' maps from an image, each group of tasks from one UNet whose 1x1 head has their outputs.
 
-    ``shared``: one encoder-decoder whose 1x1 head has the 2 + 3 + 3 outputs, which is exactly three 1x1 heads
-    on the shared features (cheap, the tasks help each other). Otherwise one UNet per task, as ClearGrasp
-    trains one network per task.
+    ``shared``: ``True``, one UNet for all three (exactly three 1x1 heads on shared features: cheap, the tasks
+    help each other); ``False``, one UNet per task, as ClearGrasp trains one network per task; or the groups as
+    lists of task names, e.g. ``[[mask, boundary], [normals]]``: the normals of their own network, so that
+    weighting the glass's normals (:class:`PriorsLoss` ``glass_normals_weight``) takes no capacity from the mask
+    (with one shared UNet a glass-normals weight of 4 cost the mask IoU 0.74 -> 0.52 on the cpu set's test split).
     """
 
-    def __init__(self, in_channels: int, widths: Sequence[int] = (32, 64, 128, 256), shared: bool = True):
+    def __init__(
+        self,
+        in_channels: int,
+        widths: Sequence[int] = (32, 64, 128, 256),
+        shared: bool | Sequence[Sequence[str]] = True,
+    ):
         super().__init__()
-        self.shared = shared
-        if shared:
-            self.nets = nn.ModuleDict({"shared": UNet(in_channels, sum(HEADS.values()), widths)})
+        if shared is True:
+            groups = {
+                "shared": tuple(HEADS)
+            }  # the module names of the first layouts, kept for their checkpoints
+        elif shared is False:
+            groups = {task: (task,) for task in HEADS}
         else:
-            self.nets = nn.ModuleDict({task: UNet(in_channels, n, widths) for task, n in HEADS.items()})
+            groups = {"+".join(group): tuple(group) for group in shared}
+            named = [task for group in groups.values() for task in group]
+            if sorted(named) != sorted(HEADS):
+                raise ValueError(
+                    f"priors: shared must be true, false or groups naming each of {list(HEADS)} once, got {shared}"
+                )
+        self.groups = groups
+        self.nets = nn.ModuleDict(
+            {name: UNet(in_channels, sum(HEADS[t] for t in tasks), widths) for name, tasks in groups.items()}
+        )
 
     def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
-        if self.shared:
-            return dict(zip(HEADS, self.nets["shared"](x).split(list(HEADS.values()), dim=1), strict=True))
-        return {task: net(x) for task, net in self.nets.items()}
+        out = {}
+        for name, tasks in self.groups.items():
+            maps = self.nets[name](x).split([HEADS[t] for t in tasks], dim=1)
+            out |= dict(zip(tasks, maps, strict=True))
+        return {task: out[task] for task in HEADS}
 
 
 def boundary_dice_loss(logits: torch.Tensor, labels: torch.Tensor, classes: Sequence[int]) -> torch.Tensor:

@@ -8,7 +8,8 @@ max_depth: 3.0
 net:
   _target_: transdiff.models.priors.PriorsNet
   _partial_: true  # GeometryPriors passes in_channels (3, or 5 with use_raw_depth)
-  # true: one UNet, three 1x1 heads; false: one UNet per task, as ClearGrasp
+  # true: one UNet, three 1x1 heads; false: one UNet per task, as ClearGrasp; or groups of tasks, one UNet each:
+  # [[mask, boundary], [normals]]
   shared: true
   widths: [32, 64, 128, 256]
 optimizer:
