@@ -275,3 +275,39 @@ def test_a_learning_curve_training_keeps_a_checkpoint_every_n_steps_on_its_first
     metrics = (run / "csv" / "version_0" / "metrics.csv").read_text().splitlines()
     epochs = {line.split(",")[0] for line in metrics[1:] if line.split(",")[0].isdigit()}
     assert epochs == {"0", "1", "2"}  # 6 steps of 2 frames a step: 3 epochs of the 4 frames, not of all 12
+
+
+def test_the_prior_swap_bench_faces_the_camera_and_swaps_one_prior_at_a_time(toy_root, monkeypatch):
+    """Facing normals point back along each pixel's ray (by hand, fx = 100 about the principal point); each row
+    takes its mask, boundaries and normals from the sources it names; the true row through the optimization is
+    the oracle's refined depth."""
+    monkeypatch.syspath_prepend(str(REPO / "benchmarks"))
+    import bench_prior_swap as bench
+
+    from transdiff.models.cleargrasp import ClearGraspBaseline, oracle_priors
+
+    K = torch.tensor([[100.0, 0.0, 1.0], [0.0, 100.0, 1.0], [0.0, 0.0, 1.0]])
+    facing = bench.facing_normals({"K": [K], "mask": torch.zeros(1, 1, 3, 3)})
+    torch.testing.assert_close(facing[0, :, 1, 1], torch.tensor([0.0, 0.0, -1.0]))
+    corner = torch.tensor([0.01, 0.01, -1.0])
+    torch.testing.assert_close(facing[0, :, 0, 0], corner / corner.norm())
+
+    batch = default_collate([ClearGrasp(toy_root, "test", (64, 80))[0]])
+    true = oracle_priors(batch)
+    predicted = {k: torch.rand_like(v) for k, v in true.items()}
+    second = {k: torch.rand_like(v) for k, v in true.items()}
+    rows = bench.swaps(predicted, true, batch, second)
+    glass = batch["mask"] > 0.5
+    swapped = rows["true mask and boundaries, predicted normals"]
+    assert swapped["mask_prob"] is true["mask_prob"] and swapped["normals"] is predicted["normals"]
+    faced = rows["true mask and boundaries, normals facing the camera on the glass"]["normals"]
+    torch.testing.assert_close(
+        faced[glass.expand_as(faced)], bench.facing_normals(batch)[glass.expand_as(faced)]
+    )
+    torch.testing.assert_close(faced[~glass.expand_as(faced)], true["normals"][~glass.expand_as(faced)])
+    assert rows["predicted mask and boundaries, --normals-from's normals"]["normals"] is second["normals"]
+    oracle = ClearGraspBaseline(oracle=True)
+    oracle.setup("predict")
+    torch.testing.assert_close(
+        oracle.optimize(batch, rows["true mask, boundaries and normals"]), oracle.predict_depth(batch)
+    )
