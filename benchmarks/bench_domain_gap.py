@@ -19,10 +19,9 @@ import math
 from pathlib import Path
 
 import torch
-from common import fixtures_dir
+from common import fixture_frames, fixtures_dir
 from torch.utils.data import DataLoader, Dataset, Subset
 
-from transdiff.data.cleargrasp import ClearGrasp
 from transdiff.data.dataset import spread_indices
 from transdiff.data.synthetic import SyntheticGlass
 from transdiff.io import write_atomic
@@ -78,17 +77,9 @@ def main(argv: list[str] | None = None) -> dict:
     for root in args.data:
         test = SyntheticGlass(root, "test")
         sets[f"{root.name} (test, our renders)"] = Subset(test, spread_indices(args.frames, len(test)))
-    fixtures = fixtures_dir() / "cleargrasp"
-    if fixtures.is_dir():
-        for subset, label in (
-            ("real-*", "real D435 fixture frame"),
-            ("synthetic-*", "Blender fixture frame"),
-        ):
-            frames = ClearGrasp(fixtures, "test", subsets=[subset])
-            if len(frames):
-                sets[label] = frames
+    sets |= fixture_frames()
     if not sets:
-        parser.error(f"nothing to measure: give --data <set>, or put the fixtures at {fixtures}")
+        parser.error(f"nothing to measure: give --data <set>, or put the fixtures at {fixtures_dir()}")
     priors = None
     if args.priors is not None:
         from transdiff.models.cleargrasp import ClearGraspBaseline

@@ -21,10 +21,9 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.nn.functional as F
-from common import fixtures_dir
+from common import fixture_frames, fixtures_dir
 from torch.utils.data import DataLoader, Dataset, Subset
 
-from transdiff.data.cleargrasp import ClearGrasp
 from transdiff.data.dataset import spread_indices
 from transdiff.data.synthetic import SyntheticGlass
 from transdiff.geometry.camera import pixel_rays
@@ -105,21 +104,12 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--frames", type=int, default=20, help="test frames of --data, spread over the split")
     parser.add_argument("--out", type=Path, default=Path("outputs/prior_swap"))
     args = parser.parse_args(argv)
-    sets: dict[str, Dataset] = {}
-    fixtures = fixtures_dir() / "cleargrasp"
-    if fixtures.is_dir():
-        for subset, label in (
-            ("real-*", "real D435 fixture frame"),
-            ("synthetic-*", "Blender fixture frame"),
-        ):
-            frames = ClearGrasp(fixtures, "test", subsets=[subset])
-            if len(frames):
-                sets[label] = frames
+    sets: dict[str, Dataset] = fixture_frames()
     if args.data is not None:
         test = SyntheticGlass(args.data, "test")
         sets[f"{args.data.name} (test)"] = Subset(test, spread_indices(args.frames, len(test)))
     if not sets:
-        parser.error(f"nothing to measure: give --data <set>, or put the fixtures at {fixtures}")
+        parser.error(f"nothing to measure: give --data <set>, or put the fixtures at {fixtures_dir()}")
     model = baseline(args.priors, parser)
     second = baseline(args.normals_from, parser).predict_priors if args.normals_from else None
     results = {

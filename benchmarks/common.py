@@ -11,3 +11,17 @@ REPO = Path(__file__).resolve().parents[1]
 def fixtures_dir() -> Path:
     """The public-format sample files: ``$TRANSDIFF_FIXTURES``, or ``shared/fixtures`` beside the repository."""
     return Path(os.environ.get("TRANSDIFF_FIXTURES", REPO.parent / "shared" / "fixtures"))
+
+
+def fixture_frames() -> dict:
+    """The ClearGrasp fixture frames by label (the real D435 frame, the Blender frame): those that are there."""
+    from transdiff.data.cleargrasp import ClearGrasp
+
+    folder = fixtures_dir() / "cleargrasp"
+    if not folder.is_dir():
+        return {}
+    frames = {
+        label: ClearGrasp(folder, "test", subsets=[subset])
+        for subset, label in (("real-*", "real D435 fixture frame"), ("synthetic-*", "Blender fixture frame"))
+    }
+    return {label: f for label, f in frames.items() if len(f)}
