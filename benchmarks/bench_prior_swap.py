@@ -2,7 +2,8 @@
 
 Per frame (the fixture frames beside the checkout, or ``--data``'s test split), the same global optimization
 (``model=cleargrasp``) runs on priors assembled from three sources: the ``--priors`` checkpoint's, the ground
-truth's, and two that need no network: normals that face the camera on the glass (the round-profile rule at the
+truth's (its boundaries the predicted ones where the frame has no outline label: the real frames), and two
+that need no network: normals that face the camera on the glass (the round-profile rule at the
 outline still turns them away there), and with ``--normals-from`` a second checkpoint's normals under the first's
 mask and boundaries. The rows say which swap moves the glass error, per glass (median |error| over its pixels),
 and so which prior to work on next.
@@ -25,6 +26,7 @@ from common import fixture_frames, fixtures_dir
 from torch.utils.data import DataLoader, Dataset, Subset
 
 from transdiff.data.dataset import spread_indices
+from transdiff.data.sample import UNLABELLED
 from transdiff.data.synthetic import SyntheticGlass
 from transdiff.geometry.camera import pixel_rays
 from transdiff.io import write_atomic
@@ -40,8 +42,19 @@ def facing_normals(batch: Mapping) -> torch.Tensor:
     return -F.normalize(torch.from_numpy(np.stack(rays)).permute(0, 3, 1, 2).float(), dim=1)
 
 
+def labelled_truth(predicted: Priors, batch: Mapping) -> Priors:
+    """The ground truth's priors, with the predicted boundaries where the frame has no outline label: ClearGrasp's
+    real frames come without them, and "no label" read as "no boundary" cuts nowhere, which ties the glass to the
+    background behind it."""
+    true = oracle_priors(batch)
+    unlabelled = batch["boundaries"] == UNLABELLED
+    return true | {
+        "boundary_prob": torch.where(unlabelled, predicted["boundary_prob"], true["boundary_prob"])
+    }
+
+
 def swaps(predicted: Priors, true: Priors, batch: Mapping, second: Priors | None) -> dict[str, Priors]:
-    """The rows: each a full set of priors for the optimization."""
+    """The rows: each a full set of priors for the optimization (``true``: :func:`labelled_truth`)."""
     glass = batch["mask"] > 0.5
     rows = {
         "all predicted": predicted,
@@ -71,7 +84,10 @@ def measure(
     glasses: dict[str, list[float]] = {}
     for batch in DataLoader(frames, batch_size=1):
         with torch.no_grad():
-            rows = swaps(predict(batch), oracle_priors(batch), batch, second(batch) if second else None)
+            predicted = predict(batch)
+            rows = swaps(
+                predicted, labelled_truth(predicted, batch), batch, second(batch) if second else None
+            )
         valid = (batch["mask"] > 0.5) & (batch["gt_depth"] > 0)
         for name, priors in rows.items():
             depth = optimize(batch, priors)

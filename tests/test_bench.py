@@ -306,6 +306,16 @@ def test_the_prior_swap_bench_faces_the_camera_and_swaps_one_prior_at_a_time(toy
     )
     torch.testing.assert_close(faced[~glass.expand_as(faced)], true["normals"][~glass.expand_as(faced)])
     assert rows["predicted mask and boundaries, --normals-from's normals"]["normals"] is second["normals"]
+    # where a frame has no outline label (ClearGrasp's real frames have none) the true rows keep the predicted
+    # boundaries; elsewhere they are the labels'
+    labels = torch.full_like(batch["boundaries"], -1)
+    labels[..., : labels.shape[-1] // 2] = 1
+    half = dict(batch, boundaries=labels)
+    mixed = bench.labelled_truth(predicted, half)["boundary_prob"]
+    left, right = mixed[..., : labels.shape[-1] // 2], mixed[..., labels.shape[-1] // 2 :]
+    torch.testing.assert_close(left, oracle_priors(half)["boundary_prob"][..., : labels.shape[-1] // 2])
+    assert (left[:, 1] == 1).all()
+    torch.testing.assert_close(right, predicted["boundary_prob"][..., labels.shape[-1] // 2 :])
     oracle = ClearGraspBaseline(oracle=True)
     oracle.setup("predict")
     torch.testing.assert_close(
