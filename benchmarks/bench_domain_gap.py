@@ -19,7 +19,7 @@ import math
 from pathlib import Path
 
 import torch
-from common import fixture_frames, fixtures_dir
+from common import fixture_frames, fixtures_dir, priors_baseline
 from torch.utils.data import DataLoader, Dataset, Subset
 
 from transdiff.data.dataset import spread_indices
@@ -68,7 +68,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, action="append", default=[], help="a synthetic set (repeatable)")
     parser.add_argument(
-        "--priors", type=Path, help="a priors checkpoint: its mask and boundaries on every set"
+        "--priors", type=Path, help="a priors checkpoint: its mask, boundaries and glass normals on every set"
     )
     parser.add_argument("--frames", type=int, default=40, help="test frames per synthetic set")
     parser.add_argument("--out", type=Path, default=Path("outputs/domain_gap"))
@@ -82,13 +82,7 @@ def main(argv: list[str] | None = None) -> dict:
         parser.error(f"nothing to measure: give --data <set>, or put the fixtures at {fixtures_dir()}")
     priors = None
     if args.priors is not None:
-        from transdiff.models.cleargrasp import ClearGraspBaseline
-
-        if not args.priors.is_file():
-            parser.error(f"--priors {args.priors}: no such checkpoint")
-        baseline = ClearGraspBaseline(priors_checkpoint=str(args.priors))
-        baseline.setup("predict")
-        priors = baseline.priors
+        priors = priors_baseline(args.priors, parser).priors
     results = {name: measure(frames, priors) for name, frames in sets.items()}
     shown = [c for c in COLUMNS if any(c in r for r in results.values())]
     rows = [

@@ -16,13 +16,13 @@ from __future__ import annotations
 
 import argparse
 import json
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
 import torch
 import torch.nn.functional as F
-from common import fixture_frames, fixtures_dir
+from common import fixture_frames, fixtures_dir, priors_baseline
 from torch.utils.data import DataLoader, Dataset, Subset
 
 from transdiff.data.dataset import spread_indices
@@ -56,14 +56,15 @@ def labelled_truth(predicted: Priors, batch: Mapping) -> Priors:
 def swaps(predicted: Priors, true: Priors, batch: Mapping, second: Priors | None) -> dict[str, Priors]:
     """The rows: each a full set of priors for the optimization (``true``: :func:`labelled_truth`)."""
     glass = batch["mask"] > 0.5
+    facing = facing_normals(batch)
     rows = {
         "all predicted": predicted,
         "true mask and boundaries, predicted normals": true | {"normals": predicted["normals"]},
         "true mask, boundaries and normals": true,
         "true mask and boundaries, normals facing the camera on the glass": true
-        | {"normals": torch.where(glass, facing_normals(batch), true["normals"])},
+        | {"normals": torch.where(glass, facing, true["normals"])},
         "predicted mask and boundaries, normals facing the camera on the predicted glass": predicted
-        | {"normals": torch.where(predicted["mask_prob"] > 0.5, facing_normals(batch), predicted["normals"])},
+        | {"normals": torch.where(predicted["mask_prob"] > 0.5, facing, predicted["normals"])},
     }
     if second is not None:
         rows["predicted mask and boundaries, --normals-from's normals"] = predicted | {
@@ -73,24 +74,18 @@ def swaps(predicted: Priors, true: Priors, batch: Mapping, second: Priors | None
     return rows
 
 
-def measure(
-    frames: Dataset,
-    optimize: Callable[[dict, Priors], torch.Tensor],
-    predict: Callable,
-    second: Callable | None,
-) -> dict[str, dict]:
+def measure(frames: Dataset, model: ClearGraspBaseline, second: ClearGraspBaseline | None) -> dict[str, dict]:
     """Per row: transparent RMSE over the frames and every glass's median |error| (cm)."""
     squared: dict[str, list[torch.Tensor]] = {}
     glasses: dict[str, list[float]] = {}
     for batch in DataLoader(frames, batch_size=1):
         with torch.no_grad():
-            predicted = predict(batch)
-            rows = swaps(
-                predicted, labelled_truth(predicted, batch), batch, second(batch) if second else None
-            )
+            predicted = model.predict_priors(batch)
+            second_priors = second.predict_priors(batch) if second else None
+            rows = swaps(predicted, labelled_truth(predicted, batch), batch, second_priors)
         valid = (batch["mask"] > 0.5) & (batch["gt_depth"] > 0)
         for name, priors in rows.items():
-            depth = optimize(batch, priors)
+            depth = model.optimize(batch, priors)
             squared.setdefault(name, []).append(((depth - batch["gt_depth"])[valid]) ** 2)
             errors, _, _ = per_glass_errors(depth, batch["gt_depth"], batch["glass_ids"])
             glasses.setdefault(name, []).extend((100 * errors).tolist())
@@ -102,14 +97,6 @@ def measure(
         }
         for name in squared
     }
-
-
-def baseline(checkpoint: Path, parser: argparse.ArgumentParser) -> ClearGraspBaseline:
-    if not checkpoint.is_file():
-        parser.error(f"{checkpoint}: no such priors checkpoint")
-    model = ClearGraspBaseline(priors_checkpoint=str(checkpoint))
-    model.setup("predict")
-    return model
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -126,11 +113,9 @@ def main(argv: list[str] | None = None) -> dict:
         sets[f"{args.data.name} (test)"] = Subset(test, spread_indices(args.frames, len(test)))
     if not sets:
         parser.error(f"nothing to measure: give --data <set>, or put the fixtures at {fixtures_dir()}")
-    model = baseline(args.priors, parser)
-    second = baseline(args.normals_from, parser).predict_priors if args.normals_from else None
-    results = {
-        name: measure(frames, model.optimize, model.predict_priors, second) for name, frames in sets.items()
-    }
+    model = priors_baseline(args.priors, parser)
+    second = priors_baseline(args.normals_from, parser) if args.normals_from else None
+    results = {name: measure(frames, model, second) for name, frames in sets.items()}
     lines = []
     for name, rows in results.items():
         lines += [

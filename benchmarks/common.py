@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+import argparse
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from transdiff.models.cleargrasp import ClearGraspBaseline
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -15,6 +20,7 @@ def fixtures_dir() -> Path:
 
 def fixture_frames() -> dict:
     """The ClearGrasp fixture frames by label (the real D435 frame, the Blender frame): those that are there."""
+    # imported here: a bench that only needs REPO (one that runs the CLI in subprocesses) loads no torch
     from transdiff.data.cleargrasp import ClearGrasp
 
     folder = fixtures_dir() / "cleargrasp"
@@ -25,3 +31,15 @@ def fixture_frames() -> dict:
         for subset, label in (("real-*", "real D435 fixture frame"), ("synthetic-*", "Blender fixture frame"))
     }
     return {label: f for label, f in frames.items() if len(f)}
+
+
+def priors_baseline(checkpoint: Path, parser: argparse.ArgumentParser) -> ClearGraspBaseline:
+    """ClearGrasp (priors + global optimization) with a priors checkpoint, loaded now; a missing file is a usage
+    error of the bench."""
+    from transdiff.models.cleargrasp import ClearGraspBaseline
+
+    if not checkpoint.is_file():
+        parser.error(f"{checkpoint}: no such priors checkpoint")
+    model = ClearGraspBaseline(priors_checkpoint=str(checkpoint))
+    model.setup("predict")
+    return model

@@ -42,10 +42,9 @@ class PriorsNet(nn.Module):
         shared: bool | Sequence[Sequence[str]] = True,
     ):
         super().__init__()
+        # the module names of the two first layouts ("shared", one per task) stay, for their checkpoints
         if shared is True:
-            groups = {
-                "shared": tuple(HEADS)
-            }  # the module names of the first layouts, kept for their checkpoints
+            groups = {"shared": tuple(HEADS)}
         elif shared is False:
             groups = {task: (task,) for task in HEADS}
         else:
@@ -123,9 +122,8 @@ class PriorsLoss(nn.Module):
     def forward(self, logits: Mapping[str, torch.Tensor], batch: Mapping) -> dict[str, torch.Tensor]:
         mask = F.cross_entropy(logits["mask"], batch["mask"][:, 0].long())
         labels = batch["boundaries"][:, 0]
-        boundary = dice = (
-            logits["boundary"].sum() * 0.0
-        )  # a batch without outline labels teaches nothing here
+        # a batch without outline labels teaches nothing here
+        boundary = dice = logits["boundary"].sum() * 0.0
         if (labels != UNLABELLED).any():
             boundary = F.cross_entropy(
                 logits["boundary"], labels, weight=self.boundary_class_weights, ignore_index=UNLABELLED
