@@ -23,7 +23,14 @@ from transdiff.models.diffusion import (
     training_target,
 )
 from transdiff.models.losses import ScaleInvariantLoss
-from transdiff.models.rvcdb import RVCDB, GuidedDepthDecoder, LightDepthDecoder, VisualCondition
+from transdiff.models.rvcdb import (
+    RVCDB,
+    GuidedDepthDecoder,
+    LightDepthDecoder,
+    SelfAttention,
+    VisualCondition,
+    resize_to,
+)
 from transdiff.models.transdiff import TransDiff
 
 
@@ -257,6 +264,23 @@ def test_components_forward_and_backward(use_refined_depth):
         assert grads and all(g is not None for g in grads), type(module).__name__
     if not use_refined_depth:
         assert condition.depth is None
+
+
+def test_self_attention_gives_what_its_multihead_module_gives():
+    """The fused kernel around nn.MultiheadAttention's own projections: its forward's result, from the same
+    parameters (published weights load unchanged), pooled and unpooled, odd sizes."""
+    torch.manual_seed(0)
+    for downsample, size in ((2, (7, 9)), (1, (6, 8))):
+        attention = SelfAttention(32, heads=4, downsample=downsample).eval()
+        x = torch.randn(3, 32, *size)
+        h = attention.norm(x)
+        if downsample > 1:
+            h = torch.nn.functional.avg_pool2d(h, downsample, ceil_mode=True)
+        tokens = h.flatten(2).transpose(1, 2)
+        expected, _ = attention.attention(tokens, tokens, tokens, need_weights=False)
+        expected = x + resize_to(expected.transpose(1, 2).reshape(h.shape), size)
+        with torch.no_grad():
+            torch.testing.assert_close(attention(x), expected, atol=1e-5, rtol=1e-5)
 
 
 @pytest.mark.parametrize("mode", ["standard", "target_steps"])
