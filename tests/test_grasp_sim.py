@@ -30,6 +30,7 @@ from transdiff.grasp.rollout import GraspBenchmarkConfig, GraspRollout
 from transdiff.grasp.scenes import GraspSceneConfig, build_scene, scene_seeds, with_poses
 from transdiff.grasp.sources import GroundTruthSource, RawSource, build_source
 from transdiff.models.base import DepthCompletionModel
+from transdiff.models.task import as_lightning
 
 ONE_TUMBLER = {"min_objects": 1, "max_objects": 1, "shapes": ["tumbler"], "variants_per_shape": 1}
 
@@ -250,7 +251,7 @@ def test_the_rollout_callback_runs_a_scene_during_training(grasp_cache):
         enable_model_summary=False,
         callbacks=[callback],
     )
-    trainer.fit(_Oracle(), train_dataloaders=data, val_dataloaders=data)
+    trainer.fit(as_lightning(_Oracle()), train_dataloaders=data, val_dataloaders=data)
     assert trainer.callback_metrics["grasp/sr"] == 1.0
     assert trainer.callback_metrics["grasp/dr"] == 1.0
     assert callback.last["attempts"] == 1

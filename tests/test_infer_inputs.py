@@ -218,6 +218,34 @@ def test_help_and_usage_errors_load_none_of_the_models_libraries():
     assert result.stdout.splitlines()[-1] == "[]", f"imported by --help: {result.stdout.splitlines()[-1]}"
 
 
+def test_the_pipeline_and_its_outputs_load_no_training_libraries():
+    """A trained model runs in plain PyTorch: loading the pipeline, completing a frame and writing its files
+    import neither Lightning nor torchmetrics (two seconds of transdiff-infer's start-up); a training still
+    gets a LightningModule of the same model (LightningTask), with the model's own state-dict keys."""
+    probe = (
+        "import sys\n"
+        "import numpy as np\n"
+        "import transdiff.cli.infer, transdiff.inference.api, transdiff.inference.outputs\n"
+        "from transdiff.pipeline import TransDiffPipeline\n"
+        "pipeline = TransDiffPipeline.from_pretrained()\n"
+        "rng = np.random.default_rng(0)\n"
+        "K = np.array([[60.0, 0, 32], [0, 60.0, 24], [0, 0, 1]])\n"
+        "out = pipeline(rng.random((48, 64, 3)), np.full((48, 64), 0.7, np.float32), K, image_size=(48, 64))\n"
+        "assert np.isfinite(out['depth']).all()\n"
+        "print(sorted(name for name in ('lightning', 'torchmetrics', 'pybullet') if name in sys.modules))\n"
+        "import pickle\n"
+        "from transdiff.models.task import as_lightning\n"
+        "task = as_lightning(pipeline.model)\n"
+        "assert task.state_dict().keys() == pipeline.model.state_dict().keys()\n"
+        "print(type(task).__mro__[1].__name__, pickle.loads(pickle.dumps(task)).model.stage)\n"
+    )
+    result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    imported, task = result.stdout.splitlines()[-2:]
+    assert imported == "[]", f"imported by a frame's completion: {imported}"
+    assert task == "LightningModule transdiff"  # and it pickles, as DDP's spawned processes need
+
+
 def test_a_run_without_grasps_loads_no_grasp_planner():
     """What a frame's completion and its files need leaves out the planner and PyBullet (a second of start-up):
     they load when --grasps asks for them."""

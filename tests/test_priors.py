@@ -32,6 +32,7 @@ from transdiff.metrics.priors import (
 )
 from transdiff.models.cleargrasp import ClearGraspBaseline
 from transdiff.models.priors import GeometryPriors, PriorsLoss, PriorsNet, boundary_dice_loss
+from transdiff.models.task import as_lightning
 from transdiff.synth.labels import boundary_labels
 
 #: An in-process Trainer that prints nothing and writes nothing.
@@ -171,7 +172,7 @@ def test_overfitting_two_batches_lowers_every_loss(shared):
     before = _mean_losses(model, batches)
     model.train()
     trainer = L.Trainer(max_steps=30, enable_checkpointing=False, **QUIET)
-    trainer.fit(model, train_dataloaders=DataLoader(batches, batch_size=None))
+    trainer.fit(as_lightning(model), train_dataloaders=DataLoader(batches, batch_size=None))
     after = _mean_losses(model, batches)
     for name in ("mask_loss", "boundary_loss", "normals_loss"):
         assert after[name] < 0.8 * before[name], (name, before[name], after[name])
@@ -197,7 +198,7 @@ def _contact_f1_after_training(dice_weight: float, steps: int = 300) -> tuple[fl
     model = small_priors()
     model.loss.weights["boundary_dice"] = dice_weight
     trainer = L.Trainer(max_steps=steps, enable_checkpointing=False, **QUIET)
-    trainer.fit(model, train_dataloaders=DataLoader(batches, batch_size=None))
+    trainer.fit(as_lightning(model), train_dataloaders=DataLoader(batches, batch_size=None))
     model.eval()
     with torch.no_grad():
         predicted = torch.cat([model(b["rgb"], b["raw_depth"])["boundary"].argmax(1, keepdim=True) for b in batches])
@@ -284,7 +285,8 @@ def test_the_glass_normals_term_averages_over_the_known_transparent_pixels_alone
 def test_depth_callbacks_are_refused_with_a_hint():
     trainer = L.Trainer(max_steps=1, callbacks=[ModelCheckpoint(monitor="val/rmse")], **QUIET)
     with pytest.raises(ValueError, match="experiment=priors"):
-        trainer.fit(small_priors(), train_dataloaders=DataLoader(labelled_toy_batches(2, 2), batch_size=None))
+        batches = DataLoader(labelled_toy_batches(2, 2), batch_size=None)
+        trainer.fit(as_lightning(small_priors()), train_dataloaders=batches)
 
 
 @pytest.fixture(scope="module")
@@ -408,5 +410,5 @@ def test_callbacks_that_expect_depth_stop_the_priors_before_the_first_step(callb
     batches = labelled_toy_batches(4, 4)
     trainer = L.Trainer(max_steps=1, callbacks=[callback()], enable_checkpointing=True, **QUIET)
     with pytest.raises(ValueError, match=message):
-        trainer.fit(small_priors(), train_dataloaders=DataLoader(batches, batch_size=None))
+        trainer.fit(as_lightning(small_priors()), train_dataloaders=DataLoader(batches, batch_size=None))
     assert trainer.global_step == 0

@@ -32,6 +32,7 @@ from transdiff.io import write_atomic
 from transdiff.metrics.priors import priors_results
 from transdiff.models.base import DepthCompletionModel, PlatformModel
 from transdiff.models.checkpoint import CheckpointError, build_model, load_checkpoint, model_from_checkpoint
+from transdiff.models.task import as_lightning
 from transdiff.models.transdiff import TransDiff
 from transdiff.pipeline import TransDiffPipeline
 from transdiff.weights import WeightsError, load_part
@@ -141,7 +142,7 @@ class PipelineEvaluation(DepthCompletionModel):
 
     def setup(self, stage: str) -> None:
         """The model's own checks (a refined-depth cache against its refiner) see the trainer and its data."""
-        self.model.trainer = self.trainer
+        object.__setattr__(self.model, "task", self.task)
         self.model.setup(stage)
 
     def test_step(self, batch: dict, batch_idx: int) -> dict:
@@ -149,7 +150,7 @@ class PipelineEvaluation(DepthCompletionModel):
         return {k: out[k] for k in ("depth", "uncertainty") if k in out}
 
 
-def tested_module(model: PlatformModel, settings: Mapping | None = None) -> L.LightningModule:
+def tested_module(model: PlatformModel, settings: Mapping | None = None) -> PlatformModel:
     """What a test runs: a TransDiff model through its pipeline (``settings``: PipelineSettings fields that
     depart from the defaults), any other model as it is."""
     if isinstance(model, TransDiff):
@@ -161,7 +162,7 @@ def tested_module(model: PlatformModel, settings: Mapping | None = None) -> L.Li
     return model
 
 
-def _pipeline_section(module: L.LightningModule) -> dict:
+def _pipeline_section(module: PlatformModel) -> dict:
     return {"pipeline": asdict(module.pipeline.settings)} if isinstance(module, PipelineEvaluation) else {}
 
 
@@ -214,7 +215,8 @@ def train(cfg: DictConfig) -> float | None:
         trainer: L.Trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
         best_checkpoint = None
         if model.is_trainable:
-            trainer.fit(model, datamodule=datamodule, ckpt_path=resume_checkpoint(cfg, run_dir))
+            task = as_lightning(model)
+            trainer.fit(task, datamodule=datamodule, ckpt_path=resume_checkpoint(cfg, run_dir))
             if not trainer.fast_dev_run:
                 # a fit stopped by max_time mid-epoch saved no last.ckpt since its last 50-step save: the model
                 # that is tested (and published) must be the one on disk
@@ -226,14 +228,14 @@ def train(cfg: DictConfig) -> float | None:
             log.info(
                 "model %s has no trainable parameters: validating and testing only", type(model).__name__
             )
-            trainer.validate(model, datamodule=datamodule)
+            trainer.validate(as_lightning(model), datamodule=datamodule)
         fitted = {k: float(v) for k, v in trainer.callback_metrics.items()}
         tested, tested_as = {}, model
         if cfg.get("test", True):
             if best_checkpoint and not trainer.fast_dev_run:
                 model.load_state_dict(load_checkpoint(best_checkpoint)["state_dict"])
             tested_as = tested_module(model)
-            tested = trainer.test(tested_as, datamodule=datamodule)[0]
+            tested = trainer.test(as_lightning(tested_as), datamodule=datamodule)[0]
         payload = (
             {
                 "model": cfg.model._target_,
@@ -298,7 +300,7 @@ def evaluate(cfg: DictConfig) -> dict:
     loggers = build_loggers(cfg, run_dir)
     try:
         trainer: L.Trainer = instantiate(cfg.trainer, callbacks=callbacks, logger=loggers or False)
-        tested = trainer.test(module, datamodule=datamodule)[0]
+        tested = trainer.test(as_lightning(module), datamodule=datamodule)[0]
         payload = (
             {
                 "model": (module.model_config or {}).get("_target_"),

@@ -46,7 +46,7 @@ class GraspRolloutCallback(L.Callback):
         if trainer.sanity_checking or (trainer.current_epoch + 1) % self.every_n_epochs:
             return
         if trainer.is_global_zero:
-            self.last = self.run(pl_module, epoch=trainer.current_epoch)
+            self.last = self.run(pl_module.model, epoch=trainer.current_epoch)
             for name in self.metrics:
                 value = self.last.get(name, float("nan"))
                 if not math.isnan(value):

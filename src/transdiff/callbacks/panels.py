@@ -28,9 +28,10 @@ class DepthPanelLogger(L.Callback):
 
     def setup(self, trainer: L.Trainer, pl_module: L.LightningModule, stage: str) -> None:
         """Fail before the first epoch, not after it, beside a module that predicts no depth (the priors)."""
-        if not isinstance(pl_module, DepthCompletionModel):
+        model = getattr(pl_module, "model", pl_module)  # a LightningTask's model
+        if not isinstance(model, DepthCompletionModel):
             raise ValueError(
-                f"DepthPanelLogger draws predicted depth, but {type(pl_module).__name__} predicts none: train the "
+                f"DepthPanelLogger draws predicted depth, but {type(model).__name__} predicts none: train the "
                 "geometry priors with experiment=priors, evaluate them with callbacks=priors"
             )
 

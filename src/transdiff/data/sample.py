@@ -52,6 +52,17 @@ class DepthSample(TypedDict):
     index: int
 
 
+def known_normals(normals: torch.Tensor) -> torch.Tensor:
+    """(B, 1, H, W) True where a ground-truth normal (B, 3, H, W) is known: length near 1.
+
+    0 marks an unknown normal in the batch contract; ClearGrasp's real set also marks pixels without depth
+    with a constant vector of length sqrt(3), and anti-aliased object edges hold short mixtures: neither is a
+    normal.
+    """
+    length = normals.norm(dim=1, keepdim=True)
+    return (length > 0.5) & (length < 1.5)
+
+
 def label_glasses(mask: np.ndarray, instance: np.ndarray | None = None) -> np.ndarray:
     """(H, W) int32 ids of the transparent objects, for per-object metrics: the dataset's ``instance`` ids inside
     ``mask`` where it has them, else the 8-connected components of ``mask`` numbered from 1 (touching glasses then

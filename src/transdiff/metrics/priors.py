@@ -20,7 +20,7 @@ from collections.abc import Mapping
 
 import torch
 
-from transdiff.data.sample import CONTACT, OCCLUSION, UNLABELLED
+from transdiff.data.sample import CONTACT, OCCLUSION, UNLABELLED, known_normals
 from transdiff.metrics.depth import PerImageRows
 
 ANGLE_THRESHOLDS = (11.25, 22.5, 30.0)
@@ -34,17 +34,6 @@ PER_IMAGE_NAMES = (
 )
 #: Logged names are ``<stage>/priors/<name>`` (losses and metrics), kept apart from the depth metrics' names.
 LOG_GROUP = "priors"
-
-
-def known_normals(normals: torch.Tensor) -> torch.Tensor:
-    """(B, 1, H, W) True where a ground-truth normal (B, 3, H, W) is known: length near 1.
-
-    0 marks an unknown normal in the batch contract; ClearGrasp's real set also marks pixels without depth
-    with a constant vector of length sqrt(3), and anti-aliased object edges hold short mixtures: neither is a
-    normal.
-    """
-    length = normals.norm(dim=1, keepdim=True)
-    return (length > 0.5) & (length < 1.5)
 
 
 def mask_iou(pred: torch.Tensor, gt: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

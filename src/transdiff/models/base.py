@@ -4,14 +4,23 @@
 optimizer from the config's factories, and a checkpoint payload from which :func:`transdiff.experiment.
 model_from_checkpoint` rebuilds it. :class:`DepthCompletionModel` is a method that predicts depth for a batch;
 metrics, image panels and saved predictions are callbacks reading ``{"depth": ...}`` from its evaluation steps.
+
+A model is a plain ``torch.nn.Module`` that names Lightning's hooks (``training_step``, ``setup``...):
+Lightning fits and tests it through :class:`transdiff.models.task.LightningTask`, and a trained model runs
+without Lightning loaded (the pipeline, ``transdiff-infer``: two seconds of imports less).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from itertools import chain
+from typing import TYPE_CHECKING, Any
 
-import lightning as L
 import torch
+from torch import nn
+
+if TYPE_CHECKING:
+    import lightning as L
 
 #: Version of the platform's checkpoint payload; bump when its layout changes.
 CHECKPOINT_FORMAT = 1
@@ -30,7 +39,7 @@ def network_input(rgb: torch.Tensor, raw_depth: torch.Tensor | None, max_depth: 
     return torch.cat([x, raw_depth / max_depth, (raw_depth > 0).to(rgb.dtype)], dim=1)
 
 
-class PlatformModel(L.LightningModule):
+class PlatformModel(nn.Module):
     #: The pipeline stage a checkpoint of this class belongs to (checked when a checkpoint is loaded).
     stage = "model"
 
@@ -46,6 +55,35 @@ class PlatformModel(L.LightningModule):
         self.image_size: tuple[int, int] | None = None
         self.optimizer_factory = optimizer
         self.scheduler_factory = scheduler
+        #: the LightningModule running this model's hooks now (:class:`~transdiff.models.task.LightningTask`);
+        #: not a submodule: the task holds the model, not the other way round
+        object.__setattr__(self, "task", None)
+
+    # -- what Lightning gives a LightningModule, through the task that runs this model ---------------------
+
+    @property
+    def trainer(self) -> L.Trainer | None:
+        """The trainer of the loop this model runs in, or None outside one."""
+        task = self.task
+        return task._trainer if task is not None else None
+
+    @property
+    def global_step(self) -> int:
+        return self.trainer.global_step if self.trainer is not None else 0
+
+    @property
+    def device(self) -> torch.device:
+        tensor = next(chain(self.parameters(), self.buffers()), None)
+        return tensor.device if tensor is not None else torch.device("cpu")
+
+    def log(self, name: str, value: Any, **options) -> None:
+        """Lightning's ``self.log`` in a loop; nothing outside one (a step called directly, as in a test)."""
+        if self.task is not None:
+            self.task.log(name, value, **options)
+
+    def log_dict(self, values: dict, **options) -> None:
+        if self.task is not None:
+            self.task.log_dict(values, **options)
 
     @property
     def is_trainable(self) -> bool:
@@ -75,7 +113,7 @@ class PlatformModel(L.LightningModule):
         }
 
     def _training_image_size(self) -> list[int] | None:
-        datamodule = getattr(self._trainer, "datamodule", None) if self._trainer is not None else None
+        datamodule = getattr(self.trainer, "datamodule", None)
         size = getattr(datamodule, "image_size", None) or self.image_size
         return list(size) if size else None
 

@@ -40,7 +40,7 @@ import torch.nn.functional as F
 from scipy import ndimage
 
 from transdiff.data.refined_cache import CACHE_FORMAT
-from transdiff.data.sample import OCCLUSION
+from transdiff.data.sample import OCCLUSION, known_normals
 from transdiff.geometry.depth2depth import (
     MODE_TOL,
     Depth2DepthConfig,
@@ -52,7 +52,6 @@ from transdiff.geometry.depth2depth import (
 from transdiff.geometry.silhouette import round_profile_normals
 from transdiff.geometry.support import SurfaceHitsConfig, support_plane, surface_hits
 from transdiff.io import file_sha256
-from transdiff.metrics.priors import known_normals
 from transdiff.models.base import DepthCompletionModel
 from transdiff.models.checkpoint import model_from_checkpoint
 from transdiff.models.priors import HEADS, GeometryPriors

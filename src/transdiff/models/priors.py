@@ -15,8 +15,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from transdiff.data.sample import CONTACT, OCCLUSION, UNLABELLED
-from transdiff.metrics.priors import LOG_GROUP, PriorsMetrics, known_normals
+from transdiff.data.sample import CONTACT, OCCLUSION, UNLABELLED, known_normals
 from transdiff.models.base import PlatformModel, network_input
 from transdiff.models.unet import UNet
 
@@ -169,7 +168,8 @@ class GeometryPriors(PlatformModel):
         self.max_depth = max_depth
         self.net = net(in_channels=5 if use_raw_depth else 3)
         self.loss = loss or PriorsLoss()
-        self.metrics = nn.ModuleDict({"val": PriorsMetrics(), "test": PriorsMetrics()})
+        #: the val and test metrics, made where first updated (:meth:`_metric`)
+        self.metrics = nn.ModuleDict()
 
     def forward(self, rgb: torch.Tensor, raw_depth: torch.Tensor) -> dict[str, torch.Tensor]:
         """Logits of the mask and boundaries and unnormalised normals, each (B, C, H, W)."""
@@ -191,6 +191,8 @@ class GeometryPriors(PlatformModel):
 
     def setup(self, stage: str) -> None:
         """Fail before the first epoch, not after it, when a callback monitors what this module does not log."""
+        from transdiff.metrics.priors import LOG_GROUP
+
         for callback in self.trainer.callbacks:
             monitor = getattr(callback, "monitor", None)
             if stage == "fit" and monitor and not monitor.startswith(("train/", f"val/{LOG_GROUP}/")):
@@ -206,7 +208,18 @@ class GeometryPriors(PlatformModel):
         )
         return losses["loss"]
 
+    def _metric(self, stage: str):
+        """The :class:`~transdiff.metrics.priors.PriorsMetrics` of a loop, made at its first update: torchmetrics
+        (a second of imports) loads where priors are evaluated, not where a pipeline only predicts them."""
+        if stage not in self.metrics:
+            from transdiff.metrics.priors import PriorsMetrics
+
+            self.metrics[stage] = PriorsMetrics().to(self.device)
+        return self.metrics[stage]
+
     def _evaluation_step(self, stage: str, batch: dict) -> dict[str, torch.Tensor]:
+        from transdiff.metrics.priors import LOG_GROUP
+
         logits = self(batch["rgb"], batch["raw_depth"])
         losses = self.loss(logits, batch)
         self.log_dict(
@@ -215,12 +228,14 @@ class GeometryPriors(PlatformModel):
             batch_size=len(batch["rgb"]),
         )
         priors = self.probabilities(logits)
-        self.metrics[stage].update(priors, batch)
+        self._metric(stage).update(priors, batch)
         return priors
 
     def _log_metrics(self, stage: str) -> None:
-        metric = self.metrics[stage]
-        if metric.update_count:
+        from transdiff.metrics.priors import LOG_GROUP
+
+        metric = self.metrics[stage] if stage in self.metrics else None
+        if metric is not None and metric.update_count:
             self.log_dict({f"{stage}/{LOG_GROUP}/{k}": v for k, v in metric.compute().items()})
             metric.reset()
 

@@ -149,7 +149,7 @@ class TransDiff(DepthCompletionModel):
     def setup(self, stage: str) -> None:
         if stage == "fit":
             self._load_autoencoder()
-        datamodule = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
+        datamodule = getattr(self.trainer, "datamodule", None)
         directory = getattr(datamodule, "refined_cache", None)
         if self.conditioning == "refined" and directory:
             if self.refiner is None:
