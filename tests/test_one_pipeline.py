@@ -64,7 +64,7 @@ def test_eval_grasp_infer_and_the_call_give_the_same_depth(frame, tmp_path):
     sample = frame["sample"]
     evaluated = np.load(tmp_path / "eval" / "predictions" / f"{safe_name(sample['sample_id'])}.npy")
     metrics = json.loads((tmp_path / "eval" / "metrics.json").read_text())
-    assert metrics["pipeline"] == {**recommended, "num_inference_steps": 2, "num_samples": 5}
+    assert metrics["pipeline"] == {**recommended, "num_inference_steps": 2, "num_samples": 1}
 
     observation = Observation(
         rgb=frame["rgb"].astype(np.float32) / 255, raw_depth=frame["depth"], gt_depth=sample["gt_depth"][0].numpy(),

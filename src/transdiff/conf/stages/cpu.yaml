@@ -50,7 +50,7 @@ stages:
   # TransDiff's trainings: short wall-time budgets (one core each; a step takes 15-30 s on one core). Their test
   # is most of their time: 200 frames x steps x chains
   transdiff-k2:
-    # the published setting: K = 2 target steps, 2 DDIM steps x 5 chains (the uncertainty is their spread)
+    # the published model: K = 2 target steps, 2 DDIM steps (its test runs the model's 5 chains; the weights run 1)
     command: train
     args: &transdiff [experiment=transdiff, data=synthetic, "data.root=${data_root}",
            "checkpoints.priors={priors.best}", "checkpoints.autoencoder={autoencoder.best}",
@@ -95,9 +95,10 @@ stages:
     command: eval
     requires: ${fixtures}
     after: [bench, transdiff-k2]
-    # the published TransDiff (transdiff-export takes the K = 2 stage's): 2 steps x 5 chains
+    # the published TransDiff (transdiff-export takes the K = 2 stage's) as shipped: 2 steps x 1 chain (5 chains
+    # gave the same figures to 0.1% on the 200 test frames, in twice the time: README, speed)
     args: ["ckpt_path={transdiff-k2.best}", data=cleargrasp, "data.root=${fixtures}",
-           ++pipeline.keep_raw_outside_mask=true, ++pipeline.glass_median_px=5]
+           ++pipeline.keep_raw_outside_mask=true, ++pipeline.glass_median_px=5, ++pipeline.num_samples=1]
   steps:
     # paper table III, upper half: the transdiff checkpoint with 20..2 DDIM steps, one chain, on the first 48 test
     # frames (test-known; 37 DDIM steps a frame in all, 200 frames would take 25 min on one core)
