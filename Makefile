@@ -16,7 +16,7 @@ export WANDB_SILENT ?= true
 
 .DEFAULT_GOAL := help
 .PHONY: help install llvm test train eval sweep resume tables data demo cpu cpu-grasp results results-grasp weights grasp \
-	bench bench-globalopt check-install \
+	bench bench-globalopt bench-infer check-install \
 	lint clean-outputs
 
 help: ## list the targets
@@ -103,6 +103,9 @@ bench: install ## time per stage, memory and tables of the trained cpu profile -
 
 bench-globalopt: install ## time the depth2depth global optimization at 256x144, 320x240, 640x480
 	$(BIN)/python benchmarks/bench_globalopt.py $(ARGS)
+
+bench-infer: install ## time transdiff-infer on the real fixture frame: start-up, one frame, a folder of 20 copies
+	$(BIN)/python benchmarks/bench_infer.py $(ARGS)
 
 check-install: ## a built wheel in a fresh venv, run from outside the checkout (what CI checks after make test)
 	.ci/check-install '$(TORCH_SPEC)'
