@@ -1,6 +1,7 @@
 """Resizing keeps depth, labels and intrinsics consistent; augmentation moves every part of a sample together."""
 
 import numpy as np
+import pytest
 import torch
 
 from transdiff.data.augment import BatchAugmentation
@@ -79,3 +80,27 @@ def test_colour_jitter_touches_rgb_only():
     assert not torch.allclose(out["rgb"], batch["rgb"])
     assert out["rgb"].min() >= 0 and out["rgb"].max() <= 1
     torch.testing.assert_close(out["gt_depth"], batch["gt_depth"])
+
+
+def test_crop_cuts_every_image_around_the_glass_and_moves_the_principal_point():
+    batch = {
+        k: torch.stack([_sample(seed=i)[k] for i in range(3)])
+        for k in ("rgb", "raw_depth", "gt_depth", "mask", "boundaries", "normals", "K")
+    }
+    batch["mask"] = torch.zeros_like(batch["mask"])
+    batch["mask"][0, 0, 40:44, 58:62] = True  # glass in the bottom-right corner: the window is pushed inside
+    batch["mask"][1, 0, 10, 20] = True  # one glass pixel: the window is centred on it
+    # frame 2 has no glass: a window anywhere
+    out = BatchAugmentation(flip_probability=0.0, color_probability=0.0, crop_size=(16, 24))(batch)
+    torch.testing.assert_close(out["crop_origin"][:2], torch.tensor([[32, 40], [2, 8]]))
+    for i, (row, column) in enumerate(out["crop_origin"].tolist()):
+        assert 0 <= row <= 48 - 16 and 0 <= column <= 64 - 24
+        for key in ("rgb", "raw_depth", "gt_depth", "mask", "boundaries", "normals"):
+            torch.testing.assert_close(out[key][i], batch[key][i][:, row : row + 16, column : column + 24])
+        # the principal point moves with the window: a pixel's ray is the same before and after
+        torch.testing.assert_close(out["K"][i, 0, 2], batch["K"][i, 0, 2] - column)
+        torch.testing.assert_close(out["K"][i, 1, 2], batch["K"][i, 1, 2] - row)
+    assert out["mask"][0].sum() == 16 and out["mask"][1, 0, 8, 12]
+    assert out["mask"].shape == (3, 1, 16, 24) and out["boundaries"].dtype == torch.int64
+    with pytest.raises(ValueError, match="crop_size .* larger than the frames"):
+        BatchAugmentation(crop_size=(64, 24))(batch)

@@ -75,6 +75,18 @@ def scene_batch(n: int = 2, size: tuple[int, int] = (32, 32), seed: int = 0) -> 
     }
 
 
+def fit(model: TransDiff, batch: dict, steps: int) -> None:
+    """``steps`` optimizer steps of the model's own training step on one batch; leaves it in eval mode."""
+    optimizer = model.configure_optimizers()
+    model.train()
+    for _ in range(steps):
+        loss = model.training_step(batch, 0)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    model.eval()
+
+
 # -- schedulers --------------------------------------------------------------------------------------------------
 
 
@@ -321,6 +333,10 @@ def test_ground_truth_latents_are_cached_per_sample_and_orientation():
     assert torch.equal(first, again) and encoded == [2]
     model.gt_latents(batch | {"flipped": torch.tensor([True, False])})
     assert encoded == [2, 1]  # only the mirrored sample is new
+    # a crop's window (data.augment.crop_size) is seldom drawn twice: encoded each time, never kept
+    cropped = batch | {"crop_origin": torch.zeros(2, 2, dtype=torch.long)}
+    model.gt_latents(cropped), model.gt_latents(cropped)
+    assert encoded == [2, 1, 2, 2] and len(model._latents) == 3
 
 
 def test_overfitting_one_scene_drives_the_depth_error_near_zero():
@@ -328,14 +344,7 @@ def test_overfitting_one_scene_drives_the_depth_error_near_zero():
     model = tiny_transdiff(num_inference_steps=4, glass_weight=0.0)  # the paper's loss alone
     batch = scene_batch(1)
     before = float((model.predict_depth(batch) - batch["gt_depth"]).square().mean().sqrt())
-    optimizer = model.configure_optimizers()
-    model.train()
-    for _ in range(300):
-        loss = model.training_step(batch, 0)
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
-    model.eval()
+    fit(model, batch, steps=300)
     after = float((model.predict_depth(batch) - batch["gt_depth"]).square().mean().sqrt())
     # what the (untrained, frozen) latent space itself allows: the decoder on the ground truth's latent
     decoded = model.decode(model.gt_latents(batch), batch["rgb"], batch["refined_depth"])
@@ -451,14 +460,8 @@ def _train_on_a_flat_table(decoder, steps: int = 40) -> torch.Tensor:
     plane = (0.9 + 0.2 * torch.linspace(0, 1, 32)[None, None, :, None]).expand_as(batch["gt_depth"])
     batch |= {"gt_depth": plane, "refined_depth": plane + 0.02, "mask": torch.zeros_like(batch["mask"])}
     batch["rgb"] = torch.full_like(batch["rgb"], 0.5)
-    optimizer = model.configure_optimizers()
-    model.train()
-    for _ in range(steps):
-        loss = model.training_step(batch, 0)
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
-    return (model.eval().predict_depth(batch) - plane).detach()
+    fit(model, batch, steps)
+    return (model.predict_depth(batch) - plane).detach()
 
 
 def test_the_guided_decoder_draws_no_grid_on_a_plane():
@@ -468,3 +471,64 @@ def test_the_guided_decoder_draws_no_grid_on_a_plane():
     light = _train_on_a_flat_table(LightDepthDecoder)
     assert float(guided.std()) < 0.001, float(guided.std())
     assert float(light.std()) > float(guided.std())
+
+
+def biased_scenes(n: int, seed: int, offset: float = 0.05, size: tuple[int, int] = (32, 32)) -> dict:
+    """Planes with a bright raised box at a random place; the refined depth is the truth everywhere but on the
+    box, where it is ``offset`` too far (the way the priors' refined depth errs on real glass)."""
+    g = torch.Generator().manual_seed(seed)
+    h, w = size
+    y = torch.linspace(0, 1, h)[:, None].expand(h, w)
+    gt = (0.8 + 0.3 * torch.rand(n, 1, 1, 1, generator=g) + 0.2 * y).clone()
+    mask = torch.zeros(n, 1, h, w, dtype=torch.bool)
+    for i in range(n):
+        top, left = torch.randint(0, h - 12, (2,), generator=g).tolist()
+        mask[i, :, top : top + 10, left : left + 12] = True
+    gt = torch.where(mask, gt - 0.15, gt)
+    return {
+        "rgb": torch.rand(n, 3, h, w, generator=g) * 0.2 + mask * 0.6,
+        "gt_depth": gt,
+        "refined_depth": gt + offset * mask,
+        "mask": mask,
+        "sample_id": [f"{seed}-{i}" for i in range(n)],
+    }
+
+
+def test_training_corrects_a_condition_biased_on_the_glass_in_frames_it_never_saw():
+    """The diffusion earns its place where the refined depth errs the same way on every glass: trained on
+    frames whose condition is 5 cm too far on the glass, it brings an unseen frame's glass most of the way back."""
+    torch.manual_seed(0)
+    model = tiny_transdiff(num_inference_steps=2)
+    train, unseen = biased_scenes(8, seed=1), biased_scenes(4, seed=2)
+    fit(model, train, steps=150)
+    glass = unseen["mask"]
+    before = float((unseen["refined_depth"] - unseen["gt_depth"])[glass].abs().mean())
+    after = float((model.predict_depth(unseen) - unseen["gt_depth"])[glass].abs().mean())
+    assert before == pytest.approx(0.05)
+    assert after < 0.3 * before, after
+
+
+def test_the_refined_uncertainty_reaches_the_condition_and_the_decoder_when_asked():
+    torch.manual_seed(0)
+    model = tiny_transdiff(uncertainty_input=True).eval()
+    for parameter in model.decoder.parameters():  # the zero-initialised last layer: a correction that shows
+        if not parameter.any():
+            parameter.data.normal_(0.0, 0.05)
+    batch = scene_batch(2)
+    low, high = torch.full_like(batch["gt_depth"], 0.002), torch.full_like(batch["gt_depth"], 0.3)
+    sure = model.predict(batch | {"refined_uncertainty": low}, num_samples=1)["depth"]
+    unsure = model.predict(batch | {"refined_uncertainty": high}, num_samples=1)["depth"]
+    assert float((sure - unsure).abs().max()) > 1e-4
+    with pytest.raises(ValueError, match="uncertainty_input needs the refined depth's uncertainty"):
+        model.predict(batch)
+    # a training step takes it from the batch (the cache) too, and back-propagates through both inputs
+    model.train()
+    model.training_step(batch | {"refined_uncertainty": low}, 0).backward()
+    assert float(model.visual_condition.depth.input_projection.module.weight.grad[:, 2].abs().sum()) > 0
+    assert float(model.decoder.guide[0].weight.grad[:, 5].abs().sum()) > 0
+    # without it, the networks are the published ones: five decoder inputs, two of depth
+    plain = tiny_transdiff()
+    assert (
+        plain.decoder.guide[0].in_channels == 5
+        and plain.visual_condition.depth.input_projection.module.in_channels == 2
+    )

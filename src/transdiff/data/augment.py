@@ -3,13 +3,49 @@
 A horizontal flip must move every part of a sample together: the images, the principal point, and the sign of
 the normals' x component. Colour jitter touches the RGB image only. The batch gains ``flipped`` (B,) bool, so
 that per-sample caches (the diffusion stage's ground-truth latents) can tell a mirrored sample from its original.
+
+A crop (``crop_size``) cuts every image of a sample to a window around one of its glass pixels, and moves the
+principal point with it: a step on the window costs a fraction of a whole frame's, and the window holds the
+glass, where the losses that matter are. The batch then gains ``crop_origin`` (B, 2) (row, column).
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import kornia.augmentation as KA
 import torch
 from torch import nn
+
+#: The sample contract's images, the parts that a flip or a crop moves together.
+IMAGES = (
+    "rgb",
+    "raw_depth",
+    "gt_depth",
+    "mask",
+    "boundaries",
+    "normals",
+    "glass_ids",
+    "refined_depth",
+    "refined_uncertainty",
+)
+
+
+def crop_origins(
+    mask: torch.Tensor, size: tuple[int, int], generator: torch.Generator | None = None
+) -> torch.Tensor:
+    """(B, 2) top-left (row, column) of a ``size`` window per frame of ``mask`` (B, 1, H, W): centred on one of
+    the frame's glass pixels drawn at random (on any pixel of a frame without glass), shifted to lie inside it."""
+    height, width = mask.shape[-2:]
+    h, w = size
+    if h > height or w > width:
+        raise ValueError(f"data.augment.crop_size {[h, w]} is larger than the frames ({[height, width]})")
+    origins = []
+    for frame in mask[:, 0].cpu():
+        candidates = frame.nonzero() if frame.any() else torch.ones_like(frame).nonzero()
+        row, column = candidates[torch.randint(len(candidates), (1,), generator=generator).item()].tolist()
+        origins.append((min(max(row - h // 2, 0), height - h), min(max(column - w // 2, 0), width - w)))
+    return torch.tensor(origins, dtype=torch.long)
 
 
 class BatchAugmentation(nn.Module):
@@ -21,42 +57,49 @@ class BatchAugmentation(nn.Module):
         contrast: float = 0.2,
         saturation: float = 0.2,
         hue: float = 0.02,
+        crop_size: Sequence[int] | None = None,
     ):
         super().__init__()
         self.flip = KA.RandomHorizontalFlip(p=flip_probability)
         self.color = KA.ColorJiggle(brightness, contrast, saturation, hue, p=color_probability)
+        self.crop_size = tuple(crop_size) if crop_size is not None else None
 
     @torch.no_grad()
     def forward(self, batch: dict) -> dict:
-        out = dict(batch)
-        out["rgb"] = self.color(batch["rgb"]).clamp(0, 1)
-        images = (
-            "rgb",
-            "raw_depth",
-            "gt_depth",
-            "mask",
-            "boundaries",
-            "normals",
-            "glass_ids",
-            "refined_depth",
-            "refined_uncertainty",
-        )
-        spatial = [key for key in images if key in batch]
+        out = self.crop(batch) if self.crop_size is not None else dict(batch)
+        out["rgb"] = self.color(out["rgb"]).clamp(0, 1)
+        spatial = [key for key in IMAGES if key in out]
         stacked = torch.cat([out[key].to(torch.float32) for key in spatial], dim=1)
         stacked = self.flip(stacked)
         flipped = self.flip._params["batch_prob"].to(stacked.device).bool()
         channels = 0
         for key in spatial:
             width = out[key].shape[1]
-            out[key] = stacked[:, channels : channels + width].to(batch[key].dtype)
+            out[key] = stacked[:, channels : channels + width].to(out[key].dtype)
             channels += width
         if flipped.any():
             normals = out["normals"].clone()
             normals[flipped, 0] = -normals[flipped, 0]
             out["normals"] = normals
-            K = batch["K"].clone()
-            image_width = batch["rgb"].shape[-1]
+            K = out["K"].clone()
+            image_width = out["rgb"].shape[-1]
             K[flipped, 0, 2] = image_width - 1 - K[flipped, 0, 2]
             out["K"] = K
         out["flipped"] = flipped
+        return out
+
+    def crop(self, batch: dict) -> dict:
+        """The batch cut to ``crop_size`` windows around its glass (:func:`crop_origins`), intrinsics moved."""
+        h, w = self.crop_size
+        origins = crop_origins(batch["mask"], self.crop_size)
+        out = dict(batch)
+        for key in IMAGES:
+            if key in batch:
+                windows = zip(batch[key], origins.tolist(), strict=True)
+                out[key] = torch.stack([image[:, r : r + h, c : c + w] for image, (r, c) in windows])
+        K = batch["K"].clone()
+        K[:, 1, 2] -= origins[:, 0].to(K)
+        K[:, 0, 2] -= origins[:, 1].to(K)
+        out["K"] = K
+        out["crop_origin"] = origins.to(batch["rgb"].device)
         return out

@@ -21,6 +21,34 @@ from torch import nn
 from transdiff.models.base import network_input
 from transdiff.models.unet import Float32
 
+#: Metres at which :func:`uncertainty_channel` reaches one half: the refined depth's uncertainty on a glass it
+#: holds is a few millimetres, on one it does not tens of centimetres.
+UNCERTAINTY_SCALE = 0.05
+
+
+def uncertainty_channel(uncertainty: torch.Tensor) -> torch.Tensor:
+    """The refined depth's uncertainty (B, 1, H, W) metres as a network input in [0, 1): u / (u + 5 cm)."""
+    return uncertainty / (uncertainty + UNCERTAINTY_SCALE)
+
+
+def depth_guide(
+    rgb: torch.Tensor,
+    depth: torch.Tensor | None,
+    uncertainty: torch.Tensor | None,
+    max_depth: float,
+    uses_uncertainty: bool,
+) -> torch.Tensor:
+    """:func:`network_input` of the frame, and the :func:`uncertainty_channel` for a network that takes it."""
+    x = network_input(rgb, depth, max_depth)
+    if not uses_uncertainty:
+        return x
+    if uncertainty is None:
+        raise ValueError(
+            "transdiff: model.uncertainty_input needs the refined depth's uncertainty: a refined-depth cache "
+            "built with it, or a refiner with uncertainty_modes > 0"
+        )
+    return torch.cat([x, uncertainty_channel(uncertainty).to(x.dtype)], dim=1)
+
 
 def norm(channels: int) -> nn.GroupNorm:
     return nn.GroupNorm(math.gcd(8, channels), channels)
@@ -69,7 +97,8 @@ class MultiScaleEncoder(nn.Module):
 
 
 class VisualCondition(nn.Module):
-    """The fused visual condition ``c`` at the latent resolution, from RGB and (optionally) the refined depth."""
+    """The fused visual condition ``c`` at the latent resolution, from RGB and (optionally) the refined depth,
+    and with ``uses_uncertainty`` its uncertainty (where the refined depth is likely wrong)."""
 
     def __init__(
         self,
@@ -77,12 +106,15 @@ class VisualCondition(nn.Module):
         widths: Sequence[int] = (16, 32, 64, 128),
         use_refined_depth: bool = True,
         max_depth: float = 3.0,
+        uses_uncertainty: bool = False,
     ):
         super().__init__()
         self.channels = channels
         self.max_depth = max_depth
+        self.uses_uncertainty = uses_uncertainty and use_refined_depth
         self.rgb = MultiScaleEncoder(3, widths, channels)
-        self.depth = MultiScaleEncoder(2, widths, channels) if use_refined_depth else None
+        depth_channels = 2 + self.uses_uncertainty
+        self.depth = MultiScaleEncoder(depth_channels, widths, channels) if use_refined_depth else None
         self.projection = nn.Sequential(
             norm(channels), nn.SiLU(), nn.Conv2d(channels, channels, 3, padding=1)
         )
@@ -92,9 +124,15 @@ class VisualCondition(nn.Module):
         return self.depth is not None
 
     def forward(
-        self, rgb: torch.Tensor, refined_depth: torch.Tensor | None, latent_size: tuple[int, int]
+        self,
+        rgb: torch.Tensor,
+        refined_depth: torch.Tensor | None,
+        latent_size: tuple[int, int],
+        refined_uncertainty: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        x = network_input(rgb, refined_depth if self.use_refined_depth else None, self.max_depth)
+        if not self.use_refined_depth:
+            refined_depth = None
+        x = depth_guide(rgb, refined_depth, refined_uncertainty, self.max_depth, self.uses_uncertainty)
         fused = self.rgb(x[:, :3])
         if self.depth is not None:
             if refined_depth is None:
@@ -235,7 +273,11 @@ class LightDepthDecoder(nn.Module):
         self.max_depth = max_depth
 
     def forward(
-        self, latent: torch.Tensor, rgb: torch.Tensor, refined_depth: torch.Tensor | None
+        self,
+        latent: torch.Tensor,
+        rgb: torch.Tensor,
+        refined_depth: torch.Tensor | None,
+        refined_uncertainty: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Depth from the latent alone (the frame is not used: the paper's decoder)."""
         return torch.sigmoid(self.layers(latent)) * self.max_depth
@@ -264,6 +306,7 @@ class GuidedDepthDecoder(nn.Module):
     full-resolution features of the RGB and the refined depth, and the head adds at most ``max_residual`` metres
     to the refined depth (to ``max_depth / 2`` for only-RGB conditioning). Its last layer starts at zero, so an
     untrained decoder returns the refined depth: what is right in it (the sensor's depth off the glass) stays.
+    With ``uses_uncertainty`` the guide also reads the refined depth's uncertainty: where to correct it.
     """
 
     def __init__(
@@ -273,6 +316,7 @@ class GuidedDepthDecoder(nn.Module):
         downsample: int = 4,
         max_depth: float = 3.0,
         max_residual: float = 0.5,
+        uses_uncertainty: bool = False,
     ):
         super().__init__()
         layers: list[nn.Module] = [nn.Conv2d(latent_channels, channels, 1), nn.SiLU()]
@@ -283,8 +327,9 @@ class GuidedDepthDecoder(nn.Module):
                 nn.SiLU(),
             ]
         self.latent_path = nn.Sequential(*layers)
+        self.uses_uncertainty = uses_uncertainty
         self.guide = nn.Sequential(
-            nn.Conv2d(5, channels, 3, padding=1),
+            nn.Conv2d(5 + uses_uncertainty, channels, 3, padding=1),
             nn.SiLU(),
             nn.Conv2d(channels, channels, 3, padding=1),
             nn.SiLU(),
@@ -297,17 +342,27 @@ class GuidedDepthDecoder(nn.Module):
         self.max_residual = max_residual
 
     def forward(
-        self, latent: torch.Tensor, rgb: torch.Tensor, refined_depth: torch.Tensor | None
+        self,
+        latent: torch.Tensor,
+        rgb: torch.Tensor,
+        refined_depth: torch.Tensor | None,
+        refined_uncertainty: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        return self.decode(latent, self.frame_features(rgb, refined_depth))
+        return self.decode(latent, self.frame_features(rgb, refined_depth, refined_uncertainty))
 
-    def frame_features(self, rgb: torch.Tensor, refined_depth: torch.Tensor | None) -> FrameFeatures:
+    def frame_features(
+        self,
+        rgb: torch.Tensor,
+        refined_depth: torch.Tensor | None,
+        refined_uncertainty: torch.Tensor | None = None,
+    ) -> FrameFeatures:
         """What the decoder takes from the frame: the base depth, and the guide's share of the head's first
         convolution (half of it, at full resolution): the same for every chain of a frame, computed once."""
         base = (
             refined_depth if refined_depth is not None else rgb.new_full(rgb[:, :1].shape, self.max_depth / 2)
         )
-        guide = self.guide(network_input(rgb, base, self.max_depth))
+        x = depth_guide(rgb, base, refined_uncertainty, self.max_depth, self.uses_uncertainty)
+        guide = self.guide(x)
         first = self.head[0]
         weight = first.weight[:, first.in_channels - guide.shape[1] :]
         return FrameFeatures(base, F.conv2d(guide, weight.to(guide.dtype), first.bias, padding=first.padding))

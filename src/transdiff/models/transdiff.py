@@ -86,6 +86,7 @@ class TransDiff(DepthCompletionModel):
         glass_weight: float = 0.0,
         pixel_loss: ScaleInvariantLoss | None = None,
         sampling_seed: int = 0,
+        uncertainty_input: bool = False,
     ):
         super().__init__(optimizer, scheduler)
         if conditioning not in ("refined", "only_rgb"):
@@ -109,15 +110,21 @@ class TransDiff(DepthCompletionModel):
             )
         self.codec = codec.requires_grad_(False)
         self.conditioning = conditioning
+        self.uncertainty_input = uncertainty_input and conditioning == "refined"
         self.visual_condition = condition(
-            use_refined_depth=conditioning == "refined", max_depth=codec.max_depth
+            use_refined_depth=conditioning == "refined",
+            max_depth=codec.max_depth,
+            uses_uncertainty=self.uncertainty_input,
         )
         self.denoiser = denoiser(
             latent_channels=codec.latent_channels, condition_channels=self.visual_condition.channels
         )
         self.decoder = (
             decoder(
-                latent_channels=codec.latent_channels, downsample=codec.downsample, max_depth=codec.max_depth
+                latent_channels=codec.latent_channels,
+                downsample=codec.downsample,
+                max_depth=codec.max_depth,
+                **({"uses_uncertainty": True} if self.uncertainty_input else {}),
             )
             if decoder is not None
             else None
@@ -225,12 +232,14 @@ class TransDiff(DepthCompletionModel):
                 "build one with transdiff-refine and set data.refined_cache"
             )
             self._warned_no_cache = True
-        return self.refiner.refine(batch, uncertainty=not self.training)  # training reads only the depth
+        # a training step reads only the depth, unless the networks take its uncertainty
+        return self.refiner.refine(batch, uncertainty=self.uncertainty_input or not self.training)
 
     def gt_latents(self, batch: dict) -> torch.Tensor:
-        """Latents of the ground truth; in training, cached per (sample, mirrored) since the codec is frozen."""
+        """Latents of the ground truth; in training, cached per (sample, mirrored) since the codec is frozen
+        (not for crops: a window is seldom drawn twice)."""
         gt = batch["gt_depth"]
-        if not self.training:
+        if not self.training or "crop_origin" in batch:
             with torch.no_grad():
                 return self.codec.encode(gt).float()
         flipped = batch.get("flipped")
@@ -246,33 +255,50 @@ class TransDiff(DepthCompletionModel):
         return torch.stack([self._latents[key] for key in keys]).to(gt.device)
 
     def decode(
-        self, latent: torch.Tensor, rgb: torch.Tensor, refined_depth: torch.Tensor | None
+        self,
+        latent: torch.Tensor,
+        rgb: torch.Tensor,
+        refined_depth: torch.Tensor | None,
+        refined_uncertainty: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Depth (B, 1, H, W) metres from latents: the decoder (guided by the frame) if there is one, else the
         codec's."""
         if self.decoder is None:
             return self.codec.decode(latent).float()
-        return self.decoder(latent, rgb, refined_depth)
+        return self.decoder(latent, rgb, refined_depth, refined_uncertainty)
 
     def decode_chains(
-        self, latent: torch.Tensor, rgb: torch.Tensor, refined_depth: torch.Tensor | None, n: int
+        self,
+        latent: torch.Tensor,
+        rgb: torch.Tensor,
+        refined_depth: torch.Tensor | None,
+        n: int,
+        refined_uncertainty: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """:meth:`decode` of ``n`` chains' latents per frame (B * n, in frame order), the guided decoder's
         features of each frame computed once for its chains."""
         if isinstance(self.decoder, GuidedDepthDecoder):
-            return self.decoder.decode(latent, self.decoder.frame_features(rgb, refined_depth))
+            frame = self.decoder.frame_features(rgb, refined_depth, refined_uncertainty)
+            return self.decoder.decode(latent, frame)
         guide = refined_depth.repeat_interleave(n, dim=0) if refined_depth is not None else None
         return self.decode(latent, rgb.repeat_interleave(n, dim=0), guide)
 
-    def condition(self, batch: dict, refined_depth: torch.Tensor | None) -> torch.Tensor:
-        return self.visual_condition(batch["rgb"], refined_depth, self.latent_size(batch["rgb"].shape[-2:]))
+    def condition(
+        self,
+        batch: dict,
+        refined_depth: torch.Tensor | None,
+        refined_uncertainty: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        size = self.latent_size(batch["rgb"].shape[-2:])
+        return self.visual_condition(batch["rgb"], refined_depth, size, refined_uncertainty)
 
     # -- training ----------------------------------------------------------------------------------------------
 
     def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:
         clean = self.gt_latents(batch)
-        refined = self.refine(batch).get("depth")
-        condition = self.condition(batch, refined)
+        refined = self.refine(batch)
+        guide = refined.get("depth"), refined.get("uncertainty")
+        condition = self.condition(batch, *guide)
         noise = torch.randn_like(clean)
         timesteps = torch.randint(
             0, self.train_scheduler.config.num_train_timesteps, (clean.shape[0],), device=clean.device
@@ -291,9 +317,9 @@ class TransDiff(DepthCompletionModel):
             )
         latent = F.mse_loss(estimate, clean)
         gt = batch["gt_depth"]
-        decoded = [self.decode(estimate, batch["rgb"], refined)]
+        decoded = [self.decode(estimate, batch["rgb"], *guide)]
         if self.decoder is not None:
-            decoded.append(self.decode(clean, batch["rgb"], refined))
+            decoded.append(self.decode(clean, batch["rgb"], *guide))
         pixel = sum(self.pixel_loss(depth, gt) for depth in decoded)
         on_glass = (batch["mask"] & (gt > 0)).float()
         glass = sum(
@@ -319,6 +345,7 @@ class TransDiff(DepthCompletionModel):
         num_samples: int | None = None,
         generator: torch.Generator | None = None,
         scheduler: SchedulerMixin | None = None,
+        refined_uncertainty: torch.Tensor | None = None,
     ) -> dict[str, torch.Tensor]:
         """``depth`` (B, 1, H, W) metres: the median of ``num_samples`` chains of ``scheduler`` (default: the
         model's DDIM), and with more than one chain ``uncertainty``, their per-pixel median absolute deviation
@@ -326,7 +353,7 @@ class TransDiff(DepthCompletionModel):
         steps = num_inference_steps or self.num_inference_steps
         n = num_samples or self.num_samples
         with stage("condition"):
-            condition = self.condition(batch, refined_depth)
+            condition = self.condition(batch, refined_depth, refined_uncertainty)
             # the condition's part of the denoiser's input, once for every step of every chain
             features = self.denoiser.condition_features(condition)
         b, _, h, w = condition.shape
@@ -339,7 +366,8 @@ class TransDiff(DepthCompletionModel):
         with stage("diffusion"):
             latent = ddim_sample(denoise, scheduler or self.sampling_scheduler, noise, steps)
         with stage("decode"):
-            depths = self.decode_chains(latent, batch["rgb"], refined_depth, n).unflatten(0, (b, n))
+            depths = self.decode_chains(latent, batch["rgb"], refined_depth, n, refined_uncertainty)
+            depths = depths.unflatten(0, (b, n))
             median = depths.median(dim=1).values
             out = {"depth": median}
             if n > 1:
@@ -363,7 +391,15 @@ class TransDiff(DepthCompletionModel):
         with stage("total"):
             intermediate = self.refine(batch)
             refined = intermediate.pop("depth", None)
-            out = self.sample(batch, refined, num_inference_steps, num_samples, generator, scheduler)
+            out = self.sample(
+                batch,
+                refined,
+                num_inference_steps,
+                num_samples,
+                generator,
+                scheduler,
+                refined_uncertainty=intermediate.get("uncertainty"),
+            )
         spreads = [
             u for u in (out.get("uncertainty"), intermediate.pop("uncertainty", None)) if u is not None
         ]

@@ -15,6 +15,8 @@ augment:
   _target_: transdiff.data.augment.BatchAugmentation
   flip_probability: 0.5
   color_probability: 0.8
+  # [H, W]: train on windows around the glass (a step costs a fraction of a whole frame's); null: whole frames
+  crop_size: null
 prepare: null
 # a transdiff-refine folder: adds each sample's initially refined depth (the diffusion stage reads it)
 refined_cache: null

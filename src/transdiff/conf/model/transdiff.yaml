@@ -28,6 +28,9 @@ num_inference_steps: 20
 # chains per test frame: their median is the depth, their median absolute deviation the uncertainty
 num_samples: 5
 sampling_seed: 0
+# the refined depth's uncertainty (the global optimization's looseness and the mask's doubt) as a further input of
+# the condition and the decoder: where the refined depth is likely wrong, i.e. where to correct it
+uncertainty_input: false
 ddim_weight: 1.0
 pixel_weight: 1.0
 latent_weight: 1.0
