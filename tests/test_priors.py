@@ -412,3 +412,13 @@ def test_callbacks_that_expect_depth_stop_the_priors_before_the_first_step(callb
     with pytest.raises(ValueError, match=message):
         trainer.fit(as_lightning(small_priors()), train_dataloaders=DataLoader(batches, batch_size=None))
     assert trainer.global_step == 0
+
+
+def test_priors_that_join_a_refiner_go_where_the_refiner_was_moved():
+    """A refiner has no weights of its own until its priors load; moved first (to a GPU, in the pipeline and the
+    grasp sources), it must still hand its priors that device. "meta" stands in for a GPU here."""
+    refiner = ClearGraspBaseline().to("meta")
+    assert refiner.device == torch.device("meta")
+    refiner.use_priors(small_priors())
+    assert {p.device.type for p in refiner.priors.parameters()} == {"meta"}
+    assert "device_anchor" not in refiner.state_dict()  # checkpoints keep their keys

@@ -13,7 +13,6 @@ without Lightning loaded (the pipeline, ``transdiff-infer``: two seconds of impo
 from __future__ import annotations
 
 from collections.abc import Callable
-from itertools import chain
 from typing import TYPE_CHECKING, Any
 
 import torch
@@ -58,6 +57,8 @@ class PlatformModel(nn.Module):
         #: the LightningModule running this model's hooks now (:class:`~transdiff.models.task.LightningTask`);
         #: not a submodule: the task holds the model, not the other way round
         object.__setattr__(self, "task", None)
+        # where .to() put the model, for a model that has no weights yet (a refiner before its priors load)
+        self.register_buffer("device_anchor", torch.empty(0), persistent=False)
 
     # -- what Lightning gives a LightningModule, through the task that runs this model ---------------------
 
@@ -73,11 +74,11 @@ class PlatformModel(nn.Module):
 
     @property
     def device(self) -> torch.device:
-        tensor = next(chain(self.parameters(), self.buffers()), None)
-        return tensor.device if tensor is not None else torch.device("cpu")
+        return self.device_anchor.device
 
     def log(self, name: str, value: Any, **options) -> None:
-        """Lightning's ``self.log`` in a loop; nothing outside one (a step called directly, as in a test)."""
+        """Lightning's ``self.log`` in a loop; nothing before the model first runs in one (a step called directly,
+        as in a test)."""
         if self.task is not None:
             self.task.log(name, value, **options)
 
