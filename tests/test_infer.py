@@ -371,7 +371,10 @@ def test_checkpoints_record_their_training_resolution(pipeline):
     np.testing.assert_array_equal(default.depth, infer_frame(pipeline, rgb, depth, K, (64, 80)).depth)
 
 
-def test_keep_raw_outside_mask_restores_the_sensor_depth_off_the_glass(pipeline, checkpoints):
+@pytest.mark.parametrize("margin", [None, 0, 3])
+def test_keep_raw_outside_mask_restores_the_sensor_depth_off_the_glass(pipeline, checkpoints, margin):
+    """Beyond the predicted glass grown by the margin (working-resolution px: the refiner's mask dilation unless
+    given), the sensor's own pixels at the input's resolution, where twice as many px make the same margin."""
     from transdiff.models.cleargrasp import dilated_mask
     from transdiff.pipeline import TransDiffPipeline
 
@@ -381,7 +384,10 @@ def test_keep_raw_outside_mask_restores_the_sensor_depth_off_the_glass(pipeline,
         num_inference_steps=2,
         num_samples=2,
         keep_raw_outside_mask=True,
+        keep_raw_margin_px=margin,
     )
+    expected_margin = pipeline.model.refiner.mask_dilation_px if margin is None else margin
+    assert keeping.settings.keep_raw_margin_px == expected_margin
     rgb, depth, K = plane_scene((128, 160))  # twice the working size: the sensor's own pixels come back
     depth[40:60, 60:80] = 0.0  # a hole: no sensor depth to keep there
     plain, kept = (
@@ -389,11 +395,12 @@ def test_keep_raw_outside_mask_restores_the_sensor_depth_off_the_glass(pipeline,
         infer_frame(keeping, rgb, depth, K, (64, 80)),
     )
     mask = torch.from_numpy(plain.priors["mask_prob"])[None, None]
-    glass = dilated_mask(mask, pipeline.model.refiner.mask_dilation_px)[0, 0].numpy()
+    glass = dilated_mask(mask, 2 * expected_margin)[0, 0].numpy()
     keep = ~glass & (depth > 0)
     assert keep.any() and (~keep).any()
     np.testing.assert_array_equal(kept.depth[keep], depth[keep])
     assert (kept.uncertainty[keep] == 0).all()
+    assert not np.array_equal(kept.depth[glass], depth[glass])  # within the margin: the completion
     hole = np.s_[40:60, 60:80]  # nothing to keep there at either resolution: the completion shows through
     np.testing.assert_array_equal(kept.depth[hole], plain.depth[hole])
 

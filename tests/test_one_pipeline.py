@@ -54,7 +54,9 @@ def test_eval_grasp_infer_and_the_call_give_the_same_depth(frame, tmp_path):
     pipeline = TransDiffPipeline.from_pretrained()
     recommended = read_index(SHIPPED_WEIGHTS)["pipeline"]
     assert recommended["keep_raw_outside_mask"] and recommended["glass_median_px"] == 5
+    assert recommended["keep_raw_margin_px"] == 20
     assert pipeline.settings.glass_median_px == 5 and pipeline.settings.keep_raw_outside_mask
+    assert pipeline.settings.keep_raw_margin_px == 20
     called = pipeline(frame["rgb"], frame["depth"], frame["K"])["depth"]
 
     run_cli(

@@ -200,6 +200,9 @@ def test_a_transdiff_row_says_how_its_pipeline_ran(tmp_path):
     assert pipeline_label(metrics["pipeline"] | {"num_samples": 1, "glass_median_px": 0}) == (
         "2 steps, sensor depth off the glass"
     )
+    assert pipeline_label(metrics["pipeline"] | {"num_samples": 1, "keep_raw_margin_px": 20}) == (
+        "2 steps, sensor depth off the glass beyond 20 px, 5 px glass median"
+    )
 
 
 def test_inference_steps_table_in_the_papers_sections_and_columns(runs):

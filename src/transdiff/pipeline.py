@@ -61,8 +61,10 @@ class PipelineSettings:
     model's own (:class:`~transdiff.models.transdiff.TransDiff` and the config it was trained with).
 
     ``keep_raw_outside_mask`` puts the sensor's depth back wherever it is valid outside the predicted transparent
-    mask (dilated as for the global optimization), as ClearGrasp does: the diffusion's depth is smoother than the
-    sensor on opaque surfaces, which a grasp planner sees as clutter.
+    mask, grown by ``keep_raw_margin_px`` (default: as for the global optimization), as ClearGrasp does: the
+    diffusion's depth is smoother than the sensor on opaque surfaces, which a grasp planner sees as clutter. On a
+    real camera's frame the predicted mask misses part of the glass, where the sensor's depth is the surface
+    behind it: a wide margin leaves those pixels to TransDiff.
 
     ``precision="bf16"`` runs the networks under bfloat16 autocast, as ``trainer.precision=bf16-mixed`` trains
     and tests them (the codec's depth layers stay float32): faster on CPUs with AMX/AVX512-BF16 and on GPUs,
@@ -80,6 +82,9 @@ class PipelineSettings:
     #: DDIM chains per frame: their median is the depth, their spread the uncertainty (more than one)
     num_samples: int | None = None
     keep_raw_outside_mask: bool = False
+    #: px (at the working resolution) the predicted glass mask grows by before the sensor's depth is kept beyond
+    #: it; None: the refiner's ``mask_dilation_px``
+    keep_raw_margin_px: int | None = None
     #: the window (px, odd; 0: off) of the median over the predicted glass
     glass_median_px: int = 0
     precision: str = "32"
@@ -93,6 +98,8 @@ class PipelineSettings:
             raise ValueError(
                 f"glass_median_px must be 0 (off) or an odd window size, got {self.glass_median_px}"
             )
+        if self.keep_raw_margin_px is not None and self.keep_raw_margin_px < 0:
+            raise ValueError(f"keep_raw_margin_px must be >= 0 (or None), got {self.keep_raw_margin_px}")
         for name in ("num_inference_steps", "num_samples"):
             value = getattr(self, name)
             if value is not None and value < 1:
@@ -144,6 +151,11 @@ class TransDiffPipeline:
             self.requested,
             num_inference_steps=self.requested.num_inference_steps or model.num_inference_steps,
             num_samples=self.requested.num_samples or model.num_samples,
+            keep_raw_margin_px=(
+                self.requested.keep_raw_margin_px
+                if self.requested.keep_raw_margin_px is not None or model.refiner is None
+                else model.refiner.mask_dilation_px
+            ),
         )
         #: the sampling scheduler (the model's DDIM by default); any diffusers scheduler of the same config works
         self.scheduler = copy.deepcopy(model.sampling_scheduler)
@@ -257,7 +269,7 @@ class TransDiffPipeline:
         if settings.glass_median_px:
             out = smooth_glass_correction(out, settings.glass_median_px)
         if settings.keep_raw_outside_mask:
-            out = keep_sensor_depth(out, batch["raw_depth"], self.model.refiner.mask_dilation_px)
+            out = keep_sensor_depth(out, batch["raw_depth"], settings.keep_raw_margin_px)
         return out
 
     def __call__(

@@ -318,7 +318,8 @@ def pipeline_label(settings: Mapping) -> str:
     chains = settings.get("num_samples") or 1
     words = [f"{settings['num_inference_steps']} steps" + (f" x {chains} chains" if chains > 1 else "")]
     if settings.get("keep_raw_outside_mask"):
-        words.append("sensor depth off the glass")
+        margin = settings.get("keep_raw_margin_px")
+        words.append("sensor depth off the glass" + (f" beyond {margin} px" if margin else ""))
     if settings.get("glass_median_px"):
         words.append(f"{settings['glass_median_px']} px glass median")
     if settings.get("precision", "32") != "32":

@@ -95,6 +95,13 @@ def build_parser() -> argparse.ArgumentParser:
         "default: the weights' recommended setting (weights.json pipeline), off for a checkpoint",
     )
     model.add_argument(
+        "--keep-raw-margin-px",
+        type=int,
+        help="with --keep-raw-outside-mask: px (at the working resolution) the predicted glass mask grows by "
+        "before the sensor's depth is kept beyond it (default: the weights' recommended setting, the refiner's "
+        "mask dilation for a checkpoint)",
+    )
+    model.add_argument(
         "--glass-median-px",
         type=int,
         help="a median (odd window, px) of TransDiff's correction of the refined depth over the predicted glass: "
@@ -232,6 +239,7 @@ def load_pipeline(args: argparse.Namespace) -> TransDiffPipeline:
         "num_inference_steps": args.num_inference_steps,
         "num_samples": args.num_samples,
         "keep_raw_outside_mask": args.keep_raw_outside_mask,
+        "keep_raw_margin_px": args.keep_raw_margin_px,
         "glass_median_px": args.glass_median_px,
         "precision": args.precision,
     }

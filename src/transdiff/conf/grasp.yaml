@@ -34,6 +34,8 @@ sources:
     num_samples: null  # chains per frame; > 1 gives the uncertainty the planner's score uses
     # the sensor's depth wherever it is valid outside the predicted glass mask (ClearGrasp's rule), TransDiff's inside
     keep_raw_outside_mask: null
+    # px (working resolution) the predicted glass grows by before the sensor's depth is kept beyond it
+    keep_raw_margin_px: null
     # a median (px, odd; 0: off) over the predicted glass's own depth: the speckle the decoder copies from the
     # RGB's render noise fails grasps (60 scenes, weights/cpu: 5 px lifts SR 65.5 -> 75.9%, DR 79.6 -> 89.4%)
     glass_median_px: null

@@ -78,8 +78,12 @@ def oracle_priors(batch: Mapping) -> dict[str, torch.Tensor]:
 
 def dilated_mask(mask_prob: torch.Tensor, radius: int) -> torch.Tensor:
     """(B, 1, H, W) bool: P(transparent) > 0.5 grown by ``radius`` pixels (a square), where the raw depth is not
-    trusted: max-pooling the probability then thresholding dilates the thresholded mask."""
-    return F.max_pool2d(mask_prob, 2 * radius + 1, stride=1, padding=radius) > 0.5
+    trusted: max-pooling the probability then thresholding dilates the thresholded mask. The square's max-pool is
+    a row's then a column's (the same result, linear in the radius: a wide margin at a camera's full resolution
+    stays cheap)."""
+    size = 2 * radius + 1
+    rows = F.max_pool2d(mask_prob, (1, size), stride=1, padding=(0, radius))
+    return F.max_pool2d(rows, (size, 1), stride=1, padding=(radius, 0)) > 0.5
 
 
 def refined_uncertainty(

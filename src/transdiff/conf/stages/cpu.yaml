@@ -98,7 +98,8 @@ stages:
     # the published TransDiff (transdiff-export takes the K = 2 stage's) as shipped: 2 steps x 1 chain (5 chains
     # gave the same figures to 0.1% on the 200 test frames, in twice the time: README, speed)
     args: ["ckpt_path={transdiff-k2.best}", data=cleargrasp, "data.root=${fixtures}",
-           ++pipeline.keep_raw_outside_mask=true, ++pipeline.glass_median_px=5, ++pipeline.num_samples=1]
+           ++pipeline.keep_raw_outside_mask=true, ++pipeline.keep_raw_margin_px=20, ++pipeline.glass_median_px=5,
+           ++pipeline.num_samples=1]
   steps:
     # paper table III, upper half: the transdiff checkpoint with 20..2 DDIM steps, one chain, on the first 48 test
     # frames (test-known; 37 DDIM steps a frame in all, 200 frames would take 25 min on one core)
