@@ -14,16 +14,15 @@ Run: ``python benchmarks/bench_condition_gap.py --priors outputs/cpu/priors/chec
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import torch
+from common import write_report
 from torch.utils.data import DataLoader, Subset
 from tqdm import tqdm
 
 from transdiff.data.dataset import spread_indices
 from transdiff.data.synthetic import SyntheticGlass
-from transdiff.io import write_atomic
 from transdiff.metrics.glass import per_glass_errors, summarize_glasses
 from transdiff.models.cleargrasp import ClearGraspBaseline
 
@@ -96,15 +95,8 @@ def main(argv: list[str] | None = None) -> dict:
             f"| {name} | {r['frames']} | {r['glasses']} | {r['median_glass_error_cm']:.2f} "
             f"| {r['median_signed_error_cm']:+.2f} | {r['under_1cm_pct']:.1f} |"
         )
-    text = (
-        f"# The refined depth in training and at test\n\npriors `{args.priors}`, set `{args.data}`\n\n"
-        + "\n".join(rows)
-        + "\n"
-    )
-    args.out.mkdir(parents=True, exist_ok=True)
-    write_atomic(args.out / "REPORT.md", lambda tmp: tmp.write_text(text))
-    write_atomic(args.out / "condition_gap.json", lambda tmp: tmp.write_text(json.dumps(results, indent=1)))
-    print(text)
+    heading = f"# The refined depth in training and at test\n\npriors `{args.priors}`, set `{args.data}`"
+    write_report(args.out, heading, rows, "condition_gap.json", results)
     return results
 
 

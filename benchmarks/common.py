@@ -1,8 +1,10 @@
-"""What the benchmark scripts share: where the repository and the public-format sample files are."""
+"""What the benchmark scripts share: where the repository and the public-format sample files are, how a report
+is written."""
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -43,3 +45,15 @@ def priors_baseline(checkpoint: Path, parser: argparse.ArgumentParser) -> ClearG
     model = ClearGraspBaseline(priors_checkpoint=str(checkpoint))
     model.setup("predict")
     return model
+
+
+def write_report(out: Path, heading: str, table: list[str], name: str, results: dict) -> None:
+    """``out``/REPORT.md (``heading``, then the ``table``'s lines) and ``out``/``name`` (``results`` as JSON),
+    each whole or not at all; the report printed."""
+    from transdiff.io import write_atomic
+
+    text = heading + "\n\n" + "\n".join(table) + "\n"
+    out.mkdir(parents=True, exist_ok=True)
+    write_atomic(out / "REPORT.md", lambda tmp: tmp.write_text(text))
+    write_atomic(out / name, lambda tmp: tmp.write_text(json.dumps(results, indent=1)))
+    print(text)

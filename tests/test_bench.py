@@ -321,3 +321,24 @@ def test_the_prior_swap_bench_faces_the_camera_and_swaps_one_prior_at_a_time(toy
     torch.testing.assert_close(
         oracle.optimize(batch, rows["true mask, boundaries and normals"]), oracle.predict_depth(batch)
     )
+
+
+def test_the_denoiser_correction_bench_groups_glasses_by_their_conditions_error(monkeypatch):
+    """Six glasses by hand: the refined depth's signed errors and TransDiff's; a shift of -2 cm for every glass
+    shows as the same correction in every group, whatever the condition's error."""
+    import numpy as np
+
+    monkeypatch.syspath_prepend(str(REPO / "benchmarks"))
+    import bench_denoiser_correction as bench
+
+    refined = np.array([-7.0, -0.5, 0.5, 2.0, 4.0, 9.0])
+    groups = bench.groups_by_condition_error(refined, refined - 2.0)
+    assert [(g["from_cm"], g["to_cm"], g["glasses"]) for g in groups] == [
+        (-np.inf, -5.0, 1), (-1.0, 1.0, 2), (1.0, 5.0, 2), (5.0, np.inf, 1),
+    ]  # fmt: skip  (no glass between -5 and -1 cm: no row)
+    assert [g["median_correction_cm"] for g in groups] == [-2.0, -2.0, -2.0, -2.0]
+    assert [g["median_error_cm"] for g in groups] == [9.0, 2.0, 1.0, 7.0]  # |-2.5|, |-1.5| -> 2; 0, 2 -> 1
+    assert [g["median_refined_error_cm"] for g in groups] == [7.0, 0.5, 3.0, 9.0]
+    # a denoiser that knows when: the right glasses stay, the far ones come nearer
+    knowing = bench.groups_by_condition_error(refined, np.where(np.abs(refined) < 1, refined, 0.0))
+    assert [g["median_correction_cm"] for g in knowing] == [7.0, 0.0, -3.0, -9.0]

@@ -1,0 +1,116 @@
+"""What TransDiff does to each glass, given how wrong its condition was there: the correction the diffusion adds to
+the refined depth, per group of glasses by the refined depth's signed error.
+
+A denoiser that has learnt *when* to correct moves the glasses the refined depth put too far nearer, those it put
+too near farther, and leaves the right ones alone; one that has learnt the condition's typical error moves every
+glass by the same amount (issue: the diffusion must earn its place). Per glass: the median over its pixels of the
+refined depth's signed error (positive: too far) and of TransDiff's; per group the glass count, the median
+correction (TransDiff's signed error minus the refined depth's) and TransDiff's median |error|.
+
+Run: ``python benchmarks/bench_denoiser_correction.py --checkpoint <transdiff run>/checkpoints/<best>.ckpt
+--data data/synthetic-cpu --cache <refine folder>/cache [--split val] [--out outputs/denoiser_correction]``
+(one DDIM chain a frame at the model's steps; about 0.5 s a frame on one core).
+"""
+
+from __future__ import annotations
+
+import argparse
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+import torch
+from common import write_report
+from torch.utils.data import DataLoader
+from tqdm import tqdm
+
+from transdiff.data.datamodule import DepthDataModule
+from transdiff.data.synthetic import SyntheticGlass
+from transdiff.metrics.glass import per_glass_errors
+from transdiff.models.checkpoint import model_from_checkpoint
+
+#: group edges (cm) of the refined depth's signed per-glass error
+EDGES_CM = (-5.0, -1.0, 1.0, 5.0)
+
+
+def groups_by_condition_error(
+    refined_cm: np.ndarray, output_cm: np.ndarray, edges: tuple[float, ...] = EDGES_CM
+) -> list[dict]:
+    """Per group of glasses by ``refined_cm`` (signed, cm) between ``edges``: its bounds, glass count, median
+    correction ``output - refined`` and median |output| (cm); empty groups are left out."""
+    bounds = [-np.inf, *edges, np.inf]
+    rows = []
+    for low, high in zip(bounds[:-1], bounds[1:], strict=True):
+        inside = (refined_cm >= low) & (refined_cm < high)
+        if inside.any():
+            rows.append(
+                {
+                    "from_cm": float(low),
+                    "to_cm": float(high),
+                    "glasses": int(inside.sum()),
+                    "median_correction_cm": float(np.median(output_cm[inside] - refined_cm[inside])),
+                    "median_refined_error_cm": float(np.median(np.abs(refined_cm[inside]))),
+                    "median_error_cm": float(np.median(np.abs(output_cm[inside]))),
+                }
+            )
+    return rows
+
+
+def signed_glass_errors(model, loader: DataLoader) -> tuple[np.ndarray, np.ndarray]:
+    """Per glass of every frame: the refined depth's and the model's median signed error (cm)."""
+    refined, output = [], []
+    for batch in tqdm(loader, desc="TransDiff", unit="batch", leave=False):
+        with torch.no_grad():
+            depth = model.predict(batch, num_samples=1)["depth"]
+        for values, into in ((batch["refined_depth"], refined), (depth, output)):
+            into.append(per_glass_errors(values, batch["gt_depth"], batch["glass_ids"], signed=True)[0])
+    return 100 * torch.cat(refined).numpy(), 100 * torch.cat(output).numpy()
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--checkpoint", type=Path, required=True, help="a TransDiff checkpoint")
+    parser.add_argument("--data", type=Path, default=Path("data/synthetic-cpu"))
+    parser.add_argument(
+        "--cache", type=Path, required=True, help="the refined-depth cache it was trained with"
+    )
+    parser.add_argument("--split", default="val", choices=("val", "test"))
+    parser.add_argument("--out", type=Path, default=Path("outputs/denoiser_correction"))
+    args = parser.parse_args(argv)
+    for flag, path in (("--checkpoint", args.checkpoint), ("--cache", args.cache)):
+        if not path.exists():
+            parser.error(f"{flag} {path}: not found")
+    model = model_from_checkpoint(str(args.checkpoint)).eval()
+    data = DepthDataModule(
+        root=str(args.data), dataset=partial(SyntheticGlass), refined_cache=str(args.cache)
+    )
+    data.setup("fit" if args.split == "val" else "test")
+    refined, output = signed_glass_errors(model, DataLoader(data.split(args.split), batch_size=8))
+    groups = groups_by_condition_error(refined, output)
+    rows = [
+        "| refined depth's signed error (cm) | glasses | refined median abs error (cm) "
+        "| median correction (cm) | TransDiff median abs error (cm) |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for g in groups:
+        rows.append(
+            f"| {g['from_cm']:+.0f} .. {g['to_cm']:+.0f} | {g['glasses']} | {g['median_refined_error_cm']:.2f} "
+            f"| {g['median_correction_cm']:+.2f} | {g['median_error_cm']:.2f} |"
+        )
+    summary = {
+        "glasses": int(refined.size),
+        "refined_within_1cm_pct": float(100 * np.mean(np.abs(refined) < 1)),
+        "transdiff_within_1cm_pct": float(100 * np.mean(np.abs(output) < 1)),
+        "groups": groups,
+    }
+    heading = (
+        f"# TransDiff's correction of its condition, per glass\n\ncheckpoint `{args.checkpoint}`, "
+        f"{args.split} split of `{args.data}`, {summary['glasses']} glasses; within 1 cm: refined "
+        f"{summary['refined_within_1cm_pct']:.0f}%, TransDiff {summary['transdiff_within_1cm_pct']:.0f}%"
+    )
+    write_report(args.out, heading, rows, "correction.json", summary)
+    return summary
+
+
+if __name__ == "__main__":
+    main()
