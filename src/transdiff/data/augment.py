@@ -31,9 +31,7 @@ IMAGES = (
 )
 
 
-def crop_origins(
-    mask: torch.Tensor, size: tuple[int, int], generator: torch.Generator | None = None
-) -> torch.Tensor:
+def crop_origins(mask: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     """(B, 2) top-left (row, column) of a ``size`` window per frame of ``mask`` (B, 1, H, W): centred on one of
     the frame's glass pixels drawn at random (on any pixel of a frame without glass), shifted to lie inside it."""
     height, width = mask.shape[-2:]
@@ -43,7 +41,7 @@ def crop_origins(
     origins = []
     for frame in mask[:, 0].cpu():
         candidates = frame.nonzero() if frame.any() else torch.ones_like(frame).nonzero()
-        row, column = candidates[torch.randint(len(candidates), (1,), generator=generator).item()].tolist()
+        row, column = candidates[torch.randint(len(candidates), (1,)).item()].tolist()
         origins.append((min(max(row - h // 2, 0), height - h), min(max(column - w // 2, 0), width - w)))
     return torch.tensor(origins, dtype=torch.long)
 
