@@ -422,3 +422,20 @@ def test_priors_that_join_a_refiner_go_where_the_refiner_was_moved():
     refiner.use_priors(small_priors())
     assert {p.device.type for p in refiner.priors.parameters()} == {"meta"}
     assert "device_anchor" not in refiner.state_dict()  # checkpoints keep their keys
+
+
+@pytest.mark.parametrize("radius", [0, 1, 3, 9])
+def test_the_mask_dilation_is_a_square_grown_by_its_radius(radius):
+    """Against the dilation by definition: a pixel is in when any pixel within ``radius`` in both directions
+    (Chebyshev distance) has P > 0.5; a probability of exactly 0.5 is not glass."""
+    from transdiff.models.cleargrasp import dilated_mask
+
+    generator = torch.Generator().manual_seed(radius)
+    prob = torch.rand(2, 1, 13, 17, generator=generator) ** 8  # a few pixels above 0.5
+    prob[0, 0, 0, 0], prob[1, 0, 6, 8] = 0.5, 0.9
+    glass = np.argwhere(prob[:, 0].numpy() > 0.5)
+    v, u = np.mgrid[0:13, 0:17]
+    expected = np.zeros((2, 13, 17), dtype=bool)
+    for b, gv, gu in glass:
+        expected[b] |= (np.abs(v - gv) <= radius) & (np.abs(u - gu) <= radius)
+    np.testing.assert_array_equal(dilated_mask(prob, radius)[:, 0].numpy(), expected)

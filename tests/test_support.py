@@ -138,3 +138,19 @@ def test_the_refined_depth_comes_with_an_uncertainty_on_the_glass_only():
     assert "uncertainty" not in ClearGraspBaseline(oracle=True, uncertainty_modes=0).refine(batch)
     plain = ClearGraspBaseline(oracle=True).refine(batch, uncertainty=False)  # a training step's: depth alone
     assert "uncertainty" not in plain and torch.equal(plain["depth"], out["depth"])
+
+
+def test_the_valid_pixels_back_projected_alone_are_the_frame_s_points():
+    from transdiff.geometry.camera import backproject, backproject_valid
+
+    K = np.array([[100.0, 0.0, 2.0], [0.0, 50.0, 0.0], [0.0, 0.0, 1.0]])
+    depth = np.zeros((3, 5))
+    depth[1, 3] = 2.0
+    # ((3 - 2) / 100, 1 / 50) x 2
+    np.testing.assert_allclose(backproject_valid(depth, K), [[0.02, 0.04, 2.0]])
+    rng = np.random.default_rng(0)
+    depth = np.where(rng.random((7, 9)) > 0.3, rng.uniform(0.3, 2.0, (7, 9)), 0.0)
+    skewed = np.array([[80.0, 3.0, 4.1], [0.0, 70.0, 3.2], [0.0, 0.0, 1.0]])
+    np.testing.assert_allclose(backproject_valid(depth, skewed), backproject(depth, skewed)[depth > 0])
+    near = depth > 1.0
+    np.testing.assert_allclose(backproject_valid(depth, skewed, near), backproject(depth, skewed)[near])

@@ -100,6 +100,21 @@ def test_ddpm_and_ddim_share_betas_and_prediction_type(prediction_type):
     assert ddim.timesteps.tolist() == [999, 499]  # trailing: the chain starts from pure noise
 
 
+@pytest.mark.parametrize("zero_snr", [False, True])
+def test_ddim_is_the_one_diffusers_derives_from_the_ddpm_config(zero_snr):
+    """Built from the settings directly (no ``from_config``, which imports every compatible scheduler): the same
+    config as the derived one, key for key."""
+    from diffusers import DDIMScheduler
+
+    config = DiffusionConfig(prediction_type="v_prediction", rescale_betas_zero_snr=zero_snr)
+    ddpm, ddim = build_schedulers(config)
+    derived = DDIMScheduler.from_config(
+        ddpm.config, timestep_spacing="trailing", clip_sample=False, set_alpha_to_one=True
+    )
+    assert dict(ddim.config) == dict(derived.config)
+    assert torch.equal(ddim.alphas_cumprod, derived.alphas_cumprod)
+
+
 @pytest.mark.parametrize("prediction_type", ["epsilon", "sample", "v_prediction"])
 def test_the_target_implies_the_clean_latent_back(prediction_type):
     ddpm, _ = build_schedulers(DiffusionConfig(prediction_type=prediction_type))

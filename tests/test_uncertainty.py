@@ -241,7 +241,6 @@ def test_the_depth_panel_shows_the_uncertainty_beside_the_error():
 SPHERES = ((-0.12, 0.02, 0.75, 0.08), (0.1, -0.04, 0.8, 0.1), (0.02, 0.12, 0.7, 0.06))
 #: the pipeline's number of modes: ClearGraspBaseline's default (its one owner), and the measured choice
 PIPELINE_MODES = inspect.signature(ClearGraspBaseline).parameters["uncertainty_modes"].default
-FEWER_MODES = sorted({25, PIPELINE_MODES})
 
 
 def _three_glasses(seed: int):
@@ -291,19 +290,27 @@ def test_the_default_lanczos_tolerance_keeps_the_40_mode_uncertainty(seed):
     assert ause_fast == pytest.approx(ause_exact, rel=0.005)
 
 
-@pytest.mark.parametrize("modes", FEWER_MODES)
+#: per mode count, the floor of (Spearman, share of the top decile kept, median ratio over the block, over the
+#: top decile) against the 40 exact modes, each below the three seeds' measured minimum
+FEWER_MODES_FLOORS = {25: (0.985, 0.8, 0.95, 0.85), 12: (0.96, 0.5, 0.85, 0.65)}
+
+
+@pytest.mark.parametrize("modes", sorted(FEWER_MODES_FLOORS))
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_fewer_modes_rank_the_pixels_as_the_40_modes(modes, seed):
-    """The pipeline's modes (at MODE_TOL) against the 40 exact ones: the pixels ranked alike (Spearman > 0.985,
-    measured 0.993-0.996 at 25 modes; 80% of the top decile kept, measured 86-87%) and the values lower by the
-    modes left out, never higher: median ratio >= 0.95 over the block (0.96-0.98) and >= 0.85 over the top
-    decile (0.88-0.94). 20 modes fail it (ratio 0.93-0.96, top decile 76-83%). On 300 synthetic frames the
-    refined uncertainty's AUSE moved by +0.1% at 25 modes, +1.1% at 20 (+3.0% on test-known); the spread alone
-    ranks this scene's sub-millimetre errors worse at 25 modes (AUSE +20-50%: the modes left out carry them)."""
+    """The pipeline's modes (at MODE_TOL) against the 40 exact ones on three floating glasses: the pixels ranked
+    alike and the values lower by the modes left out, never higher. Measured over the seeds: 25 modes Spearman
+    0.993-0.996, 86-87% of the top decile kept, median ratio 0.96-0.98 over the block and 0.88-0.94 over the top
+    decile; 12 modes (the pipeline's) 0.966-0.984, 56-74%, 0.87-0.91 and 0.71-0.86. The 40-mode values are
+    not the target: how well the spread ranks the refined depth's errors is, and on the cpu set's 200 test
+    frames TransDiff's AUSE / random is 0.670 at 12 modes against 0.678 at 25 (0.866 against 0.879 on the
+    fixture frames), at half the real D435 frame's cost."""
+    assert PIPELINE_MODES in FEWER_MODES_FLOORS
     _, args, exact = _three_glasses(seed)
     fast = posterior_std(*args, residual_std=1.0, modes=modes)
     rho, shared, ratio, top = _ranking(fast, exact)
-    assert rho > 0.985
-    assert shared >= 0.8
-    assert np.median(ratio) >= 0.95 and np.median(top) >= 0.85
+    min_rho, min_shared, min_ratio, min_top = FEWER_MODES_FLOORS[modes]
+    assert rho > min_rho
+    assert shared >= min_shared
+    assert np.median(ratio) >= min_ratio and np.median(top) >= min_top
     assert top.max() <= 1.0 + 1e-3  # a truncated sum of positive terms: the modes left out only lower it

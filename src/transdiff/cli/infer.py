@@ -358,11 +358,15 @@ def run(args: argparse.Namespace, formats: list[str]) -> tuple[list[Path], dict[
     written = []
     progress = tqdm(frames, desc=PROG, unit="frame", disable=args.folder is None)
     # a frame's files are written in the background while the next frame computes (one write in flight: a
-    # failed write stops the run at the next frame, and every frame before it is complete on disk)
-    with ThreadPoolExecutor(max_workers=1) as writer:
+    # failed write stops the run at the next frame, and every frame before it is complete on disk), and the
+    # frame after it is read meanwhile: the global optimization's solver keeps one core busy, not two
+    with ThreadPoolExecutor(max_workers=1) as writer, ThreadPoolExecutor(max_workers=1) as reader:
         writing: tuple[PendingFrame, Future] | None = None
-        for pending in progress:
-            frame = _read_or_skip(pending, failed)
+        reading = reader.submit(_read_or_skip, frames[0], failed)
+        for index, pending in enumerate(progress):
+            frame = reading.result()
+            if index + 1 < len(frames):
+                reading = reader.submit(_read_or_skip, frames[index + 1], failed)
             if frame is None:
                 continue
             result = infer_frame(

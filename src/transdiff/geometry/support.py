@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from transdiff.geometry.camera import backproject
+from transdiff.geometry.camera import backproject, backproject_valid
 
 
 @dataclass(frozen=True)
@@ -96,7 +96,7 @@ class SurfaceHitsConfig:
 
 def support_plane(observed_depth: np.ndarray, K: np.ndarray, config: SurfaceHitsConfig) -> Plane | None:
     """The plane of the observed depth (0 = not observed) that holds at least ``min_share`` of it, or None."""
-    plane = fit_plane(backproject(observed_depth, K)[observed_depth > 0], config.inlier_m)
+    plane = fit_plane(backproject_valid(observed_depth, K), config.inlier_m)
     return plane if plane is not None and plane.share >= config.min_share else None
 
 

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from transdiff.geometry.camera import backproject
+from transdiff.geometry.camera import backproject_valid
 from transdiff.geometry.support import fit_plane
 from transdiff.grasp.grasp_format import GRASP_COLUMNS, rotations, translations
 from transdiff.io import DataFormatError
@@ -48,7 +48,7 @@ def fit_table_plane(
 ) -> np.ndarray:
     """The dominant plane ``(a, b, c, d)`` (unit normal toward the camera) of a depth image's points: the
     RANSAC plane through 3 points with the most points within ``threshold`` metres, refit to its inliers."""
-    points = backproject(depth, K)[depth > 0]
+    points = backproject_valid(depth, K)
     if len(points) < 3:
         raise DataFormatError("no table plane: the depth holds fewer than 3 valid pixels")
     plane = fit_plane(points, threshold, iterations, samples, seed)
@@ -67,7 +67,7 @@ def table_world_from_camera(
     normal, origin on it under the centre of the points within ``threshold`` metres of it."""
     plane = _unit_plane(plane)
     normal, offset = plane[:3], plane[3]
-    points = backproject(depth, K)[depth > 0]
+    points = backproject_valid(depth, K)
     near = np.abs(points @ normal + offset) < threshold
     centre = (points[near] if near.any() else points).mean(axis=0)
     origin = centre - (centre @ normal + offset) * normal

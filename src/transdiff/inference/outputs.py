@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from transdiff.geometry.camera import backproject
+from transdiff.geometry.camera import backproject_valid
 from transdiff.grasp.grasp_format import GRASP_COLUMNS
 from transdiff.inference.api import FrameResult
 from transdiff.inference.folders import (
@@ -45,7 +45,7 @@ def write_depth_png(path: str | Path, depth: np.ndarray) -> Path:
 def colored_points(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Camera-frame points (N, 3) of the valid depth pixels and their uint8 colours (N, 3), row-major order."""
     valid = np.isfinite(depth) & (depth > 0)
-    points = backproject(np.where(valid, depth, 0.0), np.asarray(K, dtype=np.float64))[valid]
+    points = backproject_valid(depth, K, valid)
     colours = np.clip(np.round(np.asarray(rgb)[valid] * 255.0), 0, 255).astype(np.uint8)
     return points.astype(np.float32), colours
 
@@ -93,6 +93,10 @@ def write_uncertainty_png(
     )
 
 
+#: widest image (px) the panel draws; wider ones are shown every n-th pixel
+PANEL_WIDTH = 640
+
+
 def panel_figure(
     rgb: np.ndarray,
     raw_depth: np.ndarray,
@@ -101,7 +105,12 @@ def panel_figure(
     maximum: float = UNCERTAINTY_MAX,
     title: str = "",
 ):
-    """RGB | raw depth | completed depth | uncertainty; both depths on one colour scale, missing depth black."""
+    """RGB | raw depth | completed depth | uncertainty; both depths on one colour scale, missing depth black.
+    The images are shown every ``step``-th pixel, at most :data:`PANEL_WIDTH` wide: each panel is about 300 px
+    on the page, and drawing a camera's full 1280x720 four times took most of a frame's output time."""
+    step = max(1, depth.shape[1] // PANEL_WIDTH)
+    rgb, raw_depth, depth = (np.asarray(a)[::step, ::step] for a in (rgb, raw_depth, depth))
+    uncertainty = None if uncertainty is None else np.asarray(uncertainty)[::step, ::step]
     low, high = depth_range(raw_depth, depth)
     height, width = depth.shape
     figure, axes = plt.subplots(1, 4, figsize=(4 * 3.6, 3.6 * height / width + 0.6), squeeze=False)

@@ -33,7 +33,7 @@ class DiffusionConfig:
 
 
 def build_schedulers(config: DiffusionConfig) -> tuple[DDPMScheduler, DDIMScheduler]:
-    """DDPM (training: noising and targets) and the DDIM (eta = 0) derived from its config."""
+    """DDPM (training: noising and targets) and the DDIM (eta = 0) of the same settings."""
     if config.prediction_type not in ("epsilon", "sample", "v_prediction"):
         raise ValueError(
             f"diffusion.prediction_type must be epsilon, sample or v_prediction, got {config.prediction_type!r}"
@@ -41,9 +41,9 @@ def build_schedulers(config: DiffusionConfig) -> tuple[DDPMScheduler, DDIMSchedu
     settings = asdict(config)
     spacing = settings.pop("timestep_spacing")
     ddpm = DDPMScheduler(**settings, clip_sample=False)
-    ddim = DDIMScheduler.from_config(
-        ddpm.config, timestep_spacing=spacing, clip_sample=False, set_alpha_to_one=True
-    )
+    # built from the same settings rather than ``from_config``, which imports every compatible scheduler (1 s
+    # of a command's start-up: DPM-Solver's import of scipy.stats)
+    ddim = DDIMScheduler(**settings, timestep_spacing=spacing, clip_sample=False, set_alpha_to_one=True)
     if ddim.config.prediction_type != ddpm.config.prediction_type:
         raise AssertionError("DDIM and DDPM disagree on the prediction type")
     return ddpm, ddim
