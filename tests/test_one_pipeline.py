@@ -170,3 +170,17 @@ def test_a_wheel_runs_from_outside_the_checkout(frame, tmp_path):
     assert record["weights"] == str(site / "transdiff" / "pretrained" / "cpu")
     depth = np.load(elsewhere / "completed" / "depth.npy")
     assert depth.shape == (240, 320) and np.isfinite(depth).all() and (depth > 0).mean() > 0.99
+
+
+def test_a_loaded_pipeline_runs_channels_last_and_gives_the_depth_of_the_plain_layout(frame):
+    """The layout is a CPU speed-up only: the weights' own (contiguous) layout gives the same depth to 1e-5 m."""
+    pipeline = TransDiffPipeline.from_pretrained(num_samples=1)
+    convolutions = [p for p in pipeline.model.parameters() if p.dim() == 4]
+    convolutions += [p for p in pipeline.model.refiner.priors.parameters() if p.dim() == 4]
+    assert convolutions and all(p.is_contiguous(memory_format=torch.channels_last) for p in convolutions)
+    fast = pipeline(frame["rgb"], frame["depth"], frame["K"])
+    pipeline.model.to(memory_format=torch.contiguous_format)
+    pipeline.model.refiner.priors.to(memory_format=torch.contiguous_format)
+    plain = pipeline(frame["rgb"], frame["depth"], frame["K"])
+    np.testing.assert_allclose(fast["depth"], plain["depth"], atol=1e-5)
+    np.testing.assert_allclose(fast["refined_depth"], plain["refined_depth"], atol=1e-5)
