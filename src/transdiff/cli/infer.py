@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
+import os
 import sys
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -422,5 +423,16 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def console_main() -> None:
+    """The ``transdiff-infer`` command: :func:`main`, then the process ends without the interpreter's teardown
+    of torch's and diffusers' modules (0.7 s of a one-frame run's wall time). By then every output file is
+    written and closed, the worker threads have ended, and the streams and logs are flushed here."""
+    status = main()
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(status)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console_main()
