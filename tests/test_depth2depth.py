@@ -252,6 +252,38 @@ def test_ring_solve_agrees_with_full_solve_on_analytic_scene() -> None:
     assert np.abs(ring - full).max() < 1e-7
 
 
+def test_a_warm_start_gives_the_same_depth_in_fewer_iterations() -> None:
+    """The refiner's second solve (its outlying weak data dropped) starts from its first: the full solve's
+    answer to 1e-7 m, as from the observed depth, in fewer outer iterations (measured 8 against 12 at this
+    focal length, where the tangent term weighs as at 640x480); a start of another shape is refused."""
+    spheres = ((-0.1, 0.0, 0.75, 0.07), (0.08, 0.03, 0.7, 0.08))
+    scene = sphere_scene(120, 160, spheres=spheres, focal=600.0)
+    rng = np.random.default_rng(1)
+    delete = ndimage.binary_erosion(scene.sphere_mask, iterations=3) | (rng.random(scene.depth.shape) < 0.02)
+    weight = np.ones(delete.shape)
+    hints = scene.sphere_mask & ~delete & (rng.random(delete.shape) < 0.5)
+    first = complete_depth(scene.depth, scene.normals, weight, scene.K, delete, np.where(hints, 0.3, 1.0))
+    v, u = np.nonzero(hints)
+    dropped = np.zeros_like(hints)
+    dropped[v[:5], u[:5]] = True
+    args = (
+        scene.depth,
+        scene.normals,
+        weight,
+        scene.K,
+        delete | dropped,
+        np.where(hints & ~dropped, 0.3, 1.0),
+    )
+    full, _ = complete_depth_with_info(*args, solver="full")
+    cold, cold_info = complete_depth_with_info(*args, solver="ring")
+    warm, warm_info = complete_depth_with_info(*args, initial=first, solver="ring")
+    assert warm_info.solver == cold_info.solver == "ring"
+    assert np.abs(warm - full).max() < 1e-7 and np.abs(cold - full).max() < 1e-7
+    assert warm_info.outer_iterations < cold_info.outer_iterations
+    with pytest.raises(ValueError, match="initial"):
+        complete_depth(*args, initial=first[1:])
+
+
 def test_ring_solve_agrees_with_full_solve_on_cleargrasp_sample(sample: Path) -> None:
     raw, normals, weight, K = _sample_case(sample)
     full, _ = complete_depth_with_info(raw, normals, weight, K, solver="full")

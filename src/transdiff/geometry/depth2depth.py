@@ -273,6 +273,15 @@ def _solve_ring(
             return x.reshape(h + 2, w + 2)[1:-1, 1:-1].copy(), outer
 
 
+def _checked_initial(initial: np.ndarray, depth: np.ndarray) -> np.ndarray:
+    initial = np.asarray(initial, dtype=np.float64)
+    if initial.shape != depth.shape or not np.isfinite(initial).all():
+        raise ValueError(
+            f"initial must be a finite (H, W) depth like raw_depth {depth.shape}, got {initial.shape}"
+        )
+    return initial
+
+
 class _NotConverged(RuntimeError):
     def __init__(self, sweeps: int) -> None:
         super().__init__(f"depth2depth: ring solver did not converge in {sweeps} sweeps; use solver='full'")
@@ -404,6 +413,7 @@ def complete_depth_with_info(
     K: np.ndarray,
     delete_mask: np.ndarray | None = None,
     data_weight: np.ndarray | None = None,
+    initial: np.ndarray | None = None,
     **settings,
 ) -> tuple[np.ndarray, SolveInfo]:
     """:func:`complete_depth` in float64, also returning a :class:`SolveInfo` (for the CLI, benchmarks and tests).
@@ -414,7 +424,7 @@ def complete_depth_with_info(
     start = time.perf_counter()
     config = Depth2DepthConfig(**settings)
     depth, system, block = _prepare(raw_depth, normals, boundary_weight, K, delete_mask, data_weight, config)
-    return _solve(depth, system, block, config, start)
+    return _solve(depth, system, block, config, start, initial=initial)
 
 
 def _solve(
@@ -424,9 +434,11 @@ def _solve(
     config: Depth2DepthConfig,
     start: float,
     factor=None,
+    initial: np.ndarray | None = None,
 ) -> tuple[np.ndarray, SolveInfo]:
     """:func:`complete_depth_with_info` on prepared inputs; ``factor``: the block's (:func:`_block_factor`) when
-    the caller has it already (the ring solver takes it instead of its own)."""
+    the caller has it already (the ring solver takes it instead of its own); ``initial``: where the ring
+    solver starts (default: the observed depth, 0 in the holes)."""
     observed = depth > 0
     n_block = int(np.count_nonzero(block))
     chosen: Literal["ring", "full"] = "full" if config.solver == "full" else "ring"
@@ -440,7 +452,10 @@ def _solve(
     result, outer = None, 1
     if chosen == "ring":
         try:
-            result, outer = _solve_ring(system, block, np.where(observed, depth, 0.0), config.tol, factor)
+            start_from = (
+                np.where(observed, depth, 0.0) if initial is None else _checked_initial(initial, depth)
+            )
+            result, outer = _solve_ring(system, block, start_from, config.tol, factor)
         except _NotConverged:
             if config.solver == "ring":
                 raise
@@ -469,6 +484,7 @@ def complete_depth(
     K: np.ndarray,
     delete_mask: np.ndarray | None = None,
     data_weight: np.ndarray | None = None,
+    initial: np.ndarray | None = None,
     **settings,
 ) -> np.ndarray:
     """Complete ``raw_depth`` (H, W) metres, 0 = missing, by depth2depth's global optimisation; returns float32 metres.
@@ -482,13 +498,15 @@ def complete_depth(
         delete_mask: optional (H, W) bool; raw depth there is dropped before solving (e.g. transparent objects).
         data_weight: optional (H, W) in [0, 1], the data term's weight per pixel relative to ``inertia_weight``
             (1 where None): weak data where the raw depth is only a hint, 0 drops it like ``delete_mask``.
+        initial: optional (H, W) metres where the iterative ("ring") solver starts, e.g. the solve of the same
+            frame with a few data weights changed: the same answer (to ``tol``) in fewer iterations.
         settings: fields of :class:`Depth2DepthConfig` by name (the weights, ``solver``, ``ring_width``, ``tol``);
             its defaults for those left out.
 
     Observed pixels move too (by ~0.1 mm on ClearGrasp's sample), since the data term is soft, as in the original.
     """
     depth, _ = complete_depth_with_info(
-        raw_depth, normals, boundary_weight, K, delete_mask, data_weight, **settings
+        raw_depth, normals, boundary_weight, K, delete_mask, data_weight, initial, **settings
     )
     return depth.astype(np.float32)
 
@@ -554,6 +572,7 @@ def complete_depth_with_std(
     modes: int,
     mode_tol: float = MODE_TOL,
     focus: np.ndarray | None = None,
+    initial: np.ndarray | None = None,
     **settings,
 ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`complete_depth` and :func:`posterior_std` of the same inputs at once: (depth, std), both (H, W)
@@ -561,14 +580,14 @@ def complete_depth_with_std(
 
     The inputs are checked and the system assembled once, and where the ring solver runs (most frames) its
     factorisation of the block is the one the Lanczos iteration needs: it is made once, for both (without a
-    ``focus``, whose smaller block takes its own).
+    ``focus``, whose smaller block takes its own). ``initial``: as for :func:`complete_depth`.
     """
     _check_uncertainty(residual_std, modes, mode_tol)
     start = time.perf_counter()
     config = Depth2DepthConfig(**settings)
     depth, system, block = _prepare(raw_depth, normals, boundary_weight, K, delete_mask, data_weight, config)
     factor = _block_factor(system, block) if block.any() else None
-    result, _ = _solve(depth, system, block, config, start, factor)
+    result, _ = _solve(depth, system, block, config, start, factor, initial)
     if focus is not None:
         block, factor = _focused(block, focus), None
     return result.astype(np.float32), _posterior_std(system, block, residual_std, modes, mode_tol, factor)

@@ -335,12 +335,13 @@ class ClearGraspBaseline(DepthCompletionModel):
                 mask, iterations=self.mask_dilation_px + self.uncertainty_band_px
             )
         hits = self._surface_hits(raw, K, delete, mask)
-        data_weight = None
+        data_weight, initial = None, None
         if hits is not None:
             config = self.surface_hits
             depth = complete_depth(
                 raw, normals, weight, K, delete & ~hits, np.where(hits, config.weight, 1.0), **settings
             )
+            initial = depth  # the second solve, without the outliers, starts from the first
             kept = hits & (np.abs(depth - raw) <= config.outlier_m)
             delete, data_weight = delete & ~kept, np.where(kept, config.weight, 1.0)
             if np.array_equal(kept, hits):  # no outlier dropped: a second solve would repeat this one
@@ -350,9 +351,11 @@ class ClearGraspBaseline(DepthCompletionModel):
                     raw, normals, weight, K, delete, data_weight, **spread, **settings
                 )
         if not with_uncertainty:
-            return complete_depth(raw, normals, weight, K, delete, data_weight, **settings), None
+            return complete_depth(raw, normals, weight, K, delete, data_weight, initial, **settings), None
         # the last solve and its spread share their inputs' checks, the system and the block's factorisation
-        return complete_depth_with_std(raw, normals, weight, K, delete, data_weight, **spread, **settings)
+        return complete_depth_with_std(
+            raw, normals, weight, K, delete, data_weight, **spread, initial=initial, **settings
+        )
 
     def _surface_hits(self, raw: np.ndarray, K: np.ndarray, delete: np.ndarray, mask: np.ndarray):
         """The raw depths on the predicted glass kept as weak data, or None (off, no support plane, no hit)."""
