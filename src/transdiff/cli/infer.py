@@ -333,8 +333,11 @@ def run(args: argparse.Namespace, formats: list[str]) -> tuple[list[Path], dict[
     frames = _frames(args)
     failed: dict[str, str] = {}
     if args.folder is not None:  # every frame is checked before the model loads (and read again in its turn)
-        checking = tqdm(frames, desc=f"{PROG}: checking", unit="frame")
-        frames = [pending for pending in checking if _read_or_skip(pending, failed) is not None]
+        # two at a time: decoding an image or an EXR file releases the GIL
+        with ThreadPoolExecutor(max_workers=2) as readers:
+            read = readers.map(lambda pending: _read_or_skip(pending, failed) is not None, frames)
+            checking = tqdm(read, desc=f"{PROG}: checking", unit="frame", total=len(frames))
+            frames = [pending for pending, ok in zip(frames, list(checking), strict=True) if ok]
         if not frames:
             raise DataFormatError(f"--folder {args.folder}: none of its {len(failed)} frames could be read")
     if args.overwrite:

@@ -93,8 +93,8 @@ def write_uncertainty_png(
     )
 
 
-#: widest image (px) the panel draws; wider ones are shown every n-th pixel
-PANEL_WIDTH = 640
+#: widest image (px) the panel draws, about its width on the page; wider ones are shown every n-th pixel
+PANEL_WIDTH = 320
 
 
 def panel_figure(
@@ -106,8 +106,8 @@ def panel_figure(
     title: str = "",
 ):
     """RGB | raw depth | completed depth | uncertainty; both depths on one colour scale, missing depth black.
-    The images are shown every ``step``-th pixel, at most :data:`PANEL_WIDTH` wide: each panel is about 300 px
-    on the page, and drawing a camera's full 1280x720 four times took most of a frame's output time."""
+    The images are shown every ``step``-th pixel, at most about :data:`PANEL_WIDTH` wide: each panel is about
+    300 px on the page, and drawing a camera's full 1280x720 four times took most of a frame's output time."""
     step = max(1, depth.shape[1] // PANEL_WIDTH)
     rgb, raw_depth, depth = (np.asarray(a)[::step, ::step] for a in (rgb, raw_depth, depth))
     uncertainty = None if uncertainty is None else np.asarray(uncertainty)[::step, ::step]
