@@ -363,6 +363,38 @@ def test_infer_frame_returns_outputs_at_the_input_size(pipeline):
     assert np.isin(result.depth, working).all(), "depth is resized by nearest neighbour, never interpolated"
 
 
+def test_without_the_uncertainty_the_depth_is_the_same_and_no_eigenmode_is_sought(
+    pipeline, checkpoints, small_frame, tmp_path, capsys, monkeypatch
+):
+    """``uncertainty=False`` (``--no-uncertainty``): the same depth, no uncertainty output of any kind (not the
+    chains' spread either), and the refiner never asked for the energy's spread."""
+    import transdiff.models.cleargrasp as cleargrasp
+
+    rgb, depth, K = plane_scene((90, 120))
+    with_it = pipeline(rgb, depth, K, image_size=(64, 80))
+    assert "uncertainty" in with_it and pipeline.settings.num_samples == 2
+
+    def no_spread(*args, **kwargs):
+        raise AssertionError("the refined depth's spread was computed")
+
+    monkeypatch.setattr(cleargrasp, "posterior_std", no_spread)
+    monkeypatch.setattr(cleargrasp, "complete_depth_with_std", no_spread)
+    without = pipeline.with_settings(uncertainty=False)(rgb, depth, K, image_size=(64, 80))
+    assert "uncertainty" not in without
+    np.testing.assert_array_equal(without["depth"], with_it["depth"])
+    np.testing.assert_array_equal(without["refined_depth"], with_it["refined_depth"])
+    out = tmp_path / "out"
+    status, _ = infer(
+        capsys, "--checkpoint", checkpoints["transdiff"], "--priors-checkpoint", checkpoints["priors"],
+        "--rgb", small_frame["rgb"], "--depth",
+        small_frame["depth"], "--intrinsics", small_frame["K"], "--out", out, "--no-uncertainty", *QUICK,
+    )  # fmt: skip
+    assert status == 0
+    assert not [p.name for p in out.iterdir() if p.name.startswith("uncertainty")]
+    summary = json.loads((out / "frame.json").read_text())
+    assert summary["uncertainty"] is False and summary["uncertainty_png"] is None
+
+
 def test_checkpoints_record_their_training_resolution(pipeline):
     """The toy stages train at 64x80: inference then runs there unless told otherwise."""
     assert pipeline.model.image_size == (64, 80)

@@ -172,15 +172,22 @@ def test_a_wheel_runs_from_outside_the_checkout(frame, tmp_path):
     assert depth.shape == (240, 320) and np.isfinite(depth).all() and (depth > 0).mean() > 0.99
 
 
-def test_a_loaded_pipeline_runs_channels_last_and_gives_the_depth_of_the_plain_layout(frame):
-    """The layout is a CPU speed-up only: the weights' own (contiguous) layout gives the same depth to 1e-5 m."""
+def test_the_pipeline_runs_channels_last_and_gives_the_depth_of_the_plain_layout(frame):
+    """The layout is a CPU speed-up only: a call leaves an evaluated model's weights channels-last, gives the
+    depth of the weights' own (contiguous) layout to 1e-5 m, and a model being trained keeps its layout."""
     pipeline = TransDiffPipeline.from_pretrained(num_samples=1)
-    convolutions = [p for p in pipeline.model.parameters() if p.dim() == 4]
-    convolutions += [p for p in pipeline.model.refiner.priors.parameters() if p.dim() == 4]
-    assert convolutions and all(p.is_contiguous(memory_format=torch.channels_last) for p in convolutions)
+    priors = pipeline.model.refiner.priors
+    weights = [p for m in (pipeline.model, priors) for p in m.parameters() if p.dim() == 4]
+    weights = [p for p in weights if p.shape[-1] > 1]  # a 1x1 kernel is both layouts
+    assert weights and all(p.is_contiguous() for p in weights)
+    plain = pipeline(frame["rgb"], frame["depth"], frame["K"])
+    assert all(p.is_contiguous(memory_format=torch.channels_last) for p in weights)
     fast = pipeline(frame["rgb"], frame["depth"], frame["K"])
     pipeline.model.to(memory_format=torch.contiguous_format)
-    pipeline.model.refiner.priors.to(memory_format=torch.contiguous_format)
-    plain = pipeline(frame["rgb"], frame["depth"], frame["K"])
-    np.testing.assert_allclose(fast["depth"], plain["depth"], atol=1e-5)
-    np.testing.assert_allclose(fast["refined_depth"], plain["refined_depth"], atol=1e-5)
+    priors.to(memory_format=torch.contiguous_format)
+    pipeline.model.train()
+    trained = pipeline(frame["rgb"], frame["depth"], frame["K"])
+    assert pipeline.model.training and all(p.is_contiguous() for p in weights)
+    for out in (plain, trained):
+        np.testing.assert_allclose(fast["depth"], out["depth"], atol=1e-5)
+        np.testing.assert_allclose(fast["refined_depth"], out["refined_depth"], atol=1e-5)

@@ -181,7 +181,7 @@ def test_export_replaces_one_part_of_a_published_set_and_keeps_the_others_files(
     assert card.startswith("# Mine\n\nTrained longer") and card.count("## Files") == 1
     assert read_index(again)["pipeline"] | {"precision": "32"} == {
         "num_inference_steps": None, "num_samples": None, "keep_raw_outside_mask": True,
-        "keep_raw_margin_px": None, "glass_median_px": 3, "precision": "32",
+        "keep_raw_margin_px": None, "glass_median_px": 3, "precision": "32", "uncertainty": True,
     }  # fmt: skip
     with pytest.raises(SystemExit):
         export.main(["--base", str(out), "--pipeline", "glass_median=3", "--out", str(tmp_path / "typo")])

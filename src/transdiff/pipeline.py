@@ -88,6 +88,9 @@ class PipelineSettings:
     #: the window (px, odd; 0: off) of the median over the predicted glass
     glass_median_px: int = 0
     precision: str = "32"
+    #: compute the uncertainty (the refined depth's eigenmodes and the chains' spread); off where nothing reads
+    #: it: 0.05-0.3 s less a frame at 320x240, the same depth
+    uncertainty: bool = True
 
     PRECISIONS: ClassVar[tuple[str, ...]] = ("32", "bf16")
 
@@ -173,7 +176,7 @@ class TransDiffPipeline:
         it (for a checkpoint moved to another machine)."""
         overrides = {"refiner": {"priors_checkpoint": str(priors_checkpoint)}} if priors_checkpoint else None
         model = model_from_checkpoint(checkpoint, expected_stage=TransDiff.stage, overrides=overrides)
-        return cls(model.eval(), device, settings, **options)._with_inference_layout()
+        return cls(model.eval(), device, settings, **options)
 
     @classmethod
     def from_pretrained(
@@ -202,17 +205,7 @@ class TransDiffPipeline:
             settings = PipelineSettings.from_mapping(
                 index.get("pipeline"), f"{folder or 'weights'}: pipeline"
             )
-        return cls(model.eval(), device, settings, **options)._with_inference_layout()
-
-    def _with_inference_layout(self) -> TransDiffPipeline:
-        """This pipeline with its networks' (and priors') convolution weights channels-last on a CPU, where
-        oneDNN runs them faster (priors, condition and decoder 0.13 -> 0.08 s at 320x240; the depth the same to
-        1e-5 m): for the models the pipeline loaded, not one it wraps while it trains."""
-        if self.device.type == "cpu":
-            self.model.to(memory_format=torch.channels_last)
-            if self.model.refiner is not None and self.model.refiner.priors is not None:
-                self.model.refiner.priors.to(memory_format=torch.channels_last)
-        return self
+        return cls(model.eval(), device, settings, **options)
 
     def save_pretrained(self, folder: str | Path, dtype: str = "float16", card: str = "") -> Path:
         """Write a weights folder that :meth:`from_pretrained` loads back: the diffusion, its priors (when
@@ -240,15 +233,28 @@ class TransDiffPipeline:
 
     @contextmanager
     def _inference_mode(self) -> Iterator[None]:
-        """Eval mode, no gradients, the settings' precision; the model's mode is put back afterwards."""
+        """Eval mode, no gradients, the settings' precision and, on a CPU, the networks' (and priors')
+        convolution weights channels-last, where oneDNN runs them faster (priors, condition and decoder 0.13 ->
+        0.08 s at 320x240; the depth the same to 1e-5 m). The model's mode is put back afterwards, and the
+        layout of a model being trained."""
         training = self.model.training
         self.model.eval()
+        layout = self.device.type == "cpu"
+        if layout:
+            self._set_layout(torch.channels_last)
         bf16 = self.settings.precision == "bf16"
         try:
             with torch.no_grad(), torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=bf16):
                 yield
         finally:
             self.model.train(training)
+            if layout and training:
+                self._set_layout(torch.contiguous_format)
+
+    def _set_layout(self, memory_format: torch.memory_format) -> None:
+        self.model.to(memory_format=memory_format)
+        if self.model.refiner is not None and self.model.refiner.priors is not None:
+            self.model.refiner.priors.to(memory_format=memory_format)
 
     def run_batch(
         self,
@@ -269,6 +275,7 @@ class TransDiffPipeline:
                 num_samples or settings.num_samples,
                 generator=generator,
                 scheduler=self.scheduler,
+                uncertainty=settings.uncertainty,
             )
         out = {k: v.float() for k, v in out.items()}
         if (settings.keep_raw_outside_mask or settings.glass_median_px) and "mask_prob" not in out:

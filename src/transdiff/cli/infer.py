@@ -109,6 +109,12 @@ def build_parser() -> argparse.ArgumentParser:
         "removes its speckle and keeps the outline (0: off; default: the weights' recommended setting, off for "
         "a checkpoint)",
     )
+    model.add_argument(
+        "--uncertainty",
+        action=argparse.BooleanOptionalAction,
+        help="compute the uncertainty (its files, the panel's fourth image, the grasps' penalty); "
+        "--no-uncertainty: 0.05-0.3 s less a frame, the same depth (default: the weights' recommended setting)",
+    )
     model.add_argument("--device", default="cpu", help="torch device (default cpu)")
     model.add_argument(
         "--precision",
@@ -243,6 +249,7 @@ def load_pipeline(args: argparse.Namespace) -> TransDiffPipeline:
         "keep_raw_margin_px": args.keep_raw_margin_px,
         "glass_median_px": args.glass_median_px,
         "precision": args.precision,
+        "uncertainty": args.uncertainty,
     }
     try:
         if args.checkpoint is None:

@@ -214,8 +214,10 @@ class TransDiff(DepthCompletionModel):
             )
         return image_size[0] // f, image_size[1] // f
 
-    def refine(self, batch: dict) -> dict[str, torch.Tensor]:
-        """The initially refined depth (and priors, when computed here); ``{}`` for only-RGB conditioning."""
+    def refine(self, batch: dict, uncertainty: bool = True) -> dict[str, torch.Tensor]:
+        """The initially refined depth (and priors, when computed here); ``{}`` for only-RGB conditioning.
+        ``uncertainty``: whether anything after the networks reads the refined depth's uncertainty (the networks
+        themselves take it with ``uncertainty_input``)."""
         if self.conditioning == "only_rgb":
             return {}
         if "refined_depth" in batch:
@@ -233,7 +235,9 @@ class TransDiff(DepthCompletionModel):
             )
             self._warned_no_cache = True
         # a training step reads only the depth, unless the networks take its uncertainty
-        return self.refiner.refine(batch, uncertainty=self.uncertainty_input or not self.training)
+        return self.refiner.refine(
+            batch, uncertainty=self.uncertainty_input or (uncertainty and not self.training)
+        )
 
     def gt_latents(self, batch: dict) -> torch.Tensor:
         """Latents of the ground truth; in training, cached per (sample, mirrored) since the codec is frozen
@@ -381,15 +385,18 @@ class TransDiff(DepthCompletionModel):
         num_samples: int | None = None,
         generator: torch.Generator | None = None,
         scheduler: SchedulerMixin | None = None,
+        uncertainty: bool = True,
     ) -> dict[str, torch.Tensor]:
         """The whole method on a batch: refined depth (priors + global optimization, or the cache), then
         ``num_inference_steps`` DDIM steps in ``num_samples`` chains (defaults: the model's).
-        Returns ``depth``, ``uncertainty``, ``refined_depth`` and, when computed here, the priors ``mask_prob``,
-        ``boundary_prob``, ``normals``. The uncertainty adds, as variances, the chains' spread (several samples)
-        and the refined depth's own (:func:`~transdiff.models.cleargrasp.refined_uncertainty`): the chains
-        correct the refined depth by a millimetre or so, and where it is wrong they do not know it."""
+        Returns ``depth``, ``uncertainty`` (unless ``uncertainty`` is false: then the refined depth's eigenmodes
+        are not computed either, unless the networks take them), ``refined_depth`` and, when computed here, the
+        priors ``mask_prob``, ``boundary_prob``, ``normals``. The uncertainty adds, as variances, the chains'
+        spread (several samples) and the refined depth's own
+        (:func:`~transdiff.models.cleargrasp.refined_uncertainty`): the chains correct the refined depth by a
+        millimetre or so, and where it is wrong they do not know it."""
         with stage("total"):
-            intermediate = self.refine(batch)
+            intermediate = self.refine(batch, uncertainty)
             refined = intermediate.pop("depth", None)
             out = self.sample(
                 batch,
@@ -403,14 +410,16 @@ class TransDiff(DepthCompletionModel):
         spreads = [
             u for u in (out.get("uncertainty"), intermediate.pop("uncertainty", None)) if u is not None
         ]
-        if spreads:
+        if spreads and uncertainty:
             out["uncertainty"] = torch.sqrt(sum(u.square() for u in spreads))
+        else:
+            out.pop("uncertainty", None)
         if refined is not None:
             out["refined_depth"] = refined
         return out | intermediate
 
     def predict_depth(self, batch: dict) -> torch.Tensor:
-        return self.predict(batch, num_samples=1)["depth"]
+        return self.predict(batch, num_samples=1, uncertainty=False)["depth"]
 
     def test_step(self, batch: dict, batch_idx: int) -> dict:
         out = self.predict(batch)
