@@ -172,22 +172,28 @@ def test_a_wheel_runs_from_outside_the_checkout(frame, tmp_path):
     assert depth.shape == (240, 320) and np.isfinite(depth).all() and (depth > 0).mean() > 0.99
 
 
-def test_the_pipeline_runs_channels_last_and_gives_the_depth_of_the_plain_layout(frame):
-    """The layout is a CPU speed-up only: a call leaves an evaluated model's weights channels-last, gives the
-    depth of the weights' own (contiguous) layout to 1e-5 m, and a model being trained keeps its layout."""
+def test_predictions_run_channels_last_and_give_the_depth_of_the_plain_layout(frame, monkeypatch):
+    """The layout is a CPU speed-up only: the priors' and the diffusion's convolutions run channels-last, the
+    weights are contiguous again after the call, and the depth is the weights' own layout's to 1e-5 m."""
+    from transdiff.models.priors import GeometryPriors
+    from transdiff.models.transdiff import TransDiff
+
     pipeline = TransDiffPipeline.from_pretrained(num_samples=1)
     priors = pipeline.model.refiner.priors
-    weights = [p for m in (pipeline.model, priors) for p in m.parameters() if p.dim() == 4]
-    weights = [p for p in weights if p.shape[-1] > 1]  # a 1x1 kernel is both layouts
-    assert weights and all(p.is_contiguous() for p in weights)
-    plain = pipeline(frame["rgb"], frame["depth"], frame["K"])
-    assert all(p.is_contiguous(memory_format=torch.channels_last) for p in weights)
+    seen = []
+    for network in (priors, pipeline.model.denoiser):
+        conv = next(m for m in network.modules() if isinstance(m, torch.nn.Conv2d) and m.kernel_size[0] > 1)
+        conv.register_forward_pre_hook(
+            lambda m, _: seen.append(m.weight.is_contiguous(memory_format=torch.channels_last))
+        )
     fast = pipeline(frame["rgb"], frame["depth"], frame["K"])
-    pipeline.model.to(memory_format=torch.contiguous_format)
-    priors.to(memory_format=torch.contiguous_format)
-    pipeline.model.train()
-    trained = pipeline(frame["rgb"], frame["depth"], frame["K"])
-    assert pipeline.model.training and all(p.is_contiguous() for p in weights)
-    for out in (plain, trained):
-        np.testing.assert_allclose(fast["depth"], out["depth"], atol=1e-5)
-        np.testing.assert_allclose(fast["refined_depth"], out["refined_depth"], atol=1e-5)
+    assert seen and all(seen)
+    weights = [p for m in (pipeline.model, priors) for p in m.parameters() if p.dim() == 4]
+    assert all(p.is_contiguous() for p in weights)
+    seen.clear()
+    monkeypatch.setattr(GeometryPriors, "predict_priors", GeometryPriors.predict_priors.__wrapped__)
+    monkeypatch.setattr(TransDiff, "sample", torch.no_grad()(TransDiff.sample.__wrapped__.__wrapped__))
+    plain = pipeline(frame["rgb"], frame["depth"], frame["K"])
+    assert seen and not any(seen)
+    np.testing.assert_allclose(fast["depth"], plain["depth"], atol=1e-5)
+    np.testing.assert_allclose(fast["refined_depth"], plain["refined_depth"], atol=1e-5)

@@ -233,28 +233,15 @@ class TransDiffPipeline:
 
     @contextmanager
     def _inference_mode(self) -> Iterator[None]:
-        """Eval mode, no gradients, the settings' precision and, on a CPU, the networks' (and priors')
-        convolution weights channels-last, where oneDNN runs them faster (priors, condition and decoder 0.13 ->
-        0.08 s at 320x240; the depth the same to 1e-5 m). The model's mode is put back afterwards, and the
-        layout of a model being trained."""
+        """Eval mode, no gradients, the settings' precision; the model's mode is put back afterwards."""
         training = self.model.training
         self.model.eval()
-        layout = self.device.type == "cpu"
-        if layout:
-            self._set_layout(torch.channels_last)
         bf16 = self.settings.precision == "bf16"
         try:
             with torch.no_grad(), torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=bf16):
                 yield
         finally:
             self.model.train(training)
-            if layout and training:
-                self._set_layout(torch.contiguous_format)
-
-    def _set_layout(self, memory_format: torch.memory_format) -> None:
-        self.model.to(memory_format=memory_format)
-        if self.model.refiner is not None and self.model.refiner.priors is not None:
-            self.model.refiner.priors.to(memory_format=memory_format)
 
     def run_batch(
         self,
