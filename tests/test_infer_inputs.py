@@ -256,4 +256,6 @@ def test_a_run_without_grasps_loads_no_grasp_planner():
     )
     result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
-    assert result.stdout.splitlines()[-1] == "[]", f"imported without --grasps: {result.stdout.splitlines()[-1]}"
+    assert result.stdout.splitlines()[-1] == "[]", (
+        f"imported without --grasps: {result.stdout.splitlines()[-1]}"
+    )

@@ -167,7 +167,9 @@ def _mean_losses(model: GeometryPriors, batches: list[dict]) -> dict[str, float]
 def test_overfitting_two_batches_lowers_every_loss(shared):
     torch.manual_seed(0)
     batches = labelled_toy_batches()
-    assert all((b["boundaries"] == 1).any() for b in batches) and any((b["boundaries"] == 2).any() for b in batches)
+    assert all((b["boundaries"] == 1).any() for b in batches) and any(
+        (b["boundaries"] == 2).any() for b in batches
+    )
     model = small_priors(shared)
     before = _mean_losses(model, batches)
     model.train()
@@ -201,7 +203,9 @@ def _contact_f1_after_training(dice_weight: float, steps: int = 300) -> tuple[fl
     trainer.fit(as_lightning(model), train_dataloaders=DataLoader(batches, batch_size=None))
     model.eval()
     with torch.no_grad():
-        predicted = torch.cat([model(b["rgb"], b["raw_depth"])["boundary"].argmax(1, keepdim=True) for b in batches])
+        predicted = torch.cat(
+            [model(b["rgb"], b["raw_depth"])["boundary"].argmax(1, keepdim=True) for b in batches]
+        )
     labels = torch.cat([b["boundaries"] for b in batches])
     scores = [boundary_f1(predicted, labels, c) for c in (1, 2)]
     return tuple(float(f1[counted].mean()) for f1, counted in scores)  # over the frames where F1 is defined

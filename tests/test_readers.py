@@ -123,7 +123,11 @@ def test_train_frames_keeps_the_first_frames_or_a_range_of_the_train_split_only(
     assert len(data.train_dataloader().dataset) == 5
     assert sum(len(b["index"]) for b in data.val_dataloader()) == 4  # val keeps its whole split
     held_apart = DepthDataModule(  # as Hydra passes it
-        partial(ClearGrasp), str(toy_root), image_size=None, batch_size=1, num_workers=0,
+        partial(ClearGrasp),
+        str(toy_root),
+        image_size=None,
+        batch_size=1,
+        num_workers=0,
         train_frames=OmegaConf.create([5, 9]),
     )
     assert sorted(int(i) for batch in held_apart.train_dataloader() for i in batch["index"]) == [5, 6, 7, 8]

@@ -49,7 +49,9 @@ def test_no_train_frame_of_the_priors_feeds_the_denoiser():
     plan = load_plan("cpu")
     made = int(next(a for a in plan.stages["data"].args if a.startswith("train_scenes=")).split("=")[1])
     priors = set(_train_frames(plan.stages["priors"]))
-    denoiser = [n for n, s in plan.stages.items() if s.command == "refine" or "experiment=transdiff" in s.args]
+    denoiser = [
+        n for n, s in plan.stages.items() if s.command == "refine" or "experiment=transdiff" in s.args
+    ]
     assert len(denoiser) == 4
     for name in denoiser:
         frames = _train_frames(plan.stages[name])
@@ -62,10 +64,10 @@ def test_no_train_frame_of_the_priors_feeds_the_denoiser():
 def test_a_stage_whose_input_is_missing_is_left_out_and_said(tmp_path, capsys):
     plan_file = _write(
         tmp_path / "p.yaml",
-        f"""out_dir: {tmp_path / 'out'}
+        f"""out_dir: {tmp_path / "out"}
 stages:
   there: {{command: eval, requires: {tmp_path}, args: []}}
-  gone: {{command: eval, requires: {tmp_path / 'no-such-folder'}, args: []}}
+  gone: {{command: eval, requires: {tmp_path / "no-such-folder"}, args: []}}
   after-gone: {{command: eval, args: [], after: [gone]}}
 """,
     )

@@ -43,7 +43,9 @@ def build_cache(
     model.setup("predict")
     counts = {"computed": 0, "skipped": 0}
     for dataset, indices in parts:
-        todo = [i for i in indices if not (directory / f"{safe_name(dataset.frames[i].sample_id)}.npz").is_file()]
+        todo = [
+            i for i in indices if not (directory / f"{safe_name(dataset.frames[i].sample_id)}.npz").is_file()
+        ]
         counts["skipped"] += len(indices) - len(todo)
         loader = DataLoader(Subset(dataset, todo), batch_size=batch_size)
         for batch in tqdm(loader, desc=f"refined depth ({dataset.split}) -> {directory}", unit="batch"):
