@@ -333,12 +333,13 @@ def test_the_denoiser_correction_bench_groups_glasses_by_their_conditions_error(
 
     refined = np.array([-7.0, -0.5, 0.5, 2.0, 4.0, 9.0])
     groups = bench.groups_by_condition_error(refined, refined - 2.0)
+    # no glass between -5 and -1 cm: no row
     assert [(g["from_cm"], g["to_cm"], g["glasses"]) for g in groups] == [
         (-np.inf, -5.0, 1),
         (-1.0, 1.0, 2),
         (1.0, 5.0, 2),
         (5.0, np.inf, 1),
-    ]  # fmt: skip  (no glass between -5 and -1 cm: no row)
+    ]
     assert [g["median_correction_cm"] for g in groups] == [-2.0, -2.0, -2.0, -2.0]
     assert [g["median_error_cm"] for g in groups] == [9.0, 2.0, 1.0, 7.0]  # |-2.5|, |-1.5| -> 2; 0, 2 -> 1
     assert [g["median_refined_error_cm"] for g in groups] == [7.0, 0.5, 3.0, 9.0]

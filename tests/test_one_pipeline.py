@@ -170,30 +170,3 @@ def test_a_wheel_runs_from_outside_the_checkout(frame, tmp_path):
     assert record["weights"] == str(site / "transdiff" / "pretrained" / "cpu")
     depth = np.load(elsewhere / "completed" / "depth.npy")
     assert depth.shape == (240, 320) and np.isfinite(depth).all() and (depth > 0).mean() > 0.99
-
-
-def test_predictions_run_channels_last_and_give_the_depth_of_the_plain_layout(frame, monkeypatch):
-    """The layout is a CPU speed-up only: the priors' and the diffusion's convolutions run channels-last, the
-    weights are contiguous again after the call, and the depth is the weights' own layout's to 1e-5 m."""
-    from transdiff.models.priors import GeometryPriors
-    from transdiff.models.transdiff import TransDiff
-
-    pipeline = TransDiffPipeline.from_pretrained(num_samples=1)
-    priors = pipeline.model.refiner.priors
-    seen = []
-    for network in (priors, pipeline.model.denoiser):
-        conv = next(m for m in network.modules() if isinstance(m, torch.nn.Conv2d) and m.kernel_size[0] > 1)
-        conv.register_forward_pre_hook(
-            lambda m, _: seen.append(m.weight.is_contiguous(memory_format=torch.channels_last))
-        )
-    fast = pipeline(frame["rgb"], frame["depth"], frame["K"])
-    assert seen and all(seen)
-    weights = [p for m in (pipeline.model, priors) for p in m.parameters() if p.dim() == 4]
-    assert all(p.is_contiguous() for p in weights)
-    seen.clear()
-    monkeypatch.setattr(GeometryPriors, "predict_priors", GeometryPriors.predict_priors.__wrapped__)
-    monkeypatch.setattr(TransDiff, "sample", torch.no_grad()(TransDiff.sample.__wrapped__.__wrapped__))
-    plain = pipeline(frame["rgb"], frame["depth"], frame["K"])
-    assert seen and not any(seen)
-    np.testing.assert_allclose(fast["depth"], plain["depth"], atol=1e-5)
-    np.testing.assert_allclose(fast["refined_depth"], plain["refined_depth"], atol=1e-5)

@@ -344,7 +344,8 @@ def run(args: argparse.Namespace, formats: list[str]) -> tuple[list[Path], dict[
         with ThreadPoolExecutor(max_workers=2) as readers:
             read = readers.map(lambda pending: _read_or_skip(pending, failed) is not None, frames)
             checking = tqdm(read, desc=f"{PROG}: checking", unit="frame", total=len(frames))
-            frames = [pending for pending, ok in zip(frames, list(checking), strict=True) if ok]
+            frames, listed = [p for p, ok in zip(frames, list(checking), strict=True) if ok], frames
+        failed = {p.name: failed[p.name] for p in listed if p.name in failed}  # in the folder's order
         if not frames:
             raise DataFormatError(f"--folder {args.folder}: none of its {len(failed)} frames could be read")
     if args.overwrite:
@@ -444,5 +445,5 @@ def console_main() -> None:
     os._exit(status)
 
 
-if __name__ == "__main__":
-    console_main()
+if __name__ == "__main__":  # python -m: the plain exit, so that profilers and coverage see the run end
+    sys.exit(main())

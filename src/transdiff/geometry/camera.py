@@ -33,10 +33,15 @@ def intrinsics_from_fov(width: int, height: int, fov_x: float, fov_y: float) -> 
 def pixel_rays(K: np.ndarray, height: int, width: int) -> np.ndarray:
     """(H, W, 3) camera-frame rays ``K^-1 [u, v, 1]`` of every pixel centre (z = 1; skew handled)."""
     v, u = np.mgrid[0:height, 0:width].astype(np.float64)
+    return _rays(K, v, u, np.ones((height, width)))
+
+
+def _rays(K: np.ndarray, v: np.ndarray, u: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """(..., 3) points at depth ``z`` on the rays ``K^-1 [u, v, 1]`` of pixels (v, u) (skew handled)."""
     K = np.asarray(K, dtype=np.float64)
     y = (v - K[1, 2]) / K[1, 1]
     x = (u - K[0, 2] - K[0, 1] * y) / K[0, 0]
-    return np.stack([x, y, np.ones_like(x)], axis=-1)
+    return np.stack([x * z, y * z, z], axis=-1)
 
 
 def backproject(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
@@ -49,11 +54,7 @@ def backproject_valid(depth: np.ndarray, K: np.ndarray, valid: np.ndarray | None
     K)[valid]`` without the rays of the other pixels (a 1280x720 frame's cloud in a tenth of the time)."""
     depth = np.asarray(depth)
     v, u = np.nonzero(depth > 0 if valid is None else valid)
-    K = np.asarray(K, dtype=np.float64)
-    z = depth[v, u].astype(np.float64)
-    y = (v - K[1, 2]) / K[1, 1]
-    x = (u - K[0, 2] - K[0, 1] * y) / K[0, 0]
-    return np.stack([x * z, y * z, z], axis=-1)
+    return _rays(K, v, u, depth[v, u].astype(np.float64))
 
 
 def project(points: np.ndarray, K: np.ndarray) -> np.ndarray:

@@ -413,6 +413,7 @@ def complete_depth_with_info(
     K: np.ndarray,
     delete_mask: np.ndarray | None = None,
     data_weight: np.ndarray | None = None,
+    *,
     initial: np.ndarray | None = None,
     **settings,
 ) -> tuple[np.ndarray, SolveInfo]:
@@ -440,6 +441,7 @@ def _solve(
     the caller has it already (the ring solver takes it instead of its own); ``initial``: where the ring
     solver starts (default: the observed depth, 0 in the holes)."""
     observed = depth > 0
+    start_from = np.where(observed, depth, 0.0) if initial is None else _checked_initial(initial, depth)
     n_block = int(np.count_nonzero(block))
     chosen: Literal["ring", "full"] = "full" if config.solver == "full" else "ring"
     if config.solver == "auto":
@@ -452,9 +454,6 @@ def _solve(
     result, outer = None, 1
     if chosen == "ring":
         try:
-            start_from = (
-                np.where(observed, depth, 0.0) if initial is None else _checked_initial(initial, depth)
-            )
             result, outer = _solve_ring(system, block, start_from, config.tol, factor)
         except _NotConverged:
             if config.solver == "ring":
@@ -484,6 +483,7 @@ def complete_depth(
     K: np.ndarray,
     delete_mask: np.ndarray | None = None,
     data_weight: np.ndarray | None = None,
+    *,
     initial: np.ndarray | None = None,
     **settings,
 ) -> np.ndarray:
@@ -506,7 +506,7 @@ def complete_depth(
     Observed pixels move too (by ~0.1 mm on ClearGrasp's sample), since the data term is soft, as in the original.
     """
     depth, _ = complete_depth_with_info(
-        raw_depth, normals, boundary_weight, K, delete_mask, data_weight, initial, **settings
+        raw_depth, normals, boundary_weight, K, delete_mask, data_weight, initial=initial, **settings
     )
     return depth.astype(np.float32)
 

@@ -108,7 +108,7 @@ def panel_figure(
     """RGB | raw depth | completed depth | uncertainty; both depths on one colour scale, missing depth black.
     The images are shown every ``step``-th pixel, at most about :data:`PANEL_WIDTH` wide: each panel is about
     300 px on the page, and drawing a camera's full 1280x720 four times took most of a frame's output time."""
-    step = max(1, depth.shape[1] // PANEL_WIDTH)
+    step = max(1, round(depth.shape[1] / PANEL_WIDTH))
     rgb, raw_depth, depth = (np.asarray(a)[::step, ::step] for a in (rgb, raw_depth, depth))
     uncertainty = None if uncertainty is None else np.asarray(uncertainty)[::step, ::step]
     low, high = depth_range(raw_depth, depth)

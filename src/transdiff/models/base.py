@@ -12,9 +12,8 @@ without Lightning loaded (the pipeline, ``transdiff-infer``: two seconds of impo
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any, TypeVar
+from typing import TYPE_CHECKING, Any
 
 import torch
 from torch import nn
@@ -27,30 +26,6 @@ CHECKPOINT_FORMAT = 1
 
 RGB_MEAN = (0.485, 0.456, 0.406)
 RGB_STD = (0.229, 0.224, 0.225)
-
-
-Method = TypeVar("Method", bound=Callable)
-
-
-def channels_last_on_cpu(method: Method) -> Method:
-    """A module's ``method`` run with the module's convolution weights channels-last when they are on a CPU,
-    where oneDNN's convolutions are faster in that layout (priors, condition and decoder 0.13 -> 0.08 s a frame
-    at 320x240, the depth the same to 1e-5 m). The layout is put back afterwards (2-4 ms a frame): every route
-    to a prediction (the pipeline, the refined-depth cache, a validation step) runs the same arithmetic, and
-    training keeps its own."""
-
-    @functools.wraps(method)
-    def run(module: nn.Module, *args, **kwargs):
-        weight = next((p for p in module.parameters() if p.dim() == 4), None)
-        if weight is None or weight.device.type != "cpu":
-            return method(module, *args, **kwargs)
-        module.to(memory_format=torch.channels_last)
-        try:
-            return method(module, *args, **kwargs)
-        finally:
-            module.to(memory_format=torch.contiguous_format)
-
-    return run
 
 
 def network_input(rgb: torch.Tensor, raw_depth: torch.Tensor | None, max_depth: float) -> torch.Tensor:

@@ -351,7 +351,9 @@ class ClearGraspBaseline(DepthCompletionModel):
                     raw, normals, weight, K, delete, data_weight, **spread, **settings
                 )
         if not with_uncertainty:
-            return complete_depth(raw, normals, weight, K, delete, data_weight, initial, **settings), None
+            return complete_depth(
+                raw, normals, weight, K, delete, data_weight, initial=initial, **settings
+            ), None
         # the last solve and its spread share their inputs' checks, the system and the block's factorisation
         return complete_depth_with_std(
             raw, normals, weight, K, delete, data_weight, **spread, initial=initial, **settings

@@ -16,7 +16,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from transdiff.data.sample import CONTACT, OCCLUSION, UNLABELLED, known_normals
-from transdiff.models.base import PlatformModel, channels_last_on_cpu, network_input
+from transdiff.models.base import PlatformModel, network_input
 from transdiff.models.unet import UNet
 
 #: Output channels of each task: mask logits (background, transparent), boundary logits (background,
@@ -185,7 +185,6 @@ class GeometryPriors(PlatformModel):
             "normals": F.normalize(logits["normals"], dim=1),
         }
 
-    @channels_last_on_cpu
     def predict_priors(self, batch: Mapping) -> dict[str, torch.Tensor]:
         """The priors of a batch of :class:`~transdiff.data.sample.DepthSample`, see :meth:`probabilities`."""
         return self.probabilities(self(batch["rgb"], batch["raw_depth"]))

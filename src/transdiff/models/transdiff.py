@@ -36,7 +36,7 @@ from diffusers import SchedulerMixin
 
 from transdiff.data.refined_cache import check_key
 from transdiff.models.autoencoder import DepthAutoencoderModel, DepthCodec, SmallDepthAutoencoder
-from transdiff.models.base import DepthCompletionModel, PlatformModel, channels_last_on_cpu
+from transdiff.models.base import DepthCompletionModel, PlatformModel
 from transdiff.models.checkpoint import model_from_checkpoint
 from transdiff.models.cleargrasp import ClearGraspBaseline
 from transdiff.models.diffusion import (
@@ -341,7 +341,6 @@ class TransDiff(DepthCompletionModel):
     # -- inference ---------------------------------------------------------------------------------------------
 
     @torch.no_grad()
-    @channels_last_on_cpu
     def sample(
         self,
         batch: dict,
