@@ -134,6 +134,16 @@ def test_an_out_in_a_read_only_folder_is_refused(tmp_path, monkeypatch, capsys):
     assert f"--out {tmp_path / 'new'}: cannot write the outputs there" in capsys.readouterr().err
 
 
+def test_an_uncertainty_weight_without_the_uncertainty_is_refused(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        _parse("--out", tmp_path / "new", "--no-uncertainty", "--uncertainty-weight", "2")
+    assert (
+        "--uncertainty-weight penalises the uncertainty that --no-uncertainty skips"
+        in capsys.readouterr().err
+    )
+    assert _parse("--out", tmp_path / "new", "--no-uncertainty")  # alone it is a setting like any other
+
+
 def _dead_pid() -> int:
     """The pid of a process that has exited (and been reaped)."""
     process = subprocess.Popen(["true"])

@@ -207,6 +207,10 @@ def check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -
         parser.error(f"--device {args.device}: no CUDA device here; use --device cpu")
     if not args.uncertainty_max > 0:
         parser.error("--uncertainty-max must be positive (metres at the top of the colour scale)")
+    if args.uncertainty is False and args.uncertainty_weight is not None:
+        parser.error(
+            "--uncertainty-weight penalises the uncertainty that --no-uncertainty skips: drop one of them"
+        )
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         parser.error(f"--out {out} exists and is not a folder")
