@@ -383,6 +383,24 @@ def test_without_the_uncertainty_the_depth_is_the_same_and_no_eigenmode_is_sough
     assert "uncertainty" not in without
     np.testing.assert_array_equal(without["depth"], with_it["depth"])
     np.testing.assert_array_equal(without["refined_depth"], with_it["refined_depth"])
+    # a test module's depth-only step asks for none either, whatever the settings
+    from transdiff.data.sample import build_sample, resize_sample
+    from transdiff.experiment import PipelineEvaluation
+
+    sample = build_sample(
+        rgb=rgb.astype(np.float32) / 255,
+        raw_depth=depth,
+        gt_depth=None,
+        mask=np.zeros(depth.shape, bool),
+        K=K.astype(np.float32),
+        sample_id="f",
+        subset="f",
+    )
+    batch = {
+        k: v[None] if isinstance(v, torch.Tensor) else [v] for k, v in resize_sample(sample, (64, 80)).items()
+    }
+    depth_only = PipelineEvaluation(pipeline).predict_depth(batch)
+    np.testing.assert_array_equal(depth_only[0, 0].numpy(), with_it["depth"])
     out = tmp_path / "out"
     status, _ = infer(
         capsys, "--checkpoint", checkpoints["transdiff"], "--priors-checkpoint", checkpoints["priors"],

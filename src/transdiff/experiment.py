@@ -138,7 +138,7 @@ class PipelineEvaluation(DepthCompletionModel):
         self.model_config = pipeline.model.model_config
 
     def predict_depth(self, batch: dict) -> torch.Tensor:
-        return self.pipeline.run_batch(batch)["depth"]
+        return self.pipeline.run_batch(batch, uncertainty=False)["depth"]
 
     def setup(self, stage: str) -> None:
         """The model's own checks (a refined-depth cache against its refiner) see the trainer and its data."""

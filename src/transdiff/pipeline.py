@@ -249,9 +249,10 @@ class TransDiffPipeline:
         num_inference_steps: int | None = None,
         num_samples: int | None = None,
         generator: torch.Generator | None = None,
+        uncertainty: bool | None = None,
     ) -> dict[str, torch.Tensor]:
         """A batch of :class:`~transdiff.data.sample.DepthSample` -> depth, uncertainty, refined depth, priors
-        (B, C, H, W); steps and chains default to :attr:`settings`."""
+        (B, C, H, W); steps, chains and whether the uncertainty is computed default to :attr:`settings`."""
         device = self.device
         batch = {k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
         settings = self.settings
@@ -262,7 +263,7 @@ class TransDiffPipeline:
                 num_samples or settings.num_samples,
                 generator=generator,
                 scheduler=self.scheduler,
-                uncertainty=settings.uncertainty,
+                uncertainty=settings.uncertainty if uncertainty is None else uncertainty,
             )
         out = {k: v.float() for k, v in out.items()}
         if (settings.keep_raw_outside_mask or settings.glass_median_px) and "mask_prob" not in out:

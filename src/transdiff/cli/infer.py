@@ -347,9 +347,9 @@ def run(args: argparse.Namespace, formats: list[str]) -> tuple[list[Path], dict[
         # two at a time: decoding an image or an EXR file releases the GIL
         with ThreadPoolExecutor(max_workers=2) as readers:
             read = readers.map(lambda pending: _read_or_skip(pending, failed) is not None, frames)
-            checking = tqdm(read, desc=f"{PROG}: checking", unit="frame", total=len(frames))
-            frames, listed = [p for p, ok in zip(frames, list(checking), strict=True) if ok], frames
-        failed = {p.name: failed[p.name] for p in listed if p.name in failed}  # in the folder's order
+            readable = list(tqdm(read, desc=f"{PROG}: checking", unit="frame", total=len(frames)))
+        failed = {p.name: failed[p.name] for p in frames if p.name in failed}  # in the folder's order
+        frames = [pending for pending, ok in zip(frames, readable, strict=True) if ok]
         if not frames:
             raise DataFormatError(f"--folder {args.folder}: none of its {len(failed)} frames could be read")
     if args.overwrite:
