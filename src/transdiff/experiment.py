@@ -206,6 +206,7 @@ def train(cfg: DictConfig) -> float | None:
     run_dir = Path(cfg.paths.output_dir)
     datamodule = instantiate(cfg.data)
     model = build_model(cfg.model)
+    model.load_pretrained()  # first: init_weights and a resumed checkpoint replace what it loads
     if cfg.get("init_weights"):
         warm_start(model, cfg.init_weights)
     callbacks = build_callbacks(cfg)

@@ -95,10 +95,20 @@ class PlatformModel(nn.Module):
         fine-tuning (``transdiff-train init_weights=<folder>``)."""
         self.load_state_dict(source.state_dict())
 
+    def load_pretrained(self) -> None:
+        """Where a model starts from published weights (an ImageNet encoder), load them: a training calls this
+        first, so that ``init_weights`` and a resumed checkpoint replace them. Most models have none."""
+
+    def parameter_groups(self) -> list[dict]:
+        """The optimizer's parameter groups; a group's ``lr_scale`` multiplies the optimizer's rate for it."""
+        return [{"params": [p for p in self.parameters() if p.requires_grad]}]
+
     def configure_optimizers(self):
         if self.optimizer_factory is None:
             raise ValueError(f"{type(self).__name__} has no optimizer in its config (model.optimizer)")
-        optimizer = self.optimizer_factory(params=[p for p in self.parameters() if p.requires_grad])
+        optimizer = self.optimizer_factory(params=self.parameter_groups())
+        for group in optimizer.param_groups:
+            group["lr"] *= group.get("lr_scale", 1.0)
         if self.scheduler_factory is None:
             return optimizer
         scheduler = self.scheduler_factory(optimizer=optimizer)

@@ -17,6 +17,7 @@ from torch import nn
 
 from transdiff.data.sample import CONTACT, OCCLUSION, UNLABELLED, known_normals
 from transdiff.models.base import PlatformModel, network_input
+from transdiff.models.efficientnet import EfficientUNet
 from transdiff.models.unet import UNet
 
 #: Output channels of each task: mask logits (background, transparent), boundary logits (background,
@@ -32,6 +33,11 @@ class PriorsNet(nn.Module):
     lists of task names, e.g. ``[[mask, boundary], [normals]]``: the normals of their own network, so that
     weighting the glass's normals (:class:`PriorsLoss` ``glass_normals_weight``) takes no capacity from the mask
     (with one shared UNet a glass-normals weight of 4 cost the mask IoU 0.74 -> 0.52 on the cpu set's test split).
+
+    ``backbone``: ``unet``, a :class:`~transdiff.models.unet.UNet` of ``widths`` trained from scratch, or
+    ``efficientnet_lite0``, an :class:`~transdiff.models.efficientnet.EfficientUNet` whose encoder starts from
+    ImageNet when ``pretrained`` (:meth:`load_pretrained`, which a training calls first: ``init_weights`` or a
+    resumed checkpoint then replace them, and inference never reads them).
     """
 
     def __init__(
@@ -39,8 +45,17 @@ class PriorsNet(nn.Module):
         in_channels: int,
         widths: Sequence[int] = (32, 64, 128, 256),
         shared: bool | Sequence[Sequence[str]] = True,
+        backbone: str = "unet",
+        pretrained: bool = True,
     ):
         super().__init__()
+        builders = {
+            "unet": lambda out_channels: UNet(in_channels, out_channels, widths),
+            "efficientnet_lite0": lambda out_channels: EfficientUNet(in_channels, out_channels),
+        }
+        if backbone not in builders:
+            raise ValueError(f"priors: backbone must be one of {sorted(builders)}, got {backbone!r}")
+        self.pretrained = pretrained and backbone != "unet"
         # the module names of the two first layouts ("shared", one per task) stay, for their checkpoints
         if shared is True:
             groups = {"shared": tuple(HEADS)}
@@ -55,8 +70,14 @@ class PriorsNet(nn.Module):
                 )
         self.groups = groups
         self.nets = nn.ModuleDict(
-            {name: UNet(in_channels, sum(HEADS[t] for t in tasks), widths) for name, tasks in groups.items()}
+            {name: builders[backbone](sum(HEADS[t] for t in tasks)) for name, tasks in groups.items()}
         )
+
+    def load_pretrained(self) -> None:
+        """Each network's encoder from ImageNet, where the backbone has pretrained weights and ``pretrained``."""
+        if self.pretrained:
+            for net in self.nets.values():
+                net.encoder.load_imagenet()
 
     def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         out = {}
@@ -162,14 +183,36 @@ class GeometryPriors(PlatformModel):
         loss: PriorsLoss | None = None,
         use_raw_depth: bool = False,
         max_depth: float = 3.0,
+        encoder_lr_scale: float = 1.0,
     ):
         super().__init__(optimizer, scheduler)
+        self.encoder_lr_scale = encoder_lr_scale
         self.use_raw_depth = use_raw_depth
         self.max_depth = max_depth
         self.net = net(in_channels=5 if use_raw_depth else 3)
         self.loss = loss or PriorsLoss()
         #: the val and test metrics, made where first updated (:meth:`_metric`)
         self.metrics = nn.ModuleDict()
+
+    def load_pretrained(self) -> None:
+        self.net.load_pretrained()
+
+    def parameter_groups(self) -> list[dict]:
+        """A pretrained encoder's parameters learn at ``encoder_lr_scale`` times the rest's rate: a small rate
+        keeps more of the ImageNet features that are the point of starting from them."""
+        encoder = {
+            id(p)
+            for net in self.net.nets.values()
+            if hasattr(net, "encoder")
+            for p in net.encoder.parameters()
+        }
+        groups = super().parameter_groups()[0]["params"]
+        if not encoder or self.encoder_lr_scale == 1.0:
+            return [{"params": groups}]
+        return [
+            {"params": [p for p in groups if id(p) not in encoder]},
+            {"params": [p for p in groups if id(p) in encoder], "lr_scale": self.encoder_lr_scale},
+        ]
 
     def forward(self, rgb: torch.Tensor, raw_depth: torch.Tensor) -> dict[str, torch.Tensor]:
         """Logits of the mask and boundaries and unnormalised normals, each (B, C, H, W)."""
