@@ -25,3 +25,9 @@ worst_glasses:
   # <run>/worst_glasses.png: crops of the test loop's glasses of largest median error
   _target_: transdiff.callbacks.worst_glasses.WorstGlasses
   count: 8
+fixture_frames:
+  # fixtures/<frame>/rmse and glass_median_error at every validation: the model on the public-format fixture
+  # frames (a real D435 frame, a Blender render) where their folder is there (a priors training: the depth the
+  # global optimization completes from its priors)
+  _target_: transdiff.callbacks.fixtures.FixtureEvaluation
+  root: ${oc.env:TRANSDIFF_FIXTURES,${paths.root_dir}/../shared/fixtures}/cleargrasp

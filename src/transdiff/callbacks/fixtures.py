@@ -1,0 +1,88 @@
+"""Frames nobody here rendered, measured at every validation: the foreign-frame figure beside the synthetic one.
+
+Our renders are a proxy; what users run on is a real camera's frame. The public-format fixture frames (a real
+ClearGrasp D435 frame and a ClearGrasp Blender render, ``../shared/fixtures/cleargrasp`` beside the checkout) are
+few, so they decide nothing alone, but a training whose synthetic validation improves while they get worse is
+learning our renders: this callback puts both in the same log, every validation.
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+from pathlib import Path
+
+import lightning as L
+import torch
+from torch.utils.data import DataLoader
+
+from transdiff.metrics.glass import per_glass_errors
+
+log = logging.getLogger(__name__)
+
+#: the fixture frames by the name they are logged under, and the ClearGrasp subsets that hold them
+FRAMES = {"real": "real-*", "blender": "synthetic-*"}
+LOG_GROUP = "fixtures"
+
+
+class FixtureEvaluation(L.Callback):
+    """At the end of every validation, the model's depth on each fixture frame: ``fixtures/<frame>/rmse``
+    (transparent pixels, metres) and ``fixtures/<frame>/glass_median_error`` (the median over its glasses of
+    each glass's median |error|, metres). A priors training is measured by the depth the global optimization
+    completes from its priors (ClearGrasp-style, as the later stages use them).
+
+    ``root``: the ClearGrasp-format folder; where it is missing the callback says so once and logs nothing.
+    """
+
+    def __init__(self, root: str | None):
+        super().__init__()
+        self.root = Path(root) if root else None
+        self.frames: dict[str, list[dict]] = {}
+
+    def setup(self, trainer, pl_module, stage: str) -> None:
+        if stage != "fit" or self.frames:
+            return
+        from transdiff.data.cleargrasp import ClearGrasp
+
+        if self.root is None or not self.root.is_dir():
+            log.info("fixture frames: none at %s, so no foreign-frame figures in this training", self.root)
+            return
+        # at the training frames' size (None: as they are)
+        size = getattr(getattr(trainer, "datamodule", None), "image_size", None)
+        for name, subset in FRAMES.items():
+            frames = ClearGrasp(self.root, "test", size, subsets=[subset])
+            if len(frames):
+                self.frames[name] = list(DataLoader(frames, batch_size=len(frames)))
+
+    def _depth_model(self, pl_module):
+        """What turns a batch into depth: the model itself, or priors under a global optimization."""
+        from transdiff.models.cleargrasp import ClearGraspBaseline
+        from transdiff.models.priors import GeometryPriors
+
+        model = getattr(pl_module, "model", pl_module)
+        if not isinstance(model, GeometryPriors):
+            return model
+        refiner = ClearGraspBaseline(uncertainty_modes=0).to(pl_module.device)
+        refiner.use_priors(copy.deepcopy(model), checkpoint=None)  # a copy: use_priors freezes what it takes
+        return refiner
+
+    @torch.no_grad()
+    def on_validation_epoch_end(self, trainer, pl_module) -> None:
+        if not self.frames or trainer.sanity_checking:
+            return
+        model = self._depth_model(pl_module)
+        device = pl_module.device
+        for name, batches in self.frames.items():
+            squared, count, glasses = 0.0, 0, []
+            for batch in batches:
+                batch = {k: v.to(device) if torch.is_tensor(v) else v for k, v in batch.items()}
+                depth = model.predict_depth(batch).float()
+                gt, glass = batch["gt_depth"], (batch["mask"] > 0.5) & (batch["gt_depth"] > 0)
+                squared += float(((depth - gt)[glass] ** 2).sum())
+                count += int(glass.sum())
+                glasses.append(per_glass_errors(depth.cpu(), gt.cpu(), batch["glass_ids"].cpu())[0])
+            errors = torch.cat(glasses)
+            values = {"rmse": (squared / max(count, 1)) ** 0.5}
+            if len(errors):
+                values["glass_median_error"] = float(errors.median())
+            pl_module.log_dict({f"{LOG_GROUP}/{name}/{k}": v for k, v in values.items()}, rank_zero_only=True)
