@@ -4,6 +4,8 @@ file is refused by name; the shipped weights reproduce their full-precision run.
 from __future__ import annotations
 
 import json
+import sys
+from importlib.metadata import entry_points
 
 import numpy as np
 import pytest
@@ -190,6 +192,15 @@ def test_export_replaces_one_part_of_a_published_set_and_keeps_the_others_files(
     with pytest.raises(SystemExit):
         export.main(["--priors", str(priors), "--base", str(base), "--out", str(out)])
     assert "already holds a published set" in capsys.readouterr().err
+    # the command as the shell runs it (the installed console script) exits 0: make weights goes on
+    (script,) = [e for e in entry_points(group="console_scripts") if e.name == "transdiff-export"]
+    monkeypatch.setattr(sys, "argv", ["transdiff-export", "--priors", str(priors), "--base", str(base), "--out",
+                                      str(tmp_path / "command")])  # fmt: skip
+    with pytest.raises(SystemExit) as exit_status:
+        sys.exit(script.load()())
+    assert exit_status.value.code is None and read_index(tmp_path / "command")["sources"]["priors"] == str(
+        priors
+    )
     replaced = export.main(["--priors", str(priors), "--base", str(base), "--out", str(out), "--replace"])
     assert read_index(replaced)["parts"]["priors"]["source_checkpoint"] == str(priors)
     # the reference is the published diffusion with the new full-precision priors; the folder reproduces it

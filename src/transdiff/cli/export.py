@@ -261,5 +261,11 @@ def main(argv: list[str] | None = None) -> Path:
     return out
 
 
-if __name__ == "__main__":
+def console_main() -> None:
+    """The ``transdiff-export`` command: :func:`main`, exit status 0. The folder ``main`` returns is for Python
+    callers: a console script hands its return value to ``sys.exit``, which exits 1 for anything but a number."""
     main()
+
+
+if __name__ == "__main__":
+    console_main()
