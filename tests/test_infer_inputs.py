@@ -144,6 +144,15 @@ def test_an_uncertainty_weight_without_the_uncertainty_is_refused(tmp_path, caps
     assert _parse("--out", tmp_path / "new", "--no-uncertainty")  # alone it is a setting like any other
 
 
+def test_an_uncertainty_file_asked_for_without_the_uncertainty_is_refused(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        _parse("--out", tmp_path / "new", "--no-uncertainty", "--formats", "png,uncertainty")
+    assert "--formats asks for the uncertainty that --no-uncertainty skips" in capsys.readouterr().err
+    # the default formats list the uncertainty too: with --no-uncertainty it is left out, not refused
+    assert _parse("--out", tmp_path / "new", "--no-uncertainty", "--formats", "png,npy")
+    assert _parse("--out", tmp_path / "new", "--no-uncertainty")
+
+
 def _dead_pid() -> int:
     """The pid of a process that has exited (and been reaped)."""
     process = subprocess.Popen(["true"])
