@@ -211,7 +211,11 @@ def check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -
         parser.error(
             "--uncertainty-weight penalises the uncertainty that --no-uncertainty skips: drop one of them"
         )
-    if args.uncertainty is False and "uncertainty" in formats and args.formats != parser.get_default("formats"):
+    if (
+        args.uncertainty is False
+        and "uncertainty" in formats
+        and args.formats != parser.get_default("formats")
+    ):
         parser.error("--formats asks for the uncertainty that --no-uncertainty skips: drop one of them")
     out = Path(args.out)
     if out.exists() and not out.is_dir():
