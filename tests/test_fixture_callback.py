@@ -70,5 +70,21 @@ def test_priors_are_measured_by_the_depth_completed_from_them(fixtures_dir, monk
     assert all(p.requires_grad for p in priors.parameters())
 
 
+class _OffGlass(RawDepth):
+    """The ground truth, 2 cm too far on the glass, and wrong by metres off it (which no figure may count)."""
+
+    def predict_depth(self, batch: dict) -> torch.Tensor:
+        glass = batch["mask"] > 0.5
+        return torch.where(glass, batch["gt_depth"] + 0.02, batch["gt_depth"] + 3.0)
+
+
+def test_the_figures_are_those_of_a_known_error(fixtures_dir, monkeypatch):
+    logged = _logged(FixtureEvaluation(str(fixtures_dir / "cleargrasp")), _OffGlass(), monkeypatch)
+    assert set(logged) == {
+        f"fixtures/{n}/{k}" for n in ("real", "blender") for k in ("rmse", "glass_median_error")
+    }
+    assert all(value == pytest.approx(0.02, abs=1e-6) for value in logged.values()), logged
+
+
 def test_without_the_fixture_folder_nothing_is_logged(tmp_path, monkeypatch):
     assert _logged(FixtureEvaluation(str(tmp_path / "absent")), RawDepth(), monkeypatch) == {}

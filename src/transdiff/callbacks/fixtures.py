@@ -16,6 +16,7 @@ import lightning as L
 import torch
 from torch.utils.data import DataLoader
 
+from transdiff.metrics.depth import per_image_metrics, summarize
 from transdiff.metrics.glass import per_glass_errors
 
 log = logging.getLogger(__name__)
@@ -27,11 +28,12 @@ LOG_GROUP = "fixtures"
 
 class FixtureEvaluation(L.Callback):
     """At the end of every validation, the model's depth on each fixture frame: ``fixtures/<frame>/rmse``
-    (transparent pixels, metres) and ``fixtures/<frame>/glass_median_error`` (the median over its glasses of
+    (transparent pixels, metres; a mean over the frame's images, as the test metrics) and ``fixtures/<frame>/glass_median_error`` (the median over its glasses of
     each glass's median |error|, metres). A priors training is measured by the depth the global optimization
     completes from its priors (ClearGrasp-style, as the later stages use them).
 
-    ``root``: the ClearGrasp-format folder; where it is missing the callback says so once and logs nothing.
+    ``root``: the ClearGrasp-format folder; where it is missing the callback says so once and logs nothing, as
+    for a frame without labelled glass.
     """
 
     def __init__(self, root: str | None):
@@ -73,16 +75,20 @@ class FixtureEvaluation(L.Callback):
         model = self._depth_model(pl_module)
         device = pl_module.device
         for name, batches in self.frames.items():
-            squared, count, glasses = 0.0, 0, []
+            values, counted, glasses = [], [], []
             for batch in batches:
                 batch = {k: v.to(device) if torch.is_tensor(v) else v for k, v in batch.items()}
-                depth = model.predict_depth(batch).float()
-                gt, glass = batch["gt_depth"], (batch["mask"] > 0.5) & (batch["gt_depth"] > 0)
-                squared += float(((depth - gt)[glass] ** 2).sum())
-                count += int(glass.sum())
-                glasses.append(per_glass_errors(depth.cpu(), gt.cpu(), batch["glass_ids"].cpu())[0])
+                depth = model.predict_depth(batch).float().cpu()
+                gt = batch["gt_depth"].cpu()
+                frame_values, frame_counted = per_image_metrics(depth, gt, batch["mask"].cpu() > 0.5)
+                values.append(frame_values)
+                counted.append(frame_counted)
+                glasses.append(per_glass_errors(depth, gt, batch["glass_ids"].cpu())[0])
+            summary = summarize(torch.cat(values), torch.cat(counted))
+            if not summary["num_images"]:  # no labelled glass: a 0 logged would read as perfect
+                continue
+            logged = {"rmse": summary["rmse"]}
             errors = torch.cat(glasses)
-            values = {"rmse": (squared / max(count, 1)) ** 0.5}
             if len(errors):
-                values["glass_median_error"] = float(errors.median())
-            pl_module.log_dict({f"{LOG_GROUP}/{name}/{k}": v for k, v in values.items()}, rank_zero_only=True)
+                logged["glass_median_error"] = float(errors.median())
+            pl_module.log_dict({f"{LOG_GROUP}/{name}/{k}": v for k, v in logged.items()}, rank_zero_only=True)

@@ -40,10 +40,11 @@ class SameConv2d(nn.Conv2d):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         pads = []
-        for size, kernel, stride in zip(
-            x.shape[:-3:-1], self.kernel_size[::-1], self.stride[::-1], strict=True
+        for size, kernel, stride, dilation in zip(
+            x.shape[:-3:-1], self.kernel_size[::-1], self.stride[::-1], self.dilation[::-1], strict=True
         ):
-            total = max((math.ceil(size / stride) - 1) * stride + kernel - size, 0)
+            reach = (kernel - 1) * dilation + 1
+            total = max((math.ceil(size / stride) - 1) * stride + reach - size, 0)
             pads += [total // 2, total - total // 2]
         return F.conv2d(F.pad(x, pads), self.weight, self.bias, self.stride, 0, self.dilation, self.groups)
 
@@ -80,7 +81,10 @@ class EfficientNetLite0Encoder(nn.Module):
     """The Lite0 stem and 16 blocks; :meth:`forward` returns the features at strides 2, 4, 8, 16 and 32.
 
     ``in_channels`` above 3 (the raw depth and its validity) get stem filters of their own, zero at the start, so
-    that the pretrained network sees its RGB as it was trained to.
+    that the extra channels change nothing of the pretrained network's RGB path at the start. Its RGB arrives
+    with every network's normalisation here (``network_input``: ImageNet's mean and std), not Lite's own
+    ``(255 x - 127) / 128``: close enough that the sample photograph is recognised (class score 0.37 against
+    0.46), and the fine-tuning adapts the rest.
     """
 
     channels = (16, 24, 40, 112, 320)

@@ -206,12 +206,14 @@ class GeometryPriors(PlatformModel):
             if hasattr(net, "encoder")
             for p in net.encoder.parameters()
         }
-        groups = super().parameter_groups()[0]["params"]
-        if not encoder or self.encoder_lr_scale == 1.0:
-            return [{"params": groups}]
+        params = super().parameter_groups()[0]["params"]
+        if not encoder:
+            return [{"params": params}]
+        # two groups whatever the scale: a run resumed with another encoder_lr_scale has the optimizer state's
+        # shape
         return [
-            {"params": [p for p in groups if id(p) not in encoder]},
-            {"params": [p for p in groups if id(p) in encoder], "lr_scale": self.encoder_lr_scale},
+            {"params": [p for p in params if id(p) not in encoder]},
+            {"params": [p for p in params if id(p) in encoder], "lr_scale": self.encoder_lr_scale},
         ]
 
     def forward(self, rgb: torch.Tensor, raw_depth: torch.Tensor) -> dict[str, torch.Tensor]:
