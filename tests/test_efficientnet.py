@@ -14,6 +14,7 @@ import torch.nn.functional as F
 from torch.utils.data import DataLoader
 
 from test_priors import QUIET, labelled_toy_batches, small_priors
+from transdiff.experiment import start_weights
 from transdiff.models.base import network_input
 from transdiff.models.efficientnet import EfficientNetLite0Encoder, EfficientUNet, SameConv2d, _bn
 from transdiff.models.priors import GeometryPriors, PriorsNet
@@ -124,7 +125,7 @@ def test_a_training_starts_from_imagenet_and_a_resumed_one_from_its_checkpoint(t
     batches = DataLoader(labelled_toy_batches(4, 2), batch_size=None)
     model = _lite_priors()
     assert not torch.equal(_encoder_stem(model), imagenet_stem)
-    model.load_pretrained()
+    start_weights(model, init_weights=None)
     torch.testing.assert_close(_encoder_stem(model), imagenet_stem)
     trainer = L.Trainer(max_steps=1, default_root_dir=tmp_path, **QUIET)
     trainer.fit(as_lightning(model), train_dataloaders=batches)
@@ -133,7 +134,7 @@ def test_a_training_starts_from_imagenet_and_a_resumed_one_from_its_checkpoint(t
     saved = _encoder_stem(model)
     assert not torch.equal(saved, imagenet_stem)  # it trained
     resumed = _lite_priors()
-    resumed.load_pretrained()
+    start_weights(resumed, init_weights=None)
     # max_steps reached: the resumed fit restores the checkpoint and takes no step
     trainer = L.Trainer(max_steps=1, default_root_dir=tmp_path, **QUIET)
     trainer.fit(as_lightning(resumed), batches, ckpt_path=checkpoint)
@@ -141,8 +142,19 @@ def test_a_training_starts_from_imagenet_and_a_resumed_one_from_its_checkpoint(t
     # without `pretrained`, a training starts from its random weights
     scratch = _lite_priors(pretrained=False)
     before = _encoder_stem(scratch)
-    scratch.load_pretrained()
+    start_weights(scratch, init_weights=None)
     torch.testing.assert_close(_encoder_stem(scratch), before)
+
+
+def test_a_fine_tuning_of_published_weights_reads_no_imagenet_weights(monkeypatch):
+    from transdiff import experiment
+
+    model = _lite_priors()
+    monkeypatch.setattr(model, "load_pretrained", lambda: pytest.fail("read ImageNet under init_weights"))
+    started = []
+    monkeypatch.setattr(experiment, "warm_start", lambda m, folder: started.append((m, folder)))
+    start_weights(model, init_weights="weights/some-set")
+    assert started == [(model, "weights/some-set")]
 
 
 def test_the_encoder_learns_at_its_share_of_the_rate():

@@ -110,6 +110,15 @@ def resume_checkpoint(cfg: DictConfig, run_dir: Path) -> str | None:
     return str(path)
 
 
+def start_weights(model: PlatformModel, init_weights: str | Path | None) -> None:
+    """Where a training's parameters start: the published part ``init_weights`` names, else the model's own
+    pretrained ones (an ImageNet encoder); a resumed run's checkpoint replaces either when the fit starts."""
+    if init_weights:
+        warm_start(model, init_weights)
+    else:
+        model.load_pretrained()
+
+
 def warm_start(model: PlatformModel, folder: str | Path) -> None:
     """``model`` with the parameters of the part of the weights folder that has its stage (fine-tuning a
     published model on other data or another refined depth); a resumed run then continues from its own
@@ -206,9 +215,7 @@ def train(cfg: DictConfig) -> float | None:
     run_dir = Path(cfg.paths.output_dir)
     datamodule = instantiate(cfg.data)
     model = build_model(cfg.model)
-    model.load_pretrained()  # first: init_weights and a resumed checkpoint replace what it loads
-    if cfg.get("init_weights"):
-        warm_start(model, cfg.init_weights)
+    start_weights(model, cfg.get("init_weights"))
     callbacks = build_callbacks(cfg)
     _require_metrics_callback(callbacks)
     loggers = build_loggers(cfg, run_dir)
