@@ -40,7 +40,13 @@ def exported(stage_runs, tmp_path_factory) -> dict:
     parts = {"transdiff": checkpoints["transdiff"], "priors": checkpoints["priors"]}
     base = tmp_path_factory.mktemp("weights")
     return {
-        dtype: export_weights(parts, base / dtype, dtype, card="# toy", extra={"data": "toy"})
+        dtype: export_weights(
+            parts,
+            base / dtype,
+            dtype,
+            card="# toy",
+            extra={"data": "toy", "metrics": {"transdiff": {"rmse": 0.1}}, "commands": {"priors": "train"}},
+        )
         for dtype in ("float32", "float16")
     } | {"checkpoints": checkpoints}
 
@@ -168,7 +174,10 @@ def test_export_replaces_one_part_of_a_published_set_and_keeps_the_others_files(
     )
     assert new["parts"]["priors"]["source_checkpoint"] == str(priors)
     assert new["sources"] == {"priors": str(priors), "transdiff": str(base)}
-    assert new["data"] == "toy"  # the base's records stay
+    assert new["data"] == "toy"  # the base's records stay, but not the figures and commands of its models
+    assert "metrics" not in new and "commands" not in new
+    same = read_index(export.main(["--base", str(base), "--out", str(tmp_path / "same")]))
+    assert same["metrics"] == old["metrics"] and same["commands"] == old["commands"]  # no part replaced
     # the card is the base's (no log of replacements: weights.json's sources say what replaced which part)
     card = (out / "MODEL_CARD.md").read_text()
     assert card.startswith("# toy") and card.count("## Files") == 1

@@ -242,7 +242,10 @@ def main(argv: list[str] | None = None) -> Path:
         card, extra = plan_card(args.plan_dir, args.data, error_mm, checkpoints)
     elif args.base is not None:
         card = _base_card(args.base)
-        kept = {k: v for k, v in read_index(args.base).items() if k not in ("format", "image_size", "parts")}
+        # the base's test figures and commands are those of the models it had: gone with any part replaced
+        stale = ("metrics", "commands") if checkpoints else ()
+        dropped = ("format", "image_size", "parts", *stale)
+        kept = {k: v for k, v in read_index(args.base).items() if k not in dropped}
         extra = kept | {"half_precision_median_error_mm": error_mm}
     else:
         card = f"# Weights `{args.out.name}`\n\nHalf precision changes the depth by {error_mm:.3f} mm (median).\n"
