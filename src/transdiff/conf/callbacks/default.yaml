@@ -30,4 +30,4 @@ fixture_frames:
   # frames (a real D435 frame, a Blender render) where their folder is there (a priors training: the depth the
   # global optimization completes from its priors)
   _target_: transdiff.callbacks.fixtures.FixtureEvaluation
-  root: ${oc.env:TRANSDIFF_FIXTURES,${paths.root_dir}/../shared/fixtures}/cleargrasp
+  root: ${paths.fixtures_dir}/cleargrasp
