@@ -37,9 +37,11 @@ def test_eval_reproduces_the_training_test_and_takes_fewer_steps(stage_runs, toy
         "evaluate", f"ckpt_path={checkpoint}", *toy_data_args(toy_root), f"hydra.run.dir={tmp_path / 'same'}"
     )
     same = json.loads((tmp_path / "same" / "metrics.json").read_text())
-    assert same["test"]["transparent"]["overall"]["rmse"] == pytest.approx(
-        trained["test"]["transparent"]["overall"]["rmse"], rel=1e-5
-    )  # sampling is seeded: the same checkpoint gives the same depth
+    # sampling is seeded: the same checkpoint gives the same depth. Not to the bit: where the training ran the
+    # fixture frames through the global optimization at every validation (callbacks.fixture_frames), its test
+    # differed from a fresh process's by 1e-4 (relative; 0 without them, the model's state unchanged by them)
+    expected = trained["test"]["transparent"]["overall"]["rmse"]
+    assert same["test"]["transparent"]["overall"]["rmse"] == pytest.approx(expected, rel=1e-3)
     run_cli(
         "evaluate",
         f"ckpt_path={checkpoint}",

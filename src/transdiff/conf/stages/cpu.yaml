@@ -26,15 +26,18 @@ stages:
     args: [profile=cpu, "out_dir=${data_root}", train_scenes=350]
     cores: 2
   priors:
-    # first: the critical path (priors -> refined-depth cache -> TransDiff), on both cores (3.4 s a step, 26 min;
-    # about 5 s on one; max_time: a guard on a slower machine). [16..128]: 4x cheaper than the default [32..256];
-    # the raw depth as input too: its holes and see-through depth on glass tell the mask. 462 steps: the learning
-    # curve's 154 / 308 / 462 steps gave 0.84 / 0.56 / 0.50 cm median glass error (refined depth); the shipped
-    # priors are such a run
+    # first: the critical path (priors -> refined-depth cache -> TransDiff), on both cores (2.2-2.3 s a step on
+    # two threads; 36 min measured on one thread beside another training; max_time: a guard on a slower machine). The ImageNet-pretrained EfficientNet-Lite0
+    # encoder on RGB alone, its rate a tenth of the decoder's, the glass's normals weighted: on the real fixture
+    # frame its glass normals are 23 degrees off against the from-scratch UNet's 46 (README, "Pretrained
+    # priors"); the raw depth as input taught the from-scratch priors our sensor model's holes, which do not
+    # transfer. 462 steps: the learning curve's 154 / 308 / 462 steps gave 0.84 / 0.56 / 0.50 cm median glass
+    # error (refined depth, generator 1.2's set); the shipped priors are such a run
     command: train
     cores: 2
-    args: [experiment=priors, data=synthetic, "data.root=${data_root}", "model.net.widths=[16,32,64,128]",
-           model.use_raw_depth=true, trainer.max_steps=462, trainer.max_epochs=100,
+    args: [experiment=priors, data=synthetic, "data.root=${data_root}", model.net.backbone=efficientnet_lite0,
+           model.use_raw_depth=false, model.loss.glass_normals_weight=4, model.encoder_lr_scale=0.1,
+           trainer.max_steps=462, trainer.max_epochs=100,
            trainer.check_val_every_n_epoch=3, "trainer.max_time=00:00:35:00", data.train_frames=175]
     after: [data]
   refine:
