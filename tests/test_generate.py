@@ -417,3 +417,46 @@ def test_the_domain_gap_report_counts_the_test_splits_raw_depth(generated):
     assert report["glass_missing"] == pytest.approx(missing_on_glass / glass)
     assert report["rest_missing"] == pytest.approx(missing_rest / rest)
     assert report["rest_missing"] < 0.1 < report["glass_missing"]  # the glass-only sensor: holes on the glass
+
+
+def test_a_scene_with_a_container_holds_its_glasses_on_the_containers_floor(cache_dir):
+    """Objects dropped into a tote land inside it, resting on its floor (or on each other), and the tote is an
+    opaque object of the scene; a scene that draws no container is the scene of a set without containers."""
+    from dataclasses import replace
+
+    from transdiff.synth.generate import GeneratorConfig, SceneConfig, build_scene, sample_container
+
+    scene_config = SceneConfig(
+        max_glasses=3, max_distractors=1, variants_per_shape=1, container_probability=1.0
+    )
+    config = GeneratorConfig(out_dir="", scene=scene_config)
+    seed = 11
+    scene = build_scene(config, "train", seed, cache_dir)
+    containers = [o for o in scene.objects if o.name.startswith("container")]
+    assert len(containers) == 1 and not containers[0].transparent
+    assert len({o.instance_id for o in scene.objects}) == len(scene.objects)
+    container_rng = np.random.default_rng([seed, 4])
+    container_rng.random()  # the draw that chose a container
+    container = sample_container(container_rng, scene_config)
+    inner, floor = container.inner_half, container.floor_top
+    inside = 0
+    for obj in scene.objects:
+        if obj is containers[0]:
+            continue
+        vertices = obj.world_mesh().vertices
+        if np.all(np.abs(vertices[:, :2]) <= inner + 1e-3):
+            inside += 1
+            assert vertices[:, 2].min() >= floor - 1e-3  # never through the floor
+    assert inside >= len(scene.objects) - 2  # nearly all of them fell in
+    assert any(o.transparent for o in scene.objects)
+
+    never = replace(config, scene=replace(scene_config, container_probability=0.0))
+    seed = next(s for s in range(100) if np.random.default_rng([s, 4]).random() >= 0.5)
+    sometimes = replace(config, scene=replace(scene_config, container_probability=0.5))
+    for a, b in zip(
+        build_scene(never, "train", seed, cache_dir).objects,
+        build_scene(sometimes, "train", seed, cache_dir).objects,
+        strict=True,
+    ):
+        assert a.name == b.name
+        np.testing.assert_array_equal(a.pose, b.pose)

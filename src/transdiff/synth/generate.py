@@ -37,7 +37,7 @@ from transdiff.synth import glassware
 from transdiff.synth.appearance import environment_map, table_texture
 from transdiff.synth.labels import boundary_labels
 from transdiff.synth.photo import PhotoConfig, photograph
-from transdiff.synth.physics import Body, settle
+from transdiff.synth.physics import Body, StaticBox, settle
 from transdiff.synth.scene import (
     Camera,
     GlassMaterial,
@@ -95,6 +95,12 @@ class SceneConfig:
     max_walls: int = 3
     #: how far (m) a wall stands beyond the table's edge, drawn per wall
     wall_gap: tuple[float, float] = (0.2, 1.5)
+    #: chance that a scene's objects are dropped into an open container standing on the table (a tote or bin,
+    #: as in pick-and-place cells and ClearGrasp's renders); 0: never (generator 1.3)
+    container_probability: float = 0.0
+    #: the container's inner length and width (m, each drawn) and its walls' height (m, drawn)
+    container_size: tuple[float, float] = (0.22, 0.5)
+    container_height: tuple[float, float] = (0.05, 0.16)
 
 
 @dataclass
@@ -192,6 +198,49 @@ def _distractor(rng: np.random.Generator) -> trimesh.Trimesh:
     return mesh
 
 
+@dataclass
+class Container:
+    """An open box on the table at the origin: the mesh that is rendered and the boxes that the physics holds
+    still, both from the same walls (object frame = world frame, its floor's top at ``floor_top``)."""
+
+    mesh: trimesh.Trimesh
+    boxes: list[StaticBox]
+    inner_half: np.ndarray  # (2,) half the inner length and width
+    floor_top: float
+
+
+def sample_container(rng: np.random.Generator, config: SceneConfig) -> Container:
+    inner = rng.uniform(*config.container_size, 2)
+    height = float(rng.uniform(*config.container_height))
+    wall = float(rng.uniform(0.005, 0.012))
+    floor = 0.006
+    outer = inner + 2 * wall
+    # (centre, extents) of the floor and the four walls
+    parts = [((0, 0, floor / 2), (outer[0], outer[1], floor))]
+    for axis in (0, 1):
+        for side in (-1, 1):
+            centre = [0.0, 0.0, (floor + height) / 2]
+            centre[axis] = side * (inner[axis] + wall) / 2
+            extents = [outer[0], outer[1], height - floor]
+            extents[axis] = wall
+            parts.append((tuple(centre), tuple(extents)))
+    boxes, meshes = [], []
+    for centre, extents in parts:
+        pose = trimesh.transformations.translation_matrix(centre)
+        boxes.append(StaticBox(pose, np.asarray(extents) / 2))
+        meshes.append(trimesh.creation.box(extents=extents, transform=pose))
+    return Container(trimesh.util.concatenate(meshes), boxes, inner / 2, floor)
+
+
+def container_material(rng: np.random.Generator) -> OpaqueMaterial:
+    """Mostly the greys and blacks of plastic totes, now and then a coloured bin."""
+    if rng.random() < 0.65:
+        color = np.full(3, rng.uniform(0.04, 0.7)) * rng.uniform(0.95, 1.05, 3)
+    else:
+        color = rng.uniform(0.05, 0.8, 3)
+    return OpaqueMaterial(tuple(np.clip(color, 0, 1).tolist()), float(rng.uniform(0.3, 0.8)))
+
+
 def _convex_obj(mesh: trimesh.Trimesh, cache_dir: Path) -> Path:
     """A convex mesh's own OBJ (distractors need no decomposition)."""
     digest = hashlib.sha1(mesh.vertices.tobytes() + mesh.faces.tobytes()).hexdigest()[:16]
@@ -213,13 +262,18 @@ def drop_pose(rng: np.random.Generator, mesh: trimesh.Trimesh, spread: float, he
     return rotation
 
 
-def _onto_table(mesh: trimesh.Trimesh, pose: np.ndarray, margin: float = 0.004) -> np.ndarray:
-    """PyBullet rests bodies on its contact margin, about 1 mm above the table: put a resting object down on it,
-    so that depth and contact edges show a glass touching the table."""
+def _onto_table(
+    mesh: trimesh.Trimesh, pose: np.ndarray, margin: float = 0.004, supports: tuple[float, ...] = (0.0,)
+) -> np.ndarray:
+    """PyBullet rests bodies on its contact margin, about 1 mm above the table: put a resting object down on it
+    (or on another support's top, such as a container's floor), so that depth and contact edges show a glass
+    touching it."""
     lowest = float((mesh.vertices @ pose[:3, :3].T + pose[:3, 3])[:, 2].min())
-    if 0.0 < lowest < margin:
-        pose = pose.copy()
-        pose[2, 3] -= lowest
+    for support in supports:
+        if 0.0 < lowest - support < margin:
+            pose = pose.copy()
+            pose[2, 3] -= lowest - support
+            break
     return pose
 
 
@@ -229,6 +283,14 @@ def build_scene(config: GeneratorConfig, split: str, seed: int, cache_dir: Path)
     # the room draws from its own stream: without a room, the scene is generator 1.2's
     room_rng = np.random.default_rng([seed, 3])
     scene_config = config.scene
+    # so does the container: without one, the scene is generator 1.3's
+    container_rng = np.random.default_rng([seed, 4])
+    container = None
+    spread = scene_config.spread
+    if container_rng.random() < scene_config.container_probability:
+        container = sample_container(container_rng, scene_config)
+        spread = min(spread, float(container.inner_half.min()) - 0.035)
+    supports = (0.0,) if container is None else (0.0, container.floor_top)
     shapes = glassware.NOVEL_SHAPES if split == "test-novel" else glassware.KNOWN_SHAPES
     for _ in range(10):
         count = int(rng.integers(scene_config.min_glasses, scene_config.max_glasses + 1))
@@ -247,15 +309,15 @@ def build_scene(config: GeneratorConfig, split: str, seed: int, cache_dir: Path)
                 collision = _convex_obj(mesh, cache_dir)
                 material = OpaqueMaterial(tuple(rng.uniform(0.05, 0.9, 3)), float(rng.uniform(0.2, 0.8)))
             side = glass and rng.random() < scene_config.side_probability
-            pose = drop_pose(rng, mesh, scene_config.spread, 0.01 + 0.12 * index, side)
+            pose = drop_pose(rng, mesh, spread, 0.01 + 0.12 * index, side)
             objects.append(PlacedObject(f"{name}#{variant}", mesh, pose, material, index + 1))
             bodies.append(Body(collision, float(mesh.volume * 1500), pose, mesh.center_mass))
         table = Table(table_texture(rng))
         if scene_config.room:
             table.size = float(room_rng.uniform(*scene_config.table_size))
-        poses = settle(bodies, table.size / 2)
+        poses = settle(bodies, table.size / 2, static=container.boxes if container else ())
         objects = [
-            PlacedObject(o.name, o.mesh, _onto_table(o.mesh, p), o.material, o.instance_id)
+            PlacedObject(o.name, o.mesh, _onto_table(o.mesh, p, supports=supports), o.material, o.instance_id)
             for o, p in zip(objects, poses, strict=True)
             if p is not None
         ]
@@ -274,6 +336,9 @@ def build_scene(config: GeneratorConfig, split: str, seed: int, cache_dir: Path)
         intrinsics(config), config.width, config.height, look_at(centre + distance * direction, centre)
     )
     room = sample_room(room_rng, scene_config, table, camera) if scene_config.room else None
+    if container is not None:
+        material = container_material(container_rng)
+        objects.append(PlacedObject("container#-1", container.mesh, np.eye(4), material, len(bodies) + 1))
     return Scene(objects, table, camera, sample_lights(rng), environment_map(rng), seed=seed, room=room)
 
 

@@ -23,6 +23,14 @@ class Body:
     centre_of_mass: np.ndarray  # (3,) in the object frame
 
 
+@dataclass
+class StaticBox:
+    """A box that does not move (a container's wall or floor): its world pose (4, 4) and half extents (3,)."""
+
+    pose: np.ndarray
+    half_extents: np.ndarray
+
+
 def pose_from_bullet(position, quaternion, centre_of_mass: np.ndarray) -> np.ndarray:
     """PyBullet tracks the inertial frame (at the centre of mass); the scene wants the mesh frame."""
     pose = np.eye(4)
@@ -37,6 +45,21 @@ def add_table(client: int, half_size: float, friction: float = 0.8) -> int:
         pb.GEOM_BOX, halfExtents=[half_size, half_size, 0.025], physicsClientId=client
     )
     body = pb.createMultiBody(0, table, basePosition=[0, 0, -0.025], physicsClientId=client)
+    pb.changeDynamics(body, -1, lateralFriction=friction, physicsClientId=client)
+    return body
+
+
+def add_static_box(client: int, box: StaticBox, friction: float = 0.6) -> int:
+    shape = pb.createCollisionShape(
+        pb.GEOM_BOX, halfExtents=np.asarray(box.half_extents).tolist(), physicsClientId=client
+    )
+    body = pb.createMultiBody(
+        0,
+        shape,
+        basePosition=box.pose[:3, 3].tolist(),
+        baseOrientation=Rotation.from_matrix(box.pose[:3, :3]).as_quat().tolist(),
+        physicsClientId=client,
+    )
     pb.changeDynamics(body, -1, lateralFriction=friction, physicsClientId=client)
     return body
 
@@ -75,13 +98,17 @@ def settle(
     table_half_size: float,
     max_seconds: float = 4.0,
     rest_speed: float = 2e-3,
+    static: tuple[StaticBox, ...] | list[StaticBox] = (),
 ) -> list[np.ndarray | None]:
-    """Simulate until every body rests (or ``max_seconds``); returns final poses, None for a body off the table."""
+    """Simulate until every body rests (or ``max_seconds``); returns final poses, None for a body off the table.
+    ``static`` boxes stand on the table and do not move (a container the bodies fall into)."""
     client = pb.connect(pb.DIRECT)
     try:
         pb.setGravity(0, 0, -9.81, physicsClientId=client)
         pb.setPhysicsEngineParameter(fixedTimeStep=TIME_STEP, numSolverIterations=150, physicsClientId=client)
         add_table(client, table_half_size)
+        for box in static:
+            add_static_box(client, box)
         ids = [
             add_glass(client, body.collision_file, body.centre_of_mass, body.mass, body.pose)
             for body in bodies
