@@ -9,7 +9,8 @@
 #   variant (mitsuba: auto = llvm_ad_rgb where Dr.Jit's LLVM passes a tiny test render, else scalar_rgb with a
 #   warning; $TRANSDIFF_MITSUBA_VARIANT says what auto means), contact_sheet (<out_dir>/contact_sheet.png),
 #   scene.max_glasses, scene.min_elevation_deg (90 = top-down), sensor.hole_fraction ([low, high] per glass),
-#   sensor=d435 (an active stereo camera's holes everywhere; conf/sensor/), scene.room, photo.enabled.
+#   sensor=d435 (an active stereo camera's holes everywhere; conf/sensor/), scene.room, photo.enabled,
+#   scene.container_probability (scenes dropped into a tote; 0 in every profile).
 #   train_scenes (make only the first N train scenes of the set; val and test whole: make cpu uses 175).
 defaults:
   - generate_schema
