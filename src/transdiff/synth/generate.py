@@ -210,6 +210,7 @@ class Container:
 
 
 def sample_container(rng: np.random.Generator, config: SceneConfig) -> Container:
+    """A tote of drawn size: a 6 mm floor and four walls 5-12 mm thick, axis-aligned with the table."""
     inner = rng.uniform(*config.container_size, 2)
     height = float(rng.uniform(*config.container_height))
     wall = float(rng.uniform(0.005, 0.012))
@@ -289,7 +290,8 @@ def build_scene(config: GeneratorConfig, split: str, seed: int, cache_dir: Path)
     spread = scene_config.spread
     if container_rng.random() < scene_config.container_probability:
         container = sample_container(container_rng, scene_config)
-        spread = min(spread, float(container.inner_half.min()) - 0.035)
+        # drop within the tote (a glass's radius from its walls)
+        spread = max(min(spread, float(container.inner_half.min()) - 0.035), 0.01)
     supports = (0.0,) if container is None else (0.0, container.floor_top)
     shapes = glassware.NOVEL_SHAPES if split == "test-novel" else glassware.KNOWN_SHAPES
     for _ in range(10):
