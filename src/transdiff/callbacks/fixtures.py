@@ -29,8 +29,9 @@ LOG_GROUP = "fixtures"
 class FixtureEvaluation(L.Callback):
     """At the end of every validation, the model's depth on each fixture frame: ``fixtures/<frame>/rmse``
     (transparent pixels, metres; a mean over the frame's images, as the test metrics) and
-    ``fixtures/<frame>/glass_median_error`` (the median over its glasses of each glass's median |error|, metres). A priors training is measured by the depth the global optimization
-    completes from its priors (ClearGrasp-style, as the later stages use them).
+    ``fixtures/<frame>/glass_median_error`` (the median over its glasses of each glass's median |error|, metres).
+    A priors training is measured by the depth the global optimization completes from its priors (ClearGrasp-style,
+    as the later stages use them).
 
     ``root``: the ClearGrasp-format folder; where it is missing the callback says so once and logs nothing, as
     for a frame without labelled glass.

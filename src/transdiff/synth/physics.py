@@ -41,12 +41,10 @@ def pose_from_bullet(position, quaternion, centre_of_mass: np.ndarray) -> np.nda
 
 def add_table(client: int, half_size: float, friction: float = 0.8) -> int:
     """A static 5 cm thick table whose top is the plane z = 0."""
-    table = pb.createCollisionShape(
-        pb.GEOM_BOX, halfExtents=[half_size, half_size, 0.025], physicsClientId=client
-    )
-    body = pb.createMultiBody(0, table, basePosition=[0, 0, -0.025], physicsClientId=client)
-    pb.changeDynamics(body, -1, lateralFriction=friction, physicsClientId=client)
-    return body
+    pose = np.eye(4)
+    pose[2, 3] = -0.025
+    slab = StaticBox(pose, np.array([half_size, half_size, 0.025]))
+    return add_static_box(client, slab, friction)
 
 
 def add_static_box(client: int, box: StaticBox, friction: float = 0.6) -> int:

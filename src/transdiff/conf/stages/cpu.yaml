@@ -26,8 +26,9 @@ stages:
     args: [profile=cpu, "out_dir=${data_root}", train_scenes=350]
     cores: 2
   priors:
-    # first: the critical path (priors -> refined-depth cache -> TransDiff), on both cores (2.2-2.3 s a step on
-    # two threads; 36 min measured on one thread beside another training; max_time: a guard on a slower machine). The ImageNet-pretrained EfficientNet-Lite0
+    # first: the critical path (priors -> refined-depth cache -> TransDiff), on both cores (2.2-3.5 s a step on
+    # two threads, validations included: 36 min alone on 2 threads and on one beside another training, both
+    # measured 2026-12-24; max_time: a guard on a slower machine). The ImageNet-pretrained EfficientNet-Lite0
     # encoder on RGB alone, its rate a tenth of the decoder's, the glass's normals weighted: on the real fixture
     # frame its glass normals are 23 degrees off against the from-scratch UNet's 46 (README, "Pretrained
     # priors"); the raw depth as input taught the from-scratch priors our sensor model's holes, which do not
