@@ -547,3 +547,90 @@ def test_the_refined_uncertainty_reaches_the_condition_and_the_decoder_when_aske
         plain.decoder.guide[0].in_channels == 5
         and plain.visual_condition.depth.input_projection.module.in_channels == 2
     )
+
+
+def tiny_correction_model(**settings) -> TransDiff:
+    return tiny_transdiff(latent_target="correction", correction_scale=8.0, decoder=None, **settings)
+
+
+def test_an_untrained_correction_chain_returns_the_refined_depth_to_the_bit():
+    """The denoiser's last layer starts at zero: a chain that outputs no correction leaves the condition as it
+    is, whatever the codec's own error on it (here an untrained codec's, centimetres)."""
+    torch.manual_seed(0)
+    model = tiny_correction_model(num_inference_steps=3).eval()
+    batch = scene_batch(2)
+    assert torch.equal(model.predict(batch, num_samples=3)["depth"], batch["refined_depth"])
+    codec_error = model.codec.decode(model.codec.encode(batch["refined_depth"])) - batch["refined_depth"]
+    assert float(codec_error.abs().max()) > 0.01
+
+
+def test_the_correction_target_lives_on_the_glass_and_decodes_to_the_codecs_own_depths():
+    model = tiny_correction_model()
+    batch = scene_batch(1, (32, 48))
+    clean = model.codec.encode(batch["gt_depth"])
+    target = model.glass_correction(batch, clean, batch["refined_depth"])
+    cells = torch.nn.functional.max_pool2d(batch["mask"].float(), model.codec.downsample).bool()
+    assert target.shape == clean.shape
+    assert not target[~cells.expand_as(target)].any() and target[cells.expand_as(target)].abs().sum() > 0
+    # the whole correction, everywhere: refined + D(E(gt)) - D(E(refined))
+    whole = model.correction_scale * (clean - model.codec.encode(batch["refined_depth"]))
+    expected = (
+        batch["refined_depth"]
+        + model.codec.decode(clean)
+        - model.codec.decode(model.codec.encode(batch["refined_depth"]))
+    ).clamp(min=0.0)
+    torch.testing.assert_close(model.corrected_depth(whole, batch["refined_depth"]), expected)
+
+
+def test_the_correction_target_learns_which_way_each_glass_is_off():
+    """Half the frames' refined glass is 4 cm too far, half 4 cm too near, the RGB tells which (the glass's
+    brightness): no single shift helps here (its best is none), so only a denoiser that reads its inputs brings
+    unseen frames' glass most of the way back. The correction goes through the codec, so the codec is trained
+    first (an untrained one's latent space has no usable directions)."""
+    from functools import partial
+
+    torch.manual_seed(0)
+
+    def two_ways(n: int, seed: int) -> dict:
+        scenes = biased_scenes(n, seed, offset=0.04)
+        sign = torch.tensor([1.0, -1.0]).repeat(n // 2)[:, None, None, None]
+        mask = scenes["mask"]
+        error = scenes["refined_depth"] - scenes["gt_depth"]
+        rgb = torch.where(mask, 0.5 + 0.4 * (sign > 0), scenes["rgb"])
+        return scenes | {"refined_depth": scenes["gt_depth"] + sign * error, "rgb": rgb}
+
+    train, unseen = two_ways(16, seed=1), two_ways(4, seed=2)
+    autoencoder = DepthAutoencoderModel(
+        SmallDepthAutoencoder(widths=(8, 16, 16), latent_channels=4), partial(torch.optim.Adam, lr=3e-3)
+    )
+    depths = {
+        "gt_depth": torch.cat([train["gt_depth"], train["refined_depth"]]),
+        "mask": train["mask"].repeat(2, 1, 1, 1),
+    }
+    optimizer = autoencoder.configure_optimizers()
+    for _ in range(60):
+        loss = autoencoder.training_step(depths, 0)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    model = tiny_correction_model(
+        codec=autoencoder.codec, num_inference_steps=2, training_mode="target_steps", target_steps=2
+    )
+    fit(model, train, steps=75)
+    glass = unseen["mask"]
+    before = float((unseen["refined_depth"] - unseen["gt_depth"])[glass].abs().mean())
+    after = float((model.predict_depth(unseen) - unseen["gt_depth"])[glass].abs().mean())
+    assert before == pytest.approx(0.04)
+    assert after < 0.4 * before, after
+
+
+def test_the_correction_target_is_refused_where_it_cannot_work():
+    with pytest.raises(ValueError, match="needs conditioning=refined and model.decoder=null"):
+        tiny_transdiff(latent_target="correction")
+    with pytest.raises(ValueError, match="needs conditioning=refined"):
+        tiny_transdiff(latent_target="correction", decoder=None, conditioning="only_rgb")
+    with pytest.raises(ValueError, match="latent_target must be"):
+        tiny_transdiff(latent_target="residual")
+    with pytest.raises(ValueError, match="correction_scale must be > 0"):
+        tiny_transdiff(latent_target="correction", decoder=None, correction_scale=0.0)
+    assert tiny_correction_model().decoder is None

@@ -10,6 +10,13 @@ configured target. The loss is ``ddim_weight * L_ddim + pixel_weight * L_pixel +
   from the final estimate, plus (light decoder) that of the depth decoded from the ground-truth latent, which
   teaches the decoder the latent space itself.
 
+``latent_target`` says what the chain denoises. ``depth``: the latent of the ground-truth depth, decoded by the
+decoder (the paper's). ``correction``: the latent correction of the refined depth on the glass,
+``correction_scale * (E(gt) - E(refined))`` inside the glass's latent cells and zero elsewhere, whose depth is
+``refined + D(E(refined) + c / correction_scale) - D(E(refined))`` with the frozen codec ``E``, ``D``: a chain that
+outputs zero returns the refined depth exactly (the denoiser's last layer starts at zero), so the network learns
+only what is wrong with its condition, not the whole frame again.
+
 ``glass_weight * L_glass`` adds the mean absolute error (metres) on the transparent pixels of those same decoded
 depths: the scale-invariant ``L_pixel`` spreads over the whole frame and forgives part of a global offset, while a
 grasp needs the glass's absolute depth.
@@ -53,6 +60,7 @@ from transdiff.profiling import stage, timed
 log = logging.getLogger(__name__)
 
 Conditioning = Literal["refined", "only_rgb"]
+LatentTarget = Literal["depth", "correction"]
 TrainingMode = Literal["standard", "target_steps"]
 
 
@@ -87,6 +95,8 @@ class TransDiff(DepthCompletionModel):
         pixel_loss: ScaleInvariantLoss | None = None,
         sampling_seed: int = 0,
         uncertainty_input: bool = False,
+        latent_target: LatentTarget = "depth",
+        correction_scale: float = 1.0,
     ):
         super().__init__(optimizer, scheduler)
         if conditioning not in ("refined", "only_rgb"):
@@ -97,6 +107,17 @@ class TransDiff(DepthCompletionModel):
             )
         if training_mode == "target_steps" and not (target_steps and target_steps >= 1):
             raise ValueError("transdiff: training_mode=target_steps needs model.target_steps >= 1")
+        if latent_target not in ("depth", "correction"):
+            raise ValueError(
+                f"transdiff: latent_target must be 'depth' or 'correction', got {latent_target!r}"
+            )
+        if latent_target == "correction" and (conditioning != "refined" or decoder is not None):
+            raise ValueError(
+                "transdiff: latent_target=correction corrects the refined depth through the frozen codec: it needs "
+                "conditioning=refined and model.decoder=null"
+            )
+        if correction_scale <= 0:
+            raise ValueError(f"transdiff: correction_scale must be > 0, got {correction_scale}")
         if num_inference_steps < 1 or num_samples < 1:
             raise ValueError(
                 "transdiff: num_inference_steps and num_samples must be >= 1, got "
@@ -119,6 +140,12 @@ class TransDiff(DepthCompletionModel):
         self.denoiser = denoiser(
             latent_channels=codec.latent_channels, condition_channels=self.visual_condition.channels
         )
+        self.latent_target = latent_target
+        self.correction_scale = correction_scale
+        if latent_target == "correction":
+            last = self.denoiser.out[-1].module
+            torch.nn.init.zeros_(last.weight)
+            torch.nn.init.zeros_(last.bias)
         self.decoder = (
             decoder(
                 latent_channels=codec.latent_channels,
@@ -265,8 +292,10 @@ class TransDiff(DepthCompletionModel):
         refined_depth: torch.Tensor | None,
         refined_uncertainty: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """Depth (B, 1, H, W) metres from latents: the decoder (guided by the frame) if there is one, else the
-        codec's."""
+        """Depth (B, 1, H, W) metres from latents: the corrected refined depth (``latent_target=correction``),
+        the decoder (guided by the frame) if there is one, else the codec's."""
+        if self.latent_target == "correction":
+            return self.corrected_depth(latent, refined_depth)
         if self.decoder is None:
             return self.codec.decode(latent).float()
         return self.decoder(latent, rgb, refined_depth, refined_uncertainty)
@@ -281,11 +310,33 @@ class TransDiff(DepthCompletionModel):
     ) -> torch.Tensor:
         """:meth:`decode` of ``n`` chains' latents per frame (B * n, in frame order), the guided decoder's
         features of each frame computed once for its chains."""
+        if self.latent_target == "correction":
+            return self.corrected_depth(latent, refined_depth, n)
         if isinstance(self.decoder, GuidedDepthDecoder):
             frame = self.decoder.frame_features(rgb, refined_depth, refined_uncertainty)
             return self.decoder.decode(latent, frame)
         guide = refined_depth.repeat_interleave(n, dim=0) if refined_depth is not None else None
         return self.decode(latent, rgb.repeat_interleave(n, dim=0), guide)
+
+    def corrected_depth(
+        self, correction: torch.Tensor, refined_depth: torch.Tensor, n: int = 1
+    ) -> torch.Tensor:
+        """``refined + D(E(refined) + c / correction_scale) - D(E(refined))`` for ``n`` chains' corrections per
+        frame (consecutive): the codec's own error on the refined depth cancels, so a zero correction is the
+        refined depth to the bit."""
+        with torch.no_grad():
+            base = self.codec.encode(refined_depth).float().repeat_interleave(n, dim=0)
+            unchanged = self.codec.decode(base).float()
+        moved = self.codec.decode(base + correction / self.correction_scale).float()
+        return (refined_depth.repeat_interleave(n, dim=0) + (moved - unchanged)).clamp(min=0.0)
+
+    def glass_correction(self, batch: dict, clean: torch.Tensor, refined_depth: torch.Tensor) -> torch.Tensor:
+        """The training target of ``latent_target=correction``: the scaled latent difference between the ground
+        truth and the refined depth in the latent cells that hold glass, zero elsewhere (where the pipeline keeps
+        the sensor's depth)."""
+        with torch.no_grad():
+            cells = F.max_pool2d(batch["mask"].float(), self.codec.downsample)
+            return self.correction_scale * (clean - self.codec.encode(refined_depth).float()) * cells
 
     def condition(
         self,
@@ -303,23 +354,24 @@ class TransDiff(DepthCompletionModel):
         refined = self.refine(batch)
         guide = refined.get("depth"), refined.get("uncertainty")
         condition = self.condition(batch, *guide)
-        noise = torch.randn_like(clean)
+        target = clean if self.latent_target == "depth" else self.glass_correction(batch, clean, guide[0])
+        noise = torch.randn_like(target)
         timesteps = torch.randint(
-            0, self.train_scheduler.config.num_train_timesteps, (clean.shape[0],), device=clean.device
+            0, self.train_scheduler.config.num_train_timesteps, (target.shape[0],), device=target.device
         )
-        noisy = self.train_scheduler.add_noise(clean, noise, timesteps)
+        noisy = self.train_scheduler.add_noise(target, noise, timesteps)
         output = self.denoiser(noisy, timesteps, condition).float()
-        ddim = F.mse_loss(output, training_target(self.train_scheduler, clean, noise, timesteps))
+        ddim = F.mse_loss(output, training_target(self.train_scheduler, target, noise, timesteps))
         if self.training_mode == "standard":
             estimate = predicted_clean(self.train_scheduler, output, noisy, timesteps)
         else:
             estimate = ddim_sample(
                 lambda x, t: self.denoiser(x, t, condition).float(),
                 self.chain_scheduler,
-                torch.randn_like(clean),
+                torch.randn_like(target),
                 self.target_steps,
             )
-        latent = F.mse_loss(estimate, clean)
+        latent = F.mse_loss(estimate, target)
         gt = batch["gt_depth"]
         decoded = [self.decode(estimate, batch["rgb"], *guide)]
         if self.decoder is not None:

@@ -31,6 +31,13 @@ sampling_seed: 0
 # the refined depth's uncertainty (the global optimization's looseness and the mask's doubt) as a further input of
 # the condition and the decoder: where the refined depth is likely wrong, i.e. where to correct it
 uncertainty_input: false
+# what the chain denoises: depth (the latent of the depth, the paper's) or correction (the latent correction of the
+# refined depth on the glass, through the frozen codec; needs decoder: null): a chain that outputs zero returns the
+# refined depth, so the denoiser learns only where and how its condition is wrong
+latent_target: depth
+# correction latents x this: about unit spread on the glass, the scale the noise schedule assumes (the published
+# codec's E(gt) - E(refined) on the val glass: std 0.13)
+correction_scale: 8.0
 ddim_weight: 1.0
 pixel_weight: 1.0
 latent_weight: 1.0
