@@ -634,3 +634,20 @@ def test_the_correction_target_is_refused_where_it_cannot_work():
     with pytest.raises(ValueError, match="correction_scale must be > 0"):
         tiny_transdiff(latent_target="correction", decoder=None, correction_scale=0.0)
     assert tiny_correction_model().decoder is None
+
+
+def test_the_raw_depth_reaches_the_condition_when_asked():
+    torch.manual_seed(0)
+    model = tiny_transdiff(raw_depth_input=True).eval()
+    batch = scene_batch(2)
+    holes = batch | {"raw_depth": torch.zeros_like(batch["raw_depth"])}
+    condition = model.condition(batch, batch["refined_depth"])
+    assert float((condition - model.condition(holes, batch["refined_depth"])).abs().max()) > 1e-4
+    with pytest.raises(ValueError, match="raw_depth_input needs the frame's raw_depth"):
+        model.condition({k: v for k, v in batch.items() if k != "raw_depth"}, batch["refined_depth"])
+    # a training step back-propagates into the raw depth's input weights (channels 2, 3 of the depth branch)
+    model.train()
+    model.training_step(batch, 0).backward()
+    weight = model.visual_condition.depth.input_projection.module.weight
+    assert weight.shape[1] == 4 and float(weight.grad[:, 2:].abs().sum()) > 0
+    assert tiny_transdiff().visual_condition.depth.input_projection.module.in_channels == 2

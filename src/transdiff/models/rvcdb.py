@@ -98,7 +98,9 @@ class MultiScaleEncoder(nn.Module):
 
 class VisualCondition(nn.Module):
     """The fused visual condition ``c`` at the latent resolution, from RGB and (optionally) the refined depth,
-    and with ``uses_uncertainty`` its uncertainty (where the refined depth is likely wrong)."""
+    with ``uses_uncertainty`` its uncertainty (where the refined depth is likely wrong) and with
+    ``uses_raw_depth`` the sensor's raw depth and its validity (what the sensor saw on the glass: the strongest
+    per-glass cue of how wrong the refined depth is there)."""
 
     def __init__(
         self,
@@ -107,13 +109,15 @@ class VisualCondition(nn.Module):
         use_refined_depth: bool = True,
         max_depth: float = 3.0,
         uses_uncertainty: bool = False,
+        uses_raw_depth: bool = False,
     ):
         super().__init__()
         self.channels = channels
         self.max_depth = max_depth
         self.uses_uncertainty = uses_uncertainty and use_refined_depth
+        self.uses_raw_depth = uses_raw_depth and use_refined_depth
         self.rgb = MultiScaleEncoder(3, widths, channels)
-        depth_channels = 2 + self.uses_uncertainty
+        depth_channels = 2 + self.uses_uncertainty + 2 * self.uses_raw_depth
         self.depth = MultiScaleEncoder(depth_channels, widths, channels) if use_refined_depth else None
         self.projection = nn.Sequential(
             norm(channels), nn.SiLU(), nn.Conv2d(channels, channels, 3, padding=1)
@@ -129,6 +133,7 @@ class VisualCondition(nn.Module):
         refined_depth: torch.Tensor | None,
         latent_size: tuple[int, int],
         refined_uncertainty: torch.Tensor | None = None,
+        raw_depth: torch.Tensor | None = None,
     ) -> torch.Tensor:
         if not self.use_refined_depth:
             refined_depth = None
@@ -137,7 +142,12 @@ class VisualCondition(nn.Module):
         if self.depth is not None:
             if refined_depth is None:
                 raise ValueError("refined conditioning needs the initially refined depth")
-            fused = fused + self.depth(x[:, 3:])
+            depth = x[:, 3:]
+            if self.uses_raw_depth:
+                if raw_depth is None:
+                    raise ValueError("transdiff: model.raw_depth_input needs the frame's raw_depth")
+                depth = torch.cat([depth, network_input(rgb, raw_depth, self.max_depth)[:, 3:]], dim=1)
+            fused = fused + self.depth(depth)
         return self.projection(resize_to(fused, latent_size))
 
 

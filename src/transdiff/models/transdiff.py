@@ -97,6 +97,7 @@ class TransDiff(DepthCompletionModel):
         uncertainty_input: bool = False,
         latent_target: LatentTarget = "depth",
         correction_scale: float = 1.0,
+        raw_depth_input: bool = False,
     ):
         super().__init__(optimizer, scheduler)
         if conditioning not in ("refined", "only_rgb"):
@@ -136,6 +137,7 @@ class TransDiff(DepthCompletionModel):
             use_refined_depth=conditioning == "refined",
             max_depth=codec.max_depth,
             uses_uncertainty=self.uncertainty_input,
+            uses_raw_depth=raw_depth_input,
         )
         self.denoiser = denoiser(
             latent_channels=codec.latent_channels, condition_channels=self.visual_condition.channels
@@ -345,7 +347,8 @@ class TransDiff(DepthCompletionModel):
         refined_uncertainty: torch.Tensor | None = None,
     ) -> torch.Tensor:
         size = self.latent_size(batch["rgb"].shape[-2:])
-        return self.visual_condition(batch["rgb"], refined_depth, size, refined_uncertainty)
+        raw = batch.get("raw_depth") if self.visual_condition.uses_raw_depth else None
+        return self.visual_condition(batch["rgb"], refined_depth, size, refined_uncertainty, raw)
 
     # -- training ----------------------------------------------------------------------------------------------
 

@@ -31,6 +31,9 @@ sampling_seed: 0
 # the refined depth's uncertainty (the global optimization's looseness and the mask's doubt) as a further input of
 # the condition and the decoder: where the refined depth is likely wrong, i.e. where to correct it
 uncertainty_input: false
+# the sensor's raw depth and its validity as a further input of the condition: what the sensor saw on the glass
+# (holes, background, surface hits) says more of how wrong the refined depth is there than the refined depth does
+raw_depth_input: false
 # what the chain denoises: depth (the latent of the depth, the paper's) or correction (the latent correction of the
 # refined depth on the glass, through the frozen codec; needs decoder: null): a chain that outputs zero returns the
 # refined depth, so the denoiser learns only where and how its condition is wrong
