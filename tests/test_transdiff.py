@@ -651,3 +651,27 @@ def test_the_raw_depth_reaches_the_condition_when_asked():
     weight = model.visual_condition.depth.input_projection.module.weight
     assert weight.shape[1] == 4 and float(weight.grad[:, 2:].abs().sum()) > 0
     assert tiny_transdiff().visual_condition.depth.input_projection.module.in_channels == 2
+
+
+def test_an_averaged_task_loads_what_it_saves_so_an_ema_run_resumes():
+    """What Lightning's EMAWeightAveraging does with a checkpoint: the averaged model's state under the model's
+    own keys in ``state_dict`` (what every checkpoint of the platform holds), loaded back into a fresh average at
+    resume. It failed on every key before the task's load hook (a resumed EMA training stopped at once)."""
+    from torch.optim.swa_utils import AveragedModel
+
+    from transdiff.models.task import as_lightning
+
+    torch.manual_seed(0)
+    saved = AveragedModel(as_lightning(tiny_transdiff()))
+    state = saved.state_dict()
+    platform = {k.removeprefix("module."): v for k, v in state.items() if k.startswith("module.")}
+    assert set(platform) == set(tiny_transdiff().state_dict())
+    torch.manual_seed(1)
+    resumed = AveragedModel(as_lightning(tiny_transdiff()))
+    resumed.load_state_dict(
+        {"module." + k: v for k, v in platform.items()} | {"n_averaged": state["n_averaged"]}
+    )
+    for (name, a), b in zip(
+        saved.module.model.state_dict().items(), resumed.module.model.state_dict().values(), strict=True
+    ):
+        assert torch.equal(a, b), name

@@ -54,6 +54,7 @@ class LightningTask(L.LightningModule):
             raise TypeError(f"LightningTask runs a transdiff PlatformModel, not {type(model).__name__}")
         self.model = model
         object.__setattr__(model, "task", self)
+        self.register_load_state_dict_pre_hook(_model_keys_under_prefix)
 
     @property
     def stage(self) -> str:
@@ -67,6 +68,15 @@ class LightningTask(L.LightningModule):
 
     def load_state_dict(self, state_dict: Mapping[str, Any], strict: bool = True, assign: bool = False):
         return self.model.load_state_dict(state_dict, strict=strict, assign=assign)
+
+
+def _model_keys_under_prefix(task, state_dict, prefix, *_) -> None:
+    """A task inside another module (Lightning's ``EMAWeightAveraging`` wraps it in an ``AveragedModel``) saves
+    the model's own keys under its prefix (:meth:`LightningTask.state_dict`) but is loaded child by child, which
+    looks for them under ``prefix + "model."``: this moves them there, so that such a run resumes."""
+    inner = prefix + "model."
+    for key in [k for k in state_dict if k.startswith(prefix) and not k.startswith(inner)]:
+        state_dict[inner + key[len(prefix) :]] = state_dict.pop(key)
 
 
 for _name in HOOKS:
