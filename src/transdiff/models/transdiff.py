@@ -96,7 +96,7 @@ class TransDiff(DepthCompletionModel):
         sampling_seed: int = 0,
         uncertainty_input: bool = False,
         latent_target: LatentTarget = "depth",
-        correction_scale: float = 1.0,
+        correction_scale: float = 8.0,
         raw_depth_input: bool = False,
     ):
         super().__init__(optimizer, scheduler)
