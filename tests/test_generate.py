@@ -460,3 +460,34 @@ def test_a_scene_with_a_container_holds_its_glasses_on_the_containers_floor(cach
     ):
         assert a.name == b.name
         np.testing.assert_array_equal(a.pose, b.pose)
+
+
+def _tiny_frame(value: float) -> dict[str, np.ndarray]:
+    image = np.full((4, 6), value, np.float32)
+    return {
+        "rgb": np.zeros((4, 6, 3), np.uint8),
+        "depth": image,
+        "raw_depth": image,
+        "normals": np.zeros((4, 6, 3), np.float32),
+        "mask": np.zeros((4, 6), bool),
+        "boundaries": np.zeros((4, 6), np.uint8),
+        "instance": np.zeros((4, 6), np.uint16),
+        "outcome": np.zeros((4, 6), np.uint8),
+    }
+
+
+def test_a_scene_another_run_finished_meanwhile_is_kept_and_this_copy_dropped(tmp_path):
+    """Two runs on one folder (or a killed run's orphaned worker) may render the same scene: the second to finish
+    keeps the first's sample (the same pixels by construction) instead of failing the whole run at its rename."""
+    from transdiff.synth.generate import _write_sample
+
+    folder = tmp_path / "samples" / "000003"
+    _write_sample(folder, _tiny_frame(0.5), {"run": "first"})
+    _write_sample(folder, _tiny_frame(0.5), {"run": "second"})
+    assert json.loads((folder / "meta.json").read_text()) == {"run": "first"}
+    assert read_exr_depth(folder / "depth.exr")[0, 0] == pytest.approx(0.5)
+    assert [p.name for p in folder.parent.iterdir()] == ["000003"], "the second copy is removed"
+    stray = tmp_path / "samples" / "000004"  # a folder that is not a finished sample is never taken for one
+    (stray / "junk").mkdir(parents=True)
+    with pytest.raises(OSError):
+        _write_sample(stray, _tiny_frame(0.5), {"run": "third"})

@@ -385,7 +385,14 @@ def _write_sample(folder: Path, frame: dict[str, np.ndarray], meta: dict) -> Non
     write_image(temporary / "instance.png", frame["instance"].astype(np.uint16))
     write_image(temporary / "sensor_outcome.png", frame["outcome"])
     (temporary / "meta.json").write_text(json.dumps(meta, indent=1))
-    os.replace(temporary, folder)
+    try:
+        os.replace(temporary, folder)
+    except OSError:
+        if not (folder / "meta.json").is_file():
+            raise
+        # another run on the same folder (or a killed run's orphaned worker) finished this scene meanwhile: the
+        # same pixels, since scene i depends only on (seed, i), so its copy stands
+        shutil.rmtree(temporary, ignore_errors=True)
 
 
 def generate_sample(config: GeneratorConfig, sample_id: str, split: str, seed: int, threads: int = 1) -> str:
