@@ -239,19 +239,27 @@ def test_help_and_usage_errors_load_none_of_the_models_libraries():
 
 def test_the_pipeline_and_its_outputs_load_no_training_libraries():
     """A trained model runs in plain PyTorch: loading the pipeline, completing a frame and writing its files
-    import neither Lightning nor torchmetrics (two seconds of transdiff-infer's start-up); a training still
-    gets a LightningModule of the same model (LightningTask), with the model's own state-dict keys."""
+    (every format, the panel too) import neither Lightning nor torchmetrics (two seconds of transdiff-infer's
+    start-up) nor matplotlib (0.3 s; the panel is drawn with OpenCV); a training still gets a LightningModule
+    of the same model (LightningTask), with the model's own state-dict keys."""
     probe = (
-        "import sys\n"
+        "import sys, tempfile\n"
         "import numpy as np\n"
         "import transdiff.cli.infer, transdiff.inference.api, transdiff.inference.outputs\n"
+        "from transdiff.inference.api import infer_frame\n"
+        "from transdiff.inference.frames import RGBDFrame\n"
+        "from transdiff.inference.outputs import write_frame_outputs\n"
         "from transdiff.pipeline import TransDiffPipeline\n"
         "pipeline = TransDiffPipeline.from_pretrained()\n"
         "rng = np.random.default_rng(0)\n"
         "K = np.array([[60.0, 0, 32], [0, 60.0, 24], [0, 0, 1]])\n"
-        "out = pipeline(rng.random((48, 64, 3)), np.full((48, 64), 0.7, np.float32), K, image_size=(48, 64))\n"
-        "assert np.isfinite(out['depth']).all()\n"
-        "print(sorted(name for name in ('lightning', 'torchmetrics', 'pybullet') if name in sys.modules))\n"
+        "frame = RGBDFrame('probe', rng.random((48, 64, 3)), np.full((48, 64), 0.7, np.float32), K)\n"
+        "out = infer_frame(pipeline, frame.rgb, frame.depth, frame.K, image_size=(48, 64))\n"
+        "assert np.isfinite(out.depth).all()\n"
+        "files = write_frame_outputs(tempfile.mkdtemp(), frame, out)\n"
+        "assert {'panel.png', 'uncertainty.png'} <= {f.name for f in files}, files\n"
+        "names = ('lightning', 'torchmetrics', 'pybullet', 'matplotlib')\n"
+        "print(sorted(name for name in names if name in sys.modules))\n"
         "import pickle\n"
         "from transdiff.models.task import as_lightning\n"
         "task = as_lightning(pipeline.model)\n"

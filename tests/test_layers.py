@@ -15,7 +15,7 @@ LAYERS = (
     ("experiment", "demo", "stages", "refine"),
     ("pipeline", "grasp", "inference", "callbacks", "weights"),
     ("models",),
-    ("data", "metrics", "geometry", "synth", "report", "visualize", "profiling"),
+    ("data", "metrics", "geometry", "synth", "report", "visualize", "pictures", "profiling"),
     ("io", "configs", "conf", "pretrained"),
 )
 RANK = {name: rank for rank, names in enumerate(LAYERS) for name in names}

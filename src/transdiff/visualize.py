@@ -13,15 +13,8 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from transdiff.io import write_atomic  # noqa: E402
+from transdiff.pictures import colour_depth, depth_range  # noqa: E402
 from transdiff.profiling import STAGES, Measurement, TimingTargets  # noqa: E402
-
-
-def depth_range(*depths: np.ndarray) -> tuple[float, float]:
-    valid = np.concatenate([d[d > 0] for d in depths] or [np.zeros(1)])
-    if valid.size == 0:
-        return 0.0, 1.0
-    low, high = np.percentile(valid, [1, 99])
-    return float(low), float(max(high, low + 1e-3))
 
 
 def depth_panel(
@@ -83,11 +76,6 @@ def save_figure(figure: plt.Figure, path: str | Path, dpi: int = 90) -> Path:
         return write_atomic(path, lambda tmp: figure.savefig(tmp, dpi=dpi, format="png"))
     finally:
         plt.close(figure)
-
-
-def colour_depth(depth: np.ndarray, low: float, high: float) -> np.ndarray:
-    shown = plt.get_cmap("turbo")(np.clip((depth - low) / (high - low), 0, 1))[..., :3]
-    return np.where(depth[..., None] > 0, shown, 0.0)
 
 
 BOUNDARY_COLOURS = np.array([[0, 0, 0], [1.0, 0.2, 0.2], [0.2, 0.6, 1.0]])

@@ -7,7 +7,8 @@ import numpy as np
 
 from transdiff.geometry.camera import project
 from transdiff.grasp.grasp_format import FINGER_LENGTH
-from transdiff.visualize import colour_depth, depth_range, plt
+from transdiff.pictures import colour_depth, depth_range
+from transdiff.visualize import plt
 
 #: the error row's colour scale: +-this (m), blue nearer than the truth, red farther
 ERROR_RANGE_M = 0.02

@@ -15,6 +15,7 @@ import json
 from collections.abc import Iterable
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from transdiff.geometry.camera import backproject_valid
@@ -30,7 +31,7 @@ from transdiff.inference.folders import (
 from transdiff.inference.frames import RGBDFrame
 from transdiff.inference.grasping import grasp_records
 from transdiff.io import write_atomic, write_exr, write_image
-from transdiff.visualize import depth_range, plt, save_figure  # plt with visualize's Agg backend
+from transdiff.pictures import colour_map, panel_image
 
 
 def write_depth_png(path: str | Path, depth: np.ndarray) -> Path:
@@ -75,64 +76,23 @@ def uncertainty_description(maximum: float) -> str:
     return f"TransDiff uncertainty (the samples' spread and the refined depth's own), magma colour map, 0 to {maximum:g} m"
 
 
+def _write_png(path: str | Path, image: np.ndarray, description: str | None = None) -> Path:
+    """A uint8 RGB image as PNG (Pillow: it writes the text chunk that says what the colours mean)."""
+    from PIL import Image, PngImagePlugin
+
+    info = PngImagePlugin.PngInfo()
+    if description:
+        info.add_text("Description", description)
+    picture = Image.fromarray(image)
+    return write_atomic(path, lambda tmp: picture.save(tmp, format="PNG", pnginfo=info, compress_level=1))
+
+
 def write_uncertainty_png(
     path: str | Path, uncertainty: np.ndarray, maximum: float = UNCERTAINTY_MAX
 ) -> Path:
     """The uncertainty as a colour image on the fixed scale 0 .. ``maximum`` metres (stated in its metadata)."""
-    return write_atomic(
-        path,
-        lambda tmp: plt.imsave(
-            tmp,
-            uncertainty,
-            cmap="magma",
-            vmin=0.0,
-            vmax=maximum,
-            format="png",
-            metadata={"Description": uncertainty_description(maximum)},
-        ),
-    )
-
-
-#: widest image (px) the panel draws, about its width on the page; wider ones are shown every n-th pixel
-PANEL_WIDTH = 320
-
-
-def panel_figure(
-    rgb: np.ndarray,
-    raw_depth: np.ndarray,
-    depth: np.ndarray,
-    uncertainty: np.ndarray | None,
-    maximum: float = UNCERTAINTY_MAX,
-    title: str = "",
-):
-    """RGB | raw depth | completed depth | uncertainty; both depths on one colour scale, missing depth black.
-    The images are shown every ``step``-th pixel, at most about :data:`PANEL_WIDTH` wide: each panel is about
-    300 px on the page, and drawing a camera's full 1280x720 four times took most of a frame's output time."""
-    step = max(1, round(depth.shape[1] / PANEL_WIDTH))
-    rgb, raw_depth, depth = (np.asarray(a)[::step, ::step] for a in (rgb, raw_depth, depth))
-    uncertainty = None if uncertainty is None else np.asarray(uncertainty)[::step, ::step]
-    low, high = depth_range(raw_depth, depth)
-    height, width = depth.shape
-    figure, axes = plt.subplots(1, 4, figsize=(4 * 3.6, 3.6 * height / width + 0.6), squeeze=False)
-    axes = axes[0]
-    axes[0].imshow(np.clip(rgb, 0, 1))
-    depth_map = plt.get_cmap("turbo").with_extremes(bad="black")
-    for axis, image in zip(axes[1:3], (raw_depth, depth), strict=True):
-        handle = axis.imshow(np.ma.masked_less_equal(image, 0), cmap=depth_map, vmin=low, vmax=high)
-        figure.colorbar(handle, ax=axis, fraction=0.046, pad=0.02, label="m")
-    if uncertainty is not None:
-        handle = axes[3].imshow(uncertainty, cmap="magma", vmin=0.0, vmax=maximum)
-        figure.colorbar(handle, ax=axes[3], fraction=0.046, pad=0.02, label="m")
-    else:
-        axes[3].text(0.5, 0.5, "no uncertainty", ha="center", va="center")
-    for axis, name in zip(axes, ("RGB", "raw depth", "completed depth", "uncertainty"), strict=True):
-        axis.set_title(name)
-        axis.set_xticks([])
-        axis.set_yticks([])
-    if title:
-        figure.suptitle(title)
-    figure.tight_layout()
-    return figure
+    shown = colour_map(uncertainty, 0.0, maximum, cv2.COLORMAP_MAGMA)
+    return _write_png(path, shown, uncertainty_description(maximum))
 
 
 def grasps_document(grasps: np.ndarray, world_from_camera: np.ndarray) -> dict:
@@ -191,10 +151,10 @@ def write_frame_outputs(
                 stage / "uncertainty.png", uncertainty, uncertainty_max
             )
         if "panel" in formats:
-            figure = panel_figure(
+            panel = panel_image(
                 frame.rgb, frame.depth, result.depth, uncertainty, uncertainty_max, frame.name
             )
-            names["panel"] = save_figure(figure, stage / "panel.png")
+            names["panel"] = _write_png(stage / "panel.png", panel)
         if result.grasps is not None:
             names["grasps"] = _write_json(
                 stage / "grasps.json", grasps_document(result.grasps, result.world_from_camera)
