@@ -32,6 +32,7 @@ COLUMNS = {
     "glass_missing": "glass: no depth",
     "glass_surface_hit": "glass: hit on it",
     "glass_background": "glass: background",
+    "glass_hit_offset_m": "glass: hits' median offset (mm, + = behind)",
     "rest_missing": "off glass: no depth",
     "rest_median_error_m": "off glass: median error (mm)",
     "mask_iou": "priors: mask IoU",
@@ -57,7 +58,7 @@ def measure(frames: Dataset, priors) -> dict[str, float]:
 def cell(name: str, value: float | None) -> str:
     if value is None or (isinstance(value, float) and math.isnan(value)):
         return "-"
-    if name == "rest_median_error_m":
+    if name in ("rest_median_error_m", "glass_hit_offset_m"):
         return f"{1000 * value:.1f}"
     if name.startswith("normals"):
         return f"{value:.1f}"

@@ -2,8 +2,9 @@
 
 Over the pixels with ground truth, pooled over frames: on the glass, the share without depth, with a hit on the
 glass (within ``tolerance`` of the ground truth), with the background behind it (farther by more than
-``tolerance``) or with something in front; off the glass, the share without depth and the median absolute error
-where there is depth. A generator change that moves these towards the real frames' moves the renders towards
+``tolerance``) or with something in front, and the hits' median signed offset from the glass's surface (a real
+D435's hits lie behind it: the stereo match mixes the glass's texture with the background's); off the glass, the
+share without depth and the median absolute error where there is depth. A generator change that moves these towards the real frames' moves the renders towards
 what a network meets on a robot.
 """
 
@@ -17,6 +18,7 @@ GAP_NAMES = (
     "glass_surface_hit",
     "glass_background",
     "glass_in_front",
+    "glass_hit_offset_m",
     "rest_missing",
     "rest_median_error_m",
 )
@@ -32,6 +34,7 @@ class RawDepthGap(Metric):
         self.tolerance = tolerance
         # glass: pixels, missing, hit, behind, in front; rest: pixels, missing
         self.add_state("counts", default=torch.zeros(7, dtype=torch.float64), dist_reduce_fx="sum")
+        self.add_state("hit_errors", default=[], dist_reduce_fx="cat")
         self.add_state("rest_errors", default=[], dist_reduce_fx="cat")
 
     def update(self, raw: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor) -> None:
@@ -52,22 +55,27 @@ class RawDepthGap(Metric):
                 (rest & ~returned).sum(),
             ]
         ).to(torch.float64)
+        self.hit_errors.append(error[glass & hit])
         self.rest_errors.append(error[rest & returned].abs())
 
     def compute(self) -> dict[str, float]:
         glass, missing, hit, behind, front, rest, rest_missing = self.counts.tolist()
-        errors = (
-            self.rest_errors if isinstance(self.rest_errors, torch.Tensor) else torch.cat(self.rest_errors)
-        )
         values = (
             share(missing, glass),
             share(hit, glass),
             share(behind, glass),
             share(front, glass),
+            _median(self.hit_errors),
             share(rest_missing, rest),
-            float(errors.median()) if errors.numel() else float("nan"),
+            _median(self.rest_errors),
         )
         return dict(zip(GAP_NAMES, values, strict=True))
+
+
+def _median(errors: torch.Tensor | list[torch.Tensor]) -> float:
+    """The median of a list state (a tensor once synced across processes); NaN when it holds nothing."""
+    errors = errors if isinstance(errors, torch.Tensor) else torch.cat(errors)
+    return float(errors.median()) if errors.numel() else float("nan")
 
 
 def share(part: float, whole: float) -> float:
