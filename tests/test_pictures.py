@@ -56,3 +56,21 @@ def test_the_panel_shows_the_four_images_on_their_scales_every_nth_pixel_of_a_wi
     assert without.shape[0] == panel.shape[0] - 26, "no title, no title strip"
     blank = without[22 : 22 + tile_height, 3 * (tile_width + 8) :]
     assert (blank[0] == 235).all() and (blank < 100).any(), "a grey tile saying there is no uncertainty"
+
+
+def test_the_uncertainty_png_holds_its_colours_in_rgb_order_and_says_its_scale(tmp_path):
+    """What transdiff-infer writes reads back as the colours drawn, red first (a BGR swap would fail here)."""
+    from PIL import Image
+
+    from transdiff.inference.outputs import uncertainty_description, write_uncertainty_png
+
+    uncertainty = np.linspace(0.0, 0.06, 40, dtype=np.float32).reshape(
+        5, 8
+    )  # past the scale's 0.05 at the end
+    path = write_uncertainty_png(tmp_path / "uncertainty.png", uncertainty, maximum=0.05)
+    with Image.open(path) as image:
+        written, text = np.asarray(image.convert("RGB")), image.text["Description"]
+    np.testing.assert_array_equal(written, colour_map(uncertainty, 0.0, 0.05, cv2.COLORMAP_MAGMA))
+    magma = matplotlib.colormaps["magma"]
+    np.testing.assert_allclose(written[-1, -1] / 255, magma(1.0)[:3], atol=1 / 255)  # the top: pale yellow
+    assert written[-1, -1, 0] > written[-1, -1, 2] and text == uncertainty_description(0.05)

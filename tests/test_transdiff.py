@@ -633,6 +633,13 @@ def test_the_correction_target_is_refused_where_it_cannot_work():
         tiny_transdiff(latent_target="residual")
     with pytest.raises(ValueError, match="correction_scale must be > 0"):
         tiny_transdiff(latent_target="correction", decoder=None, correction_scale=0.0)
+    for kind in ("epsilon", "v_prediction"):  # a zero output is no correction only for the clean latent
+        with pytest.raises(ValueError, match="needs diffusion.prediction_type=sample"):
+            tiny_transdiff(
+                latent_target="correction", decoder=None, diffusion=DiffusionConfig(prediction_type=kind)
+            )
+    with pytest.raises(ValueError, match="raw_depth_input joins the refined depth's branch"):
+        tiny_transdiff(raw_depth_input=True, conditioning="only_rgb")
     assert tiny_correction_model().decoder is None
 
 

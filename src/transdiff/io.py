@@ -205,3 +205,15 @@ def write_image(path: str | Path, image: np.ndarray) -> Path:
             raise OSError(f"{path}: OpenCV could not write the image")
 
     return write_atomic(path, write)
+
+
+def write_png_rgb(path: str | Path, image: np.ndarray, description: str | None = None) -> Path:
+    """A uint8 RGB image as PNG, atomically, with an optional ``Description`` text chunk (what its colours mean;
+    Pillow writes it, OpenCV cannot)."""
+    from PIL import Image, PngImagePlugin
+
+    info = PngImagePlugin.PngInfo()
+    if description:
+        info.add_text("Description", description)
+    picture = Image.fromarray(np.asarray(image, np.uint8))
+    return write_atomic(path, lambda tmp: picture.save(tmp, format="PNG", pnginfo=info, compress_level=1))

@@ -30,7 +30,7 @@ from transdiff.inference.folders import (
 )
 from transdiff.inference.frames import RGBDFrame
 from transdiff.inference.grasping import grasp_records
-from transdiff.io import write_atomic, write_exr, write_image
+from transdiff.io import write_atomic, write_exr, write_image, write_png_rgb
 from transdiff.pictures import colour_map, panel_image
 
 
@@ -76,23 +76,12 @@ def uncertainty_description(maximum: float) -> str:
     return f"TransDiff uncertainty (the samples' spread and the refined depth's own), magma colour map, 0 to {maximum:g} m"
 
 
-def _write_png(path: str | Path, image: np.ndarray, description: str | None = None) -> Path:
-    """A uint8 RGB image as PNG (Pillow: it writes the text chunk that says what the colours mean)."""
-    from PIL import Image, PngImagePlugin
-
-    info = PngImagePlugin.PngInfo()
-    if description:
-        info.add_text("Description", description)
-    picture = Image.fromarray(image)
-    return write_atomic(path, lambda tmp: picture.save(tmp, format="PNG", pnginfo=info, compress_level=1))
-
-
 def write_uncertainty_png(
     path: str | Path, uncertainty: np.ndarray, maximum: float = UNCERTAINTY_MAX
 ) -> Path:
     """The uncertainty as a colour image on the fixed scale 0 .. ``maximum`` metres (stated in its metadata)."""
     shown = colour_map(uncertainty, 0.0, maximum, cv2.COLORMAP_MAGMA)
-    return _write_png(path, shown, uncertainty_description(maximum))
+    return write_png_rgb(path, shown, uncertainty_description(maximum))
 
 
 def grasps_document(grasps: np.ndarray, world_from_camera: np.ndarray) -> dict:
@@ -154,7 +143,7 @@ def write_frame_outputs(
             panel = panel_image(
                 frame.rgb, frame.depth, result.depth, uncertainty, uncertainty_max, frame.name
             )
-            names["panel"] = _write_png(stage / "panel.png", panel)
+            names["panel"] = write_png_rgb(stage / "panel.png", panel)
         if result.grasps is not None:
             names["grasps"] = _write_json(
                 stage / "grasps.json", grasps_document(result.grasps, result.world_from_camera)

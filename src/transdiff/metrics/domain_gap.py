@@ -2,10 +2,11 @@
 
 Over the pixels with ground truth, pooled over frames: on the glass, the share without depth, with a hit on the
 glass (within ``tolerance`` of the ground truth), with the background behind it (farther by more than
-``tolerance``) or with something in front, and the hits' median signed offset from the glass's surface (a real
-D435's hits lie behind it: the stereo match mixes the glass's texture with the background's); off the glass, the
-share without depth and the median absolute error where there is depth. A generator change that moves these towards the real frames' moves the renders towards
-what a network meets on a robot.
+``tolerance``) or with something in front, and the hits' median signed offset from the glass's surface (within
+the tolerance by definition: a real D435's lie behind it, its stereo match mixing the glass's texture with the
+background's); off the glass, the share without depth and the median absolute error where there is depth. A
+generator change that moves these towards the real frames' moves the renders towards what a network meets on a
+robot.
 """
 
 from __future__ import annotations

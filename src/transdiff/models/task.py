@@ -73,10 +73,10 @@ class LightningTask(L.LightningModule):
 def _model_keys_under_prefix(task, state_dict, prefix, *_) -> None:
     """A task inside another module (Lightning's ``EMAWeightAveraging`` wraps it in an ``AveragedModel``) saves
     the model's own keys under its prefix (:meth:`LightningTask.state_dict`) but is loaded child by child, which
-    looks for them under ``prefix + "model."``: this moves them there, so that such a run resumes."""
-    inner = prefix + "model."
-    for key in [k for k in state_dict if k.startswith(prefix) and not k.startswith(inner)]:
-        state_dict[inner + key[len(prefix) :]] = state_dict.pop(key)
+    looks for them under ``prefix + "model."``: this moves every one of them there (all of them: a model may have
+    a child of its own called ``model``), so that such a run resumes."""
+    for key in [k for k in state_dict if k.startswith(prefix)]:
+        state_dict[prefix + "model." + key[len(prefix) :]] = state_dict.pop(key)
 
 
 for _name in HOOKS:

@@ -119,6 +119,18 @@ class TransDiff(DepthCompletionModel):
             )
         if correction_scale <= 0:
             raise ValueError(f"transdiff: correction_scale must be > 0, got {correction_scale}")
+        prediction_type = (diffusion or DiffusionConfig()).prediction_type
+        if latent_target == "correction" and prediction_type != "sample":
+            # the zero last layer means "no correction" only when the network outputs the clean latent: under
+            # epsilon or v a zero output rescales the chain's starting noise into the depth (2.3 m and 0.4 m)
+            raise ValueError(
+                "transdiff: latent_target=correction needs diffusion.prediction_type=sample (an untrained chain "
+                f"then returns the refined depth), got {prediction_type!r}"
+            )
+        if raw_depth_input and conditioning != "refined":
+            raise ValueError(
+                "transdiff: model.raw_depth_input joins the refined depth's branch: it needs conditioning=refined"
+            )
         if num_inference_steps < 1 or num_samples < 1:
             raise ValueError(
                 "transdiff: num_inference_steps and num_samples must be >= 1, got "
