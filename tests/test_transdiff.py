@@ -509,6 +509,11 @@ def biased_scenes(n: int, seed: int, offset: float = 0.05, size: tuple[int, int]
     }
 
 
+def glass_error(depth: torch.Tensor, frames: dict) -> float:
+    """Mean absolute error (m) of ``depth`` on the frames' glass."""
+    return float((depth - frames["gt_depth"])[frames["mask"]].abs().mean())
+
+
 def test_training_corrects_a_condition_biased_on_the_glass_in_frames_it_never_saw():
     """The diffusion earns its place where the refined depth errs the same way on every glass: trained on
     frames whose condition is 5 cm too far on the glass, it brings an unseen frame's glass most of the way back."""
@@ -516,9 +521,10 @@ def test_training_corrects_a_condition_biased_on_the_glass_in_frames_it_never_sa
     model = tiny_transdiff(num_inference_steps=2)
     train, unseen = biased_scenes(8, seed=1), biased_scenes(4, seed=2)
     fit(model, train, steps=150)
-    glass = unseen["mask"]
-    before = float((unseen["refined_depth"] - unseen["gt_depth"])[glass].abs().mean())
-    after = float((model.predict_depth(unseen) - unseen["gt_depth"])[glass].abs().mean())
+    before, after = (
+        glass_error(unseen["refined_depth"], unseen),
+        glass_error(model.predict_depth(unseen), unseen),
+    )
     assert before == pytest.approx(0.05)
     assert after < 0.3 * before, after
 
@@ -617,9 +623,10 @@ def test_the_correction_target_learns_which_way_each_glass_is_off():
         codec=autoencoder.codec, num_inference_steps=2, training_mode="target_steps", target_steps=2
     )
     fit(model, train, steps=75)
-    glass = unseen["mask"]
-    before = float((unseen["refined_depth"] - unseen["gt_depth"])[glass].abs().mean())
-    after = float((model.predict_depth(unseen) - unseen["gt_depth"])[glass].abs().mean())
+    before, after = (
+        glass_error(unseen["refined_depth"], unseen),
+        glass_error(model.predict_depth(unseen), unseen),
+    )
     assert before == pytest.approx(0.04)
     assert after < 0.4 * before, after
 

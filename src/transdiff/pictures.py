@@ -14,7 +14,6 @@ import numpy as np
 #: widest image (px) the panel draws, about its width on the page; wider ones are shown every n-th pixel
 PANEL_WIDTH = 320
 _FONT = cv2.FONT_HERSHEY_SIMPLEX
-_WHITE = (255, 255, 255)
 _INK = (20, 20, 20)
 
 
@@ -35,11 +34,15 @@ def colour_map(values: np.ndarray, low: float, high: float, cmap: int) -> np.nda
     return cv2.cvtColor(cv2.applyColorMap(levels, cmap), cv2.COLOR_BGR2RGB)
 
 
-def colour_depth(depth: np.ndarray, low: float, high: float) -> np.ndarray:
-    """Depth as turbo colours over ``low`` .. ``high`` metres, missing depth (<= 0) black: (H, W, 3) float32 RGB
-    in [0, 1], as matplotlib shows it."""
+def _depth_bytes(depth: np.ndarray, low: float, high: float) -> np.ndarray:
+    """Depth as turbo colours over ``low`` .. ``high`` metres, missing depth (<= 0) black; uint8 RGB."""
     shown = colour_map(depth, low, high, cv2.COLORMAP_TURBO)
-    return np.where((np.asarray(depth) > 0)[..., None], shown / np.float32(255.0), np.float32(0.0))
+    return np.where((np.asarray(depth) > 0)[..., None], shown, np.uint8(0))
+
+
+def colour_depth(depth: np.ndarray, low: float, high: float) -> np.ndarray:
+    """:func:`_depth_bytes` as (H, W, 3) float32 RGB in [0, 1], as matplotlib shows it."""
+    return _depth_bytes(depth, low, high) / np.float32(255.0)
 
 
 def _as_bytes(image: np.ndarray) -> np.ndarray:
@@ -86,8 +89,8 @@ def panel_image(
     low, high = depth_range(raw_depth, depth)
     tiles = [
         _tile(_as_bytes(rgb), "RGB", None),
-        _tile(_as_bytes(colour_depth(raw_depth, low, high)), "raw depth", (low, high, cv2.COLORMAP_TURBO)),
-        _tile(_as_bytes(colour_depth(depth, low, high)), "completed depth", (low, high, cv2.COLORMAP_TURBO)),
+        _tile(_depth_bytes(raw_depth, low, high), "raw depth", (low, high, cv2.COLORMAP_TURBO)),
+        _tile(_depth_bytes(depth, low, high), "completed depth", (low, high, cv2.COLORMAP_TURBO)),
     ]
     if uncertainty is None:
         blank = np.full(depth.shape + (3,), 235, np.uint8)

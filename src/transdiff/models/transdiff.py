@@ -119,13 +119,13 @@ class TransDiff(DepthCompletionModel):
             )
         if correction_scale <= 0:
             raise ValueError(f"transdiff: correction_scale must be > 0, got {correction_scale}")
-        prediction_type = (diffusion or DiffusionConfig()).prediction_type
-        if latent_target == "correction" and prediction_type != "sample":
+        diffusion = diffusion or DiffusionConfig()
+        if latent_target == "correction" and diffusion.prediction_type != "sample":
             # the zero last layer means "no correction" only when the network outputs the clean latent: under
             # epsilon or v a zero output rescales the chain's starting noise into the depth (2.3 m and 0.4 m)
             raise ValueError(
                 "transdiff: latent_target=correction needs diffusion.prediction_type=sample (an untrained chain "
-                f"then returns the refined depth), got {prediction_type!r}"
+                f"then returns the refined depth), got {diffusion.prediction_type!r}"
             )
         if raw_depth_input and conditioning != "refined":
             raise ValueError(
@@ -173,7 +173,7 @@ class TransDiff(DepthCompletionModel):
         # not a submodule: its priors network has a checkpoint of its own and must not enter this one's
         object.__setattr__(self, "refiner", refiner)
         self.autoencoder_checkpoint = autoencoder_checkpoint
-        self.diffusion_config = diffusion or DiffusionConfig()
+        self.diffusion_config = diffusion
         self.train_scheduler, self.chain_scheduler = build_schedulers(self.diffusion_config)
         _, self.sampling_scheduler = build_schedulers(self.diffusion_config)
         self.training_mode = training_mode
