@@ -59,6 +59,8 @@ def swaps(predicted: Priors, true: Priors, batch: Mapping, second: Priors | None
     facing = facing_normals(batch)
     rows = {
         "all predicted": predicted,
+        "true mask, predicted boundaries and normals": predicted | {"mask_prob": true["mask_prob"]},
+        "true boundaries, predicted mask and normals": predicted | {"boundary_prob": true["boundary_prob"]},
         "true mask and boundaries, predicted normals": true | {"normals": predicted["normals"]},
         "true mask, boundaries and normals": true,
         "true mask and boundaries, normals facing the camera on the glass": true

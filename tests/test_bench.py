@@ -300,6 +300,17 @@ def test_the_prior_swap_bench_faces_the_camera_and_swaps_one_prior_at_a_time(toy
     glass = batch["mask"] > 0.5
     swapped = rows["true mask and boundaries, predicted normals"]
     assert swapped["mask_prob"] is true["mask_prob"] and swapped["normals"] is predicted["normals"]
+    mask_only = rows["true mask, predicted boundaries and normals"]
+    assert (
+        mask_only["mask_prob"] is true["mask_prob"]
+        and mask_only["boundary_prob"] is predicted["boundary_prob"]
+    )
+    outline_only = rows["true boundaries, predicted mask and normals"]
+    assert outline_only["boundary_prob"] is true["boundary_prob"]
+    assert (
+        outline_only["mask_prob"] is predicted["mask_prob"]
+        and outline_only["normals"] is predicted["normals"]
+    )
     faced = rows["true mask and boundaries, normals facing the camera on the glass"]["normals"]
     torch.testing.assert_close(
         faced[glass.expand_as(faced)], bench.facing_normals(batch)[glass.expand_as(faced)]

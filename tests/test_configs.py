@@ -201,3 +201,20 @@ def test_mixed_precision_is_bfloat16_only_where_it_is_fast(experiment, monkeypat
         assert cpu.trainer.precision == expected  # emulated bfloat16 on a CPU ran 12x slower
         assert gpu.trainer.precision == "bf16-mixed"
     assert cli.mixed_precision("gpu") == "bf16-mixed"
+
+
+def test_a_stored_refiner_gains_the_settings_added_since_at_their_earlier_value():
+    """A model config stored before ``delete_threshold`` existed ran at 0.5: it reads back so, wherever the
+    refiner sits (a ClearGrasp model or TransDiff's refiner), may then be overridden, and a stored value stays."""
+    from transdiff.configs import upgrade_model_config
+    from transdiff.models.checkpoint import _merge_overrides
+
+    refiner = {"_target_": "transdiff.models.cleargrasp.ClearGraspBaseline", "mask_dilation_px": 2}
+    old = {"_target_": "transdiff.models.transdiff.TransDiff", "num_inference_steps": 2, "refiner": refiner}
+    upgraded = upgrade_model_config(old)
+    assert upgraded["refiner"] == refiner | {"delete_threshold": 0.5}
+    assert "delete_threshold" not in upgraded
+    assert upgrade_model_config(refiner)["delete_threshold"] == 0.5
+    assert upgrade_model_config(refiner | {"delete_threshold": 0.2})["delete_threshold"] == 0.2
+    merged = _merge_overrides(OmegaConf.create(upgraded), {"refiner": {"delete_threshold": 0.2}}, "old.ckpt")
+    assert merged.refiner.delete_threshold == 0.2

@@ -1,4 +1,5 @@
-"""The masked median against hand-built depth: speckle removed, slopes and silhouettes kept."""
+"""The masked median against hand-built depth: speckle removed, slopes and silhouettes kept; the sensor's depth
+back outside the predicted glass."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import pytest
 import torch
 
 from transdiff.geometry.filters import masked_median
-from transdiff.pipeline import PipelineSettings, smooth_glass_correction
+from transdiff.pipeline import PipelineSettings, keep_sensor_depth, smooth_glass_correction
 
 
 def test_the_glass_median_removes_speckle_and_keeps_the_silhouette():
@@ -48,10 +49,24 @@ def test_the_pipeline_smooths_the_correction_and_keeps_the_refined_outline():
     depth = refined + 0.002
     depth[0, 0, 3, 5] += 0.03
     out = {"depth": depth, "refined_depth": refined, "mask_prob": glass.float()}
-    smoothed = smooth_glass_correction(out, 5)["depth"]
+    smoothed = smooth_glass_correction(out, 5, 0.5)["depth"]
     torch.testing.assert_close(smoothed[glass], refined[glass] + 0.002, atol=1e-6, rtol=0)
     torch.testing.assert_close(smoothed[~glass], depth[~glass])
     # the median of the depth itself pulls the outline towards the middle: millimetres nearer than it is
     flattened = masked_median(depth, glass, 5)
     outline = glass & ~torch.roll(glass, 1, -1) | glass & ~torch.roll(glass, -1, -1)
     assert (depth - flattened)[outline].min() > 0.005
+
+
+def test_the_sensor_depth_comes_back_outside_the_glass_at_the_refiners_threshold():
+    """A glass the network gives P = 0.3: at the threshold 0.5 it is not glass and the sensor's depth (the
+    surface seen through it) comes back over the completion; at 0.2 the completion stays there."""
+    raw = torch.full((1, 1, 6, 8), 1.3)
+    prob = torch.zeros(1, 1, 6, 8)
+    prob[..., 2:4, 2:5] = 0.3
+    out = {"depth": torch.ones(1, 1, 6, 8), "mask_prob": prob, "uncertainty": torch.full((1, 1, 6, 8), 0.1)}
+    glass = prob > 0
+    at_half, at_fifth = keep_sensor_depth(out, raw, 0, 0.5), keep_sensor_depth(out, raw, 0, 0.2)
+    assert (at_half["depth"] == 1.3).all() and (at_half["uncertainty"] == 0).all()
+    assert (at_fifth["depth"][glass] == 1.0).all() and (at_fifth["depth"][~glass] == 1.3).all()
+    assert (at_fifth["uncertainty"][glass] == 0.1).all()

@@ -31,7 +31,7 @@ from transdiff.metrics.priors import (
     per_image_priors_metrics,
 )
 from transdiff.models.cleargrasp import ClearGraspBaseline
-from transdiff.models.priors import GeometryPriors, PriorsLoss, PriorsNet, boundary_dice_loss
+from transdiff.models.priors import GeometryPriors, PriorsLoss, PriorsNet, dice_loss
 from transdiff.models.task import as_lightning
 from transdiff.synth.labels import boundary_labels
 
@@ -188,9 +188,9 @@ def test_boundary_dice_by_hand():
     # class 1: overlap 1, 1 predicted, 1 labelled: 1 - 3/3 = 0; class 2: overlap 1.5, predicted 1.5 (the
     # unlabelled pixel does not count), 2 labelled: 1 - (3 + 1) / (1.5 + 2 + 1)
     expected = (0.0 + (1 - 4 / 4.5)) / 2
-    assert boundary_dice_loss(logits, labels, (1, 2)).item() == pytest.approx(expected, abs=1e-6)
+    assert dice_loss(logits, labels, (1, 2)).item() == pytest.approx(expected, abs=1e-6)
     # a class absent from the labels adds nothing
-    assert boundary_dice_loss(logits, torch.zeros_like(labels), (1, 2)).item() == 0.0
+    assert dice_loss(logits, torch.zeros_like(labels), (1, 2)).item() == 0.0
 
 
 def _contact_f1_after_training(dice_weight: float, steps: int = 300) -> tuple[float, float]:
@@ -284,6 +284,26 @@ def test_the_glass_normals_term_averages_over_the_known_transparent_pixels_alone
     assert losses["glass_normals_loss"].item() == pytest.approx((0.5 + 1) / 2, abs=1e-6)
     expected = math.log(2) + losses["normals_loss"].item() + 3.0 * 0.75
     assert losses["loss"].item() == pytest.approx(expected, abs=1e-5)
+
+
+def test_the_mask_dice_term_scores_the_glass_by_its_own_overlap():
+    """Four pixels, one of them glass; a mask that gives it P = 0.5 and the rest 0: Dice 1 - (1 + 1) / (0.5 + 1
+    + 1) = 0.2, added at its weight; without the weight the loss is cross-entropy's alone."""
+    probability = torch.tensor([[1.0, 0.5, 1.0, 1.0], [0.0, 0.5, 0.0, 0.0]]).view(1, 2, 1, 4)
+    logits = {
+        "mask": torch.log(probability.clamp(min=1e-12)),
+        "boundary": torch.zeros(1, 3, 1, 4),
+        "normals": torch.zeros(1, 3, 1, 4),
+    }
+    batch = {
+        "mask": _row([0, 1, 0, 0]),
+        "boundaries": torch.full((1, 1, 1, 4), UNLABELLED),
+        "normals": torch.zeros(1, 3, 1, 4),
+    }
+    plain, weighted = PriorsLoss()(logits, batch), PriorsLoss(mask_dice_weight=2.0)(logits, batch)
+    assert weighted["mask_dice_loss"].item() == pytest.approx(1 - 2 / 2.5, abs=1e-5)
+    assert plain["loss"].item() == pytest.approx(math.log(2) / 4, abs=1e-5)
+    assert weighted["loss"].item() == pytest.approx(math.log(2) / 4 + 2.0 * 0.2, abs=1e-5)
 
 
 def test_depth_callbacks_are_refused_with_a_hint():
@@ -443,3 +463,31 @@ def test_the_mask_dilation_is_a_square_grown_by_its_radius(radius):
     for b, gv, gu in glass:
         expected[b] |= (np.abs(v - gv) <= radius) & (np.abs(u - gu) <= radius)
     np.testing.assert_array_equal(dilated_mask(prob, radius)[:, 0].numpy(), expected)
+
+
+def test_the_delete_threshold_deletes_the_raw_depth_where_the_glass_is_doubtful():
+    """A wall 1 m away seen face-on, with a patch the network calls glass at P = 0.3 whose raw depth is the
+    surface 30 cm behind it: at the default threshold 0.5 that depth stays and the completed patch is far off;
+    at 0.2 it is deleted and filled from the normals onto the wall. An out-of-range threshold is refused."""
+    from transdiff.models.cleargrasp import ClearGraspBaseline, dilated_mask
+
+    h, w = 24, 32
+    K = torch.tensor([[30.0, 0, w / 2], [0, 30.0, h / 2], [0, 0, 1]])
+    raw = torch.ones(1, 1, h, w)
+    prob = torch.zeros(1, 1, h, w)
+    raw[..., 8:16, 10:20], prob[..., 8:16, 10:20] = 1.3, 0.3
+    priors = {
+        "mask_prob": prob,
+        "boundary_prob": torch.zeros(1, 3, h, w).index_fill_(1, torch.tensor([0]), 1.0),
+        "normals": torch.tensor([0.0, 0.0, -1.0]).view(1, 3, 1, 1).expand(1, 3, h, w).clone(),
+    }
+    batch = {"raw_depth": raw, "K": K[None]}
+    patch = (slice(None), slice(None), slice(9, 15), slice(11, 19))
+    for threshold, error in ((0.5, 0.29), (0.2, 0.0)):
+        assert dilated_mask(prob, 0, threshold).any() == (threshold < 0.3)
+        refiner = ClearGraspBaseline(oracle=True, surface_hits=None, delete_threshold=threshold)
+        depth = refiner.optimize(batch, priors)
+        assert (depth[patch] - 1.0).abs().median().item() == pytest.approx(error, abs=0.01), threshold
+    for bad in (0.0, 1.0, -0.1):
+        with pytest.raises(ValueError, match="delete_threshold must be in"):
+            ClearGraspBaseline(oracle=True, delete_threshold=bad)

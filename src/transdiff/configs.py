@@ -46,10 +46,21 @@ def to_dataclass(cls, values, where: str, ignore: Iterable[str] = ()):
 
 #: model-config keys renamed since checkpoints were first written: old name -> new name
 RENAMED_MODEL_KEYS = {"inference_steps": "num_inference_steps"}
+#: settings added since checkpoints were first written, per class, with the value the runs before them had: a
+#: stored config of the class gains them, so that ``model_overrides`` may set them on an earlier run
+ADDED_MODEL_KEYS = {"transdiff.models.cleargrasp.ClearGraspBaseline": {"delete_threshold": 0.5}}
 
 
 def upgrade_model_config(config: Mapping) -> dict:
     """A model config as stored in a checkpoint, a weights index or a ``metrics.json``, with the keys of
-    :data:`RENAMED_MODEL_KEYS` under their current names: runs of earlier versions stay readable."""
+    :data:`RENAMED_MODEL_KEYS` under their current names and those of :data:`ADDED_MODEL_KEYS` at their earlier
+    value where missing: runs of earlier versions stay readable."""
     config = plain(config)
-    return {RENAMED_MODEL_KEYS.get(k, k): v for k, v in config.items()}
+    return _with_added_keys({RENAMED_MODEL_KEYS.get(k, k): v for k, v in config.items()})
+
+
+def _with_added_keys(node):
+    if not isinstance(node, dict):
+        return node
+    node = {k: _with_added_keys(v) for k, v in node.items()}
+    return ADDED_MODEL_KEYS.get(node.get("_target_"), {}) | node

@@ -35,20 +35,22 @@ from transdiff.models.transdiff import TransDiff
 from transdiff.weights import export_weights, load_part, read_index
 
 
-def keep_sensor_depth(out: dict, raw_depth: torch.Tensor, dilation_px: int) -> dict:
-    """``out`` with ``depth`` = the sensor's wherever it is valid outside the dilated predicted glass mask (and
-    ``uncertainty`` 0 there: that depth is not sampled); tensors (B, 1, H, W) of one size."""
-    keep = ~dilated_mask(out["mask_prob"].float(), dilation_px) & (raw_depth > 0)
+def keep_sensor_depth(out: dict, raw_depth: torch.Tensor, dilation_px: int, threshold: float) -> dict:
+    """``out`` with ``depth`` = the sensor's wherever it is valid outside the dilated predicted glass mask
+    (P(transparent) > ``threshold``; and ``uncertainty`` 0 there: that depth is not sampled); tensors (B, 1, H,
+    W) of one size."""
+    keep = ~dilated_mask(out["mask_prob"].float(), dilation_px, threshold) & (raw_depth > 0)
     out = out | {"depth": torch.where(keep, raw_depth, out["depth"])}
     if "uncertainty" in out:
         out["uncertainty"] = out["uncertainty"].masked_fill(keep, 0.0)
     return out
 
 
-def smooth_glass_correction(out: dict, size: int) -> dict:
+def smooth_glass_correction(out: dict, size: int, threshold: float) -> dict:
     """``out`` with ``depth`` = ``refined_depth`` + the masked median (``size`` px) of the correction between them
-    over the predicted glass: the correction's speckle goes, the refined depth's shape at the outline stays."""
-    glass = out["mask_prob"] > 0.5
+    over the predicted glass (P(transparent) > ``threshold``): the correction's speckle goes, the refined depth's
+    shape at the outline stays."""
+    glass = out["mask_prob"] > threshold
     correction = masked_median(out["depth"] - out["refined_depth"], glass, size)
     return out | {"depth": out["refined_depth"] + correction}
 
@@ -227,6 +229,12 @@ class TransDiffPipeline:
         return next(self.model.parameters()).device
 
     @property
+    def glass_threshold(self) -> float:
+        """P(transparent) above which a pixel is the predicted glass: the refiner's ``delete_threshold``, so that
+        the sensor's depth comes back, and the correction is smoothed, over the glass the refiner completed."""
+        return self.model.refiner.delete_threshold
+
+    @property
     def image_size(self) -> tuple[int, int]:
         """The resolution the model was trained at (checkpoints record it), else :data:`DEFAULT_IMAGE_SIZE`."""
         return tuple(self.model.image_size or DEFAULT_IMAGE_SIZE)
@@ -272,9 +280,11 @@ class TransDiffPipeline:
                 "refined depth (a refined-depth cache): pass batches without refined_depth"
             )
         if settings.glass_median_px:
-            out = smooth_glass_correction(out, settings.glass_median_px)
+            out = smooth_glass_correction(out, settings.glass_median_px, self.glass_threshold)
         if settings.keep_raw_outside_mask:
-            out = keep_sensor_depth(out, batch["raw_depth"], settings.keep_raw_margin_px)
+            out = keep_sensor_depth(
+                out, batch["raw_depth"], settings.keep_raw_margin_px, self.glass_threshold
+            )
         return out
 
     def __call__(

@@ -83,7 +83,7 @@ def infer_frame(
         raw = torch.from_numpy(np.asarray(depth, dtype=np.float32))[None, None]
         # the margin is in working-resolution px: as many of the input's
         margin = round(pipeline.settings.keep_raw_margin_px * size[1] / out["depth"].shape[-1])
-        kept = keep_sensor_depth(full, raw, margin)
+        kept = keep_sensor_depth(full, raw, margin, pipeline.glass_threshold)
         back |= {k: v[0, 0].numpy() for k, v in kept.items()}
     result = FrameResult(
         depth=back.pop("depth"),

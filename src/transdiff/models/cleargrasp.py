@@ -1,7 +1,7 @@
 """ClearGrasp (Sajjan et al. 2020) as a depth method: geometry priors, then depth2depth's global optimisation.
 
-Per frame: the raw depth inside the predicted transparent mask (dilated by ``mask_dilation_px``, so the wrong
-depths at the glass's silhouette go too) is deleted, and
+Per frame: the raw depth inside the predicted transparent mask (P(transparent) > ``delete_threshold``, dilated by
+``mask_dilation_px``, so the wrong depths at the glass's silhouette go too) is deleted, and
 :func:`~transdiff.geometry.depth2depth.complete_depth` fills it from the predicted normals, cut at predicted
 occlusion boundaries by ``B = (1 - P(occlusion))^3``, floored at ``min_boundary_weight`` (default 0.01; ClearGrasp
 stores B x 1000 in a PNG clamped to 1..999, so its B is never below 0.001, and its predicted probabilities rarely
@@ -76,12 +76,12 @@ def oracle_priors(batch: Mapping) -> dict[str, torch.Tensor]:
     }
 
 
-def dilated_mask(mask_prob: torch.Tensor, radius: int) -> torch.Tensor:
-    """(B, 1, H, W) bool: P(transparent) > 0.5 grown by ``radius`` pixels (a square), where the raw depth is not
-    trusted. The square is a row's window then a column's, each counted from a running sum: the cost does not
+def dilated_mask(mask_prob: torch.Tensor, radius: int, threshold: float = 0.5) -> torch.Tensor:
+    """(B, 1, H, W) bool: P(transparent) > ``threshold`` grown by ``radius`` pixels (a square), where the raw
+    depth is not trusted. The square is a row's window then a column's, each counted from a running sum: the cost does not
     grow with the radius (a 20 px margin at 320x240 is 80 px at a camera's 1280x720: 0.03 s, against 0.33 s as
     a max-pool)."""
-    return _window_any(_window_any(mask_prob > 0.5, radius, -1), radius, -2)
+    return _window_any(_window_any(mask_prob > threshold, radius, -1), radius, -2)
 
 
 def _window_any(mask: torch.Tensor, radius: int, dim: int) -> torch.Tensor:
@@ -130,6 +130,7 @@ class ClearGraspBaseline(DepthCompletionModel):
         priors_checkpoint: str | None = None,
         oracle: bool = False,
         mask_dilation_px: int = 2,
+        delete_threshold: float = 0.5,
         min_boundary_weight: float = 0.01,
         inertia_weight: float = Depth2DepthConfig.inertia_weight,
         smoothness_weight: float = Depth2DepthConfig.smoothness_weight,
@@ -148,6 +149,10 @@ class ClearGraspBaseline(DepthCompletionModel):
             )
         if mask_dilation_px < 0:
             raise ValueError(f"cleargrasp: mask_dilation_px must be >= 0, got {mask_dilation_px}")
+        if not 0.0 < delete_threshold < 1.0:
+            raise ValueError(
+                f"cleargrasp: delete_threshold must be in (0, 1), a P(transparent), got {delete_threshold}"
+            )
         if not 0.0 <= min_boundary_weight <= 1.0:
             raise ValueError(f"cleargrasp: min_boundary_weight must be in [0, 1], got {min_boundary_weight}")
         if uncertainty_modes < 0 or not uncertainty_residual_std > 0:
@@ -164,6 +169,7 @@ class ClearGraspBaseline(DepthCompletionModel):
         self.priors_checkpoint = priors_checkpoint
         self.oracle = oracle
         self.mask_dilation_px = mask_dilation_px
+        self.delete_threshold = delete_threshold
         self.min_boundary_weight = min_boundary_weight
         self.depth2depth = Depth2DepthConfig(
             inertia_weight=inertia_weight,
@@ -209,6 +215,7 @@ class ClearGraspBaseline(DepthCompletionModel):
             "format": CACHE_FORMAT,
             "priors": self._priors_identity(),
             "mask_dilation_px": self.mask_dilation_px,
+            "delete_threshold": self.delete_threshold,
             "min_boundary_weight": self.min_boundary_weight,
             "depth2depth": asdict(self.depth2depth),
             "surface_hits": asdict(self.surface_hits) if self.surface_hits is not None else None,
@@ -255,7 +262,7 @@ class ClearGraspBaseline(DepthCompletionModel):
     def _optimize(
         self, batch: dict, priors: Mapping[str, torch.Tensor], with_uncertainty: bool
     ) -> dict[str, torch.Tensor]:
-        delete = dilated_mask(priors["mask_prob"], self.mask_dilation_px)
+        delete = dilated_mask(priors["mask_prob"], self.mask_dilation_px, self.delete_threshold)
         occlusion = priors["boundary_prob"][:, OCCLUSION : OCCLUSION + 1]
         weight = ((1.0 - occlusion) ** 3).clamp(min=self.min_boundary_weight)
         # a normal facing away from the camera is never seen, and depth2depth ignores it: zero it, so the

@@ -87,13 +87,15 @@ class PriorsNet(nn.Module):
         return {task: out[task] for task in HEADS}
 
 
-def boundary_dice_loss(logits: torch.Tensor, labels: torch.Tensor, classes: Sequence[int]) -> torch.Tensor:
+def dice_loss(logits: torch.Tensor, labels: torch.Tensor, classes: Sequence[int]) -> torch.Tensor:
     """``1 -`` the soft Dice overlap of each class in ``classes``, averaged, over the labelled pixels of the batch.
 
-    Cross-entropy sums over pixels, so a line one or two pixels wide that covers 0.2% of a frame (the contact
-    edges) is outweighed by the background whatever its class weight, and the network learns never to predict it
-    (contact F1 0.00 in every training under cross-entropy alone); Dice scores each class by its own overlap,
-    whatever its area. A class absent from the batch's labels adds nothing.
+    Cross-entropy sums over pixels, so a class that covers a small part of a frame is outweighed by the
+    background: a line one or two pixels wide (the contact edges, 0.2% of a frame) is never predicted whatever
+    its class weight (contact F1 0.00 in every training under cross-entropy alone), and the glass, a few percent,
+    comes out too small (on our val split the refined depth improves as the mask's threshold goes from 0.5 to
+    0.2). Dice scores each class by its own overlap, whatever its area. A class absent from the batch's labels
+    adds nothing.
     """
     probability = logits.float().softmax(1)
     labelled = (labels != UNLABELLED)[:, None]
@@ -112,7 +114,7 @@ class PriorsLoss(nn.Module):
     """ClearGrasp's losses: cross-entropy for the mask, class-weighted cross-entropy for the boundaries
     (unlabelled pixels ignored), ``1 - cos`` for the normals on pixels with a known normal; weighted sum. And a
     Dice term on the two boundary classes (``boundary_dice_weight``), so that the thin contact edges are learnt,
-    and the normals' ``1 - cos`` again over the transparent pixels alone (``glass_normals_weight``): the global
+    one on the glass (``mask_dice_weight``), so that the mask is not drawn too small, and the normals' ``1 - cos`` again over the transparent pixels alone (``glass_normals_weight``): the global
     optimization fills the glass from its normals, but averaged over the frame the glass is a few percent of the
     pixels and the table's easy normals rule the loss (glass normals 46-47 degrees off with it at 0)."""
 
@@ -124,10 +126,12 @@ class PriorsLoss(nn.Module):
         boundary_class_weights: Sequence[float] = (1.0, 5.0, 5.0),
         boundary_dice_weight: float = 2.0,
         glass_normals_weight: float = 0.0,
+        mask_dice_weight: float = 0.0,
     ):
         super().__init__()
         self.weights = {
             "mask": mask_weight,
+            "mask_dice": mask_dice_weight,
             "boundary": boundary_weight,
             "normals": normals_weight,
             "boundary_dice": boundary_dice_weight,
@@ -140,7 +144,8 @@ class PriorsLoss(nn.Module):
         )
 
     def forward(self, logits: Mapping[str, torch.Tensor], batch: Mapping) -> dict[str, torch.Tensor]:
-        mask = F.cross_entropy(logits["mask"], batch["mask"][:, 0].long())
+        glass = batch["mask"][:, 0].long()
+        mask = F.cross_entropy(logits["mask"], glass)
         labels = batch["boundaries"][:, 0]
         # a batch without outline labels teaches nothing here
         boundary = dice = logits["boundary"].sum() * 0.0
@@ -148,7 +153,7 @@ class PriorsLoss(nn.Module):
             boundary = F.cross_entropy(
                 logits["boundary"], labels, weight=self.boundary_class_weights, ignore_index=UNLABELLED
             )
-            dice = boundary_dice_loss(logits["boundary"], labels, (OCCLUSION, CONTACT))
+            dice = dice_loss(logits["boundary"], labels, (OCCLUSION, CONTACT))
         known = known_normals(batch["normals"]).to(logits["normals"].dtype)
         known_glass = known * (batch["mask"] > 0.5)
         angle_loss = 1.0 - F.cosine_similarity(logits["normals"], batch["normals"], dim=1, eps=1e-6)[:, None]
@@ -156,6 +161,7 @@ class PriorsLoss(nn.Module):
         glass_normals = (angle_loss * known_glass).sum() / known_glass.sum().clamp(min=1.0)
         parts = {
             "mask": mask,
+            "mask_dice": dice_loss(logits["mask"], glass, (1,)),
             "boundary": boundary,
             "normals": normals,
             "boundary_dice": dice,

@@ -7,6 +7,10 @@ priors_checkpoint: ${checkpoints.priors}
 # true: ground-truth mask, boundaries and normals from the batch (model=cleargrasp_oracle)
 oracle: false
 mask_dilation_px: 2
+# P(transparent) above which the raw depth is deleted (that region then grown by mask_dilation_px); below 0.5
+# because a glass pixel left with the surface seen through it pulls the glass back, where a pixel deleted in vain
+# is filled from its normals
+delete_threshold: 0.5
 # floor of B = (1 - P(occlusion boundary))^3. At 0 a glass ringed by boundaries is cut off from the scene and its
 # depth collapses. ClearGrasp's PNG floors B at 0.001, but its predicted P rarely nears 1 ((1 - 0.8)^3 = 0.008);
 # with the hard 0/1 labels of the oracle, 0.01 keeps the glass coupled (see transdiff.models.cleargrasp)
