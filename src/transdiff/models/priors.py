@@ -92,10 +92,9 @@ def dice_loss(logits: torch.Tensor, labels: torch.Tensor, classes: Sequence[int]
 
     Cross-entropy sums over pixels, so a class that covers a small part of a frame is outweighed by the
     background: a line one or two pixels wide (the contact edges, 0.2% of a frame) is never predicted whatever
-    its class weight (contact F1 0.00 in every training under cross-entropy alone), and the glass, a few percent,
-    comes out too small (on our val split the refined depth improves as the mask's threshold goes from 0.5 to
-    0.2). Dice scores each class by its own overlap, whatever its area. A class absent from the batch's labels
-    adds nothing.
+    its class weight (contact F1 0.00 in every training under cross-entropy alone), and the glass, a few percent
+    of a frame, is scored by the background around it more than by its own overlap. Dice scores each class by
+    its own overlap, whatever its area. A class absent from the batch's labels adds nothing.
     """
     probability = logits.float().softmax(1)
     labelled = (labels != UNLABELLED)[:, None]
@@ -114,7 +113,8 @@ class PriorsLoss(nn.Module):
     """ClearGrasp's losses: cross-entropy for the mask, class-weighted cross-entropy for the boundaries
     (unlabelled pixels ignored), ``1 - cos`` for the normals on pixels with a known normal; weighted sum. And a
     Dice term on the two boundary classes (``boundary_dice_weight``), so that the thin contact edges are learnt,
-    one on the glass (``mask_dice_weight``), so that the mask is not drawn too small, and the normals' ``1 - cos`` again over the transparent pixels alone (``glass_normals_weight``): the global
+    one on the glass (``mask_dice_weight``), so that the mask is scored by its overlap with the glass, and the
+    normals' ``1 - cos`` again over the transparent pixels alone (``glass_normals_weight``): the global
     optimization fills the glass from its normals, but averaged over the frame the glass is a few percent of the
     pixels and the table's easy normals rule the loss (glass normals 46-47 degrees off with it at 0)."""
 

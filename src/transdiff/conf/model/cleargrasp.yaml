@@ -7,9 +7,11 @@ priors_checkpoint: ${checkpoints.priors}
 # true: ground-truth mask, boundaries and normals from the batch (model=cleargrasp_oracle)
 oracle: false
 mask_dilation_px: 2
-# P(transparent) above which the raw depth is deleted (that region then grown by mask_dilation_px); below 0.5
-# because a glass pixel left with the surface seen through it pulls the glass back, where a pixel deleted in vain
-# is filled from its normals
+# P(transparent) above which the raw depth is deleted (that region then grown by mask_dilation_px): a glass pixel
+# left with the surface seen through it pulls the glass back, a pixel deleted in vain is filled from its normals.
+# The published priors on the cpu set's val split (ClearGrasp-style, 314 glasses): 0.5, 0.3, 0.2, 0.1 give 2.14,
+# 2.04, 1.97, 2.02 cm per glass (RMSE 0.0725, 0.0705, 0.0703, 0.0703); priors trained with the mask's Dice term
+# 1.76 and 1.70 cm at 0.5 and 0.3 (README, "Which prior holds the glass back")
 delete_threshold: 0.5
 # floor of B = (1 - P(occlusion boundary))^3. At 0 a glass ringed by boundaries is cut off from the scene and its
 # depth collapses. ClearGrasp's PNG floors B at 0.001, but its predicted P rarely nears 1 ((1 - 0.8)^3 = 0.008);

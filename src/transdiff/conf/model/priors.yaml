@@ -36,7 +36,7 @@ loss:
   # (contact F1 0.00 in every priors training under cross-entropy alone, contact class weight 3 or 15). On the
   # toy set (300 steps): contact F1 0.00 without it, 0.49 at weight 1, 1.00 at weight 2 with the weights above
   boundary_dice_weight: 2.0
-  # soft Dice on the glass: under cross-entropy alone the mask of a few percent of the frame comes out too small
+  # soft Dice on the glass (a few percent of a frame, which cross-entropy scores by the background around it)
   mask_dice_weight: 0.0
   # the normals' term again over the transparent pixels alone: the glass is what the global optimization fills
   # from them, a few percent of a frame's known normals
