@@ -445,7 +445,7 @@ def test_keep_raw_outside_mask_restores_the_sensor_depth_off_the_glass(pipeline,
         infer_frame(keeping, rgb, depth, K, (64, 80)),
     )
     mask = torch.from_numpy(plain.priors["mask_prob"])[None, None]
-    glass = dilated_mask(mask, 2 * expected_margin)[0, 0].numpy()
+    glass = dilated_mask(mask, 2 * expected_margin, keeping.glass_threshold)[0, 0].numpy()
     keep = ~glass & (depth > 0)
     assert keep.any() and (~keep).any()
     np.testing.assert_array_equal(kept.depth[keep], depth[keep])

@@ -462,7 +462,7 @@ def test_the_mask_dilation_is_a_square_grown_by_its_radius(radius):
     expected = np.zeros((2, 13, 17), dtype=bool)
     for b, gv, gu in glass:
         expected[b] |= (np.abs(v - gv) <= radius) & (np.abs(u - gu) <= radius)
-    np.testing.assert_array_equal(dilated_mask(prob, radius)[:, 0].numpy(), expected)
+    np.testing.assert_array_equal(dilated_mask(prob, radius, 0.5)[:, 0].numpy(), expected)
 
 
 def test_the_delete_threshold_deletes_the_raw_depth_where_the_glass_is_doubtful():

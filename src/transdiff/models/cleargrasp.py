@@ -76,11 +76,11 @@ def oracle_priors(batch: Mapping) -> dict[str, torch.Tensor]:
     }
 
 
-def dilated_mask(mask_prob: torch.Tensor, radius: int, threshold: float = 0.5) -> torch.Tensor:
+def dilated_mask(mask_prob: torch.Tensor, radius: int, threshold: float) -> torch.Tensor:
     """(B, 1, H, W) bool: P(transparent) > ``threshold`` grown by ``radius`` pixels (a square), where the raw
-    depth is not trusted. The square is a row's window then a column's, each counted from a running sum: the cost does not
-    grow with the radius (a 20 px margin at 320x240 is 80 px at a camera's 1280x720: 0.03 s, against 0.33 s as
-    a max-pool)."""
+    depth is not trusted. The square is a row's window then a column's, each counted from a running sum: the
+    cost does not grow with the radius (a 20 px margin at 320x240 is 80 px at a camera's 1280x720: 0.03 s,
+    against 0.33 s as a max-pool)."""
     return _window_any(_window_any(mask_prob > threshold, radius, -1), radius, -2)
 
 
