@@ -469,7 +469,7 @@ def test_the_delete_threshold_deletes_the_raw_depth_where_the_glass_is_doubtful(
     """A wall 1 m away seen face-on, with a patch the network calls glass at P = 0.3 whose raw depth is the
     surface 30 cm behind it: at the default threshold 0.5 that depth stays and the completed patch is far off;
     at 0.2 it is deleted and filled from the normals onto the wall. An out-of-range threshold is refused."""
-    from transdiff.models.cleargrasp import ClearGraspBaseline, dilated_mask
+    from transdiff.models.cleargrasp import dilated_mask
 
     h, w = 24, 32
     K = torch.tensor([[30.0, 0, w / 2], [0, 30.0, h / 2], [0, 0, 1]])
