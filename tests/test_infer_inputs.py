@@ -240,7 +240,8 @@ def test_help_and_usage_errors_load_none_of_the_models_libraries():
 def test_the_pipeline_and_its_outputs_load_no_training_libraries():
     """A trained model runs in plain PyTorch: loading the pipeline, completing a frame and writing its files
     (every format, the panel too) import neither Lightning nor torchmetrics (two seconds of transdiff-infer's
-    start-up) nor matplotlib (0.3 s; the panel is drawn with OpenCV); a training still gets a LightningModule
+    start-up) nor matplotlib (0.3 s; the panel is drawn with OpenCV) nor torch's compiler (diffusers' import of
+    it, 1.2-2 s, is kept out by ``transdiff.models``); a training still gets a LightningModule
     of the same model (LightningTask), with the model's own state-dict keys."""
     probe = (
         "import sys, tempfile\n"
@@ -258,7 +259,7 @@ def test_the_pipeline_and_its_outputs_load_no_training_libraries():
         "assert np.isfinite(out.depth).all()\n"
         "files = write_frame_outputs(tempfile.mkdtemp(), frame, out)\n"
         "assert {'panel.png', 'uncertainty.png'} <= {f.name for f in files}, files\n"
-        "names = ('lightning', 'torchmetrics', 'pybullet', 'matplotlib')\n"
+        "names = ('lightning', 'torchmetrics', 'pybullet', 'matplotlib', 'torch._dynamo')\n"
         "print(sorted(name for name in names if name in sys.modules))\n"
         "import pickle\n"
         "from transdiff.models.task import as_lightning\n"
