@@ -7,9 +7,11 @@ glass by the same amount (issue: the diffusion must earn its place). Per glass: 
 refined depth's signed error (positive: too far) and of TransDiff's; per group the glass count, the median
 correction (TransDiff's signed error minus the refined depth's) and TransDiff's median |error|.
 
-Run: ``python benchmarks/bench_denoiser_correction.py --checkpoint <transdiff run>/checkpoints/<best>.ckpt
---data data/synthetic-cpu --cache <refine folder>/cache [--split val] [--out outputs/denoiser_correction]``
-(one DDIM chain a frame at the model's steps; about 0.5 s a frame on one core).
+Run: ``python benchmarks/bench_denoiser_correction.py [--weights <folder>] --data data/synthetic-cpu [--split
+val] [--out outputs/denoiser_correction]``: a weights folder (default: the shipped one) as ``transdiff-infer`` runs
+it, the refined depth computed per frame (about 1 s a frame on 2 cores); or ``--checkpoint <transdiff
+run>/checkpoints/<best>.ckpt --cache <refine folder>/cache``: a training run's checkpoint on the refined-depth
+cache it was trained with, one DDIM chain a frame at the model's steps (about 0.5 s a frame on one core).
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from transdiff.data.datamodule import DepthDataModule
 from transdiff.data.synthetic import SyntheticGlass
 from transdiff.metrics.glass import per_glass_errors
 from transdiff.models.checkpoint import model_from_checkpoint
+from transdiff.pipeline import TransDiffPipeline
 
 #: group edges (cm) of the refined depth's signed per-glass error
 EDGES_CM = (-5.0, -1.0, 1.0, 5.0)
@@ -56,36 +59,52 @@ def groups_by_condition_error(
     return rows
 
 
-def signed_glass_errors(model, loader: DataLoader) -> tuple[np.ndarray, np.ndarray]:
-    """Per glass of every frame: the refined depth's and the model's median signed error (cm)."""
+def signed_glass_errors(predict, loader: DataLoader) -> tuple[np.ndarray, np.ndarray]:
+    """Per glass of every frame: the refined depth's and the model's median signed error (cm); ``predict``
+    maps a batch to its ``depth`` and ``refined_depth``."""
     refined, output = [], []
     for batch in tqdm(loader, desc="TransDiff", unit="batch", leave=False):
         with torch.no_grad():
-            depth = model.predict(batch, num_samples=1)["depth"]
-        for values, into in ((batch["refined_depth"], refined), (depth, output)):
+            out = predict(batch)
+        for values, into in ((out["refined_depth"], refined), (out["depth"], output)):
             into.append(per_glass_errors(values, batch["gt_depth"], batch["glass_ids"], signed=True)[0])
     return 100 * torch.cat(refined).numpy(), 100 * torch.cat(output).numpy()
 
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--checkpoint", type=Path, required=True, help="a TransDiff checkpoint")
+    model_source = parser.add_mutually_exclusive_group()
+    model_source.add_argument("--weights", type=Path, help="a weights folder (default: the shipped one)")
+    model_source.add_argument("--checkpoint", type=Path, help="a TransDiff checkpoint (with --cache)")
     parser.add_argument("--data", type=Path, default=Path("data/synthetic-cpu"))
-    parser.add_argument(
-        "--cache", type=Path, required=True, help="the refined-depth cache it was trained with"
-    )
+    parser.add_argument("--cache", type=Path, help="the refined-depth cache the checkpoint was trained with")
     parser.add_argument("--split", default="val", choices=("val", "test"))
     parser.add_argument("--out", type=Path, default=Path("outputs/denoiser_correction"))
     args = parser.parse_args(argv)
-    for flag, path in (("--checkpoint", args.checkpoint), ("--cache", args.cache)):
-        if not path.exists():
+    if (args.checkpoint is None) != (args.cache is None):
+        parser.error("--checkpoint and --cache go together")
+    for flag, path in (
+        ("--weights", args.weights),
+        ("--checkpoint", args.checkpoint),
+        ("--cache", args.cache),
+    ):
+        if path is not None and not path.exists():
             parser.error(f"{flag} {path}: not found")
-    model = model_from_checkpoint(str(args.checkpoint)).eval()
+    if args.checkpoint is None:
+        pipeline = TransDiffPipeline.from_pretrained(args.weights)
+        predict = partial(pipeline.run_batch, uncertainty=False)
+        source = f"weights `{args.weights or 'shipped'}`, as transdiff-infer runs them"
+    else:
+        model = model_from_checkpoint(str(args.checkpoint)).eval()
+        predict = partial(model.predict, num_samples=1)
+        source = f"checkpoint `{args.checkpoint}` on its refined-depth cache"
     data = DepthDataModule(
-        root=str(args.data), dataset=partial(SyntheticGlass), refined_cache=str(args.cache)
+        root=str(args.data),
+        dataset=partial(SyntheticGlass),
+        refined_cache=str(args.cache) if args.cache else None,
     )
     data.setup("fit" if args.split == "val" else "test")
-    refined, output = signed_glass_errors(model, DataLoader(data.split(args.split), batch_size=8))
+    refined, output = signed_glass_errors(predict, DataLoader(data.split(args.split), batch_size=8))
     groups = groups_by_condition_error(refined, output)
     rows = [
         "| refined depth's signed error (cm) | glasses | refined median abs error (cm) "
@@ -104,7 +123,7 @@ def main(argv: list[str] | None = None) -> dict:
         "groups": groups,
     }
     heading = (
-        f"# TransDiff's correction of its condition, per glass\n\ncheckpoint `{args.checkpoint}`, "
+        f"# TransDiff's correction of its condition, per glass\n\n{source}, "
         f"{args.split} split of `{args.data}`, {summary['glasses']} glasses; within 1 cm: refined "
         f"{summary['refined_within_1cm_pct']:.0f}%, TransDiff {summary['transdiff_within_1cm_pct']:.0f}%"
     )

@@ -94,7 +94,7 @@ def test_the_results_plan_measures_the_published_weights_and_trains_nothing():
     assert "weights=weights/cpu" in line and "refined_cache" not in line and "checkpoints.priors" not in line
     for path in (
         REPO / "weights" / "cpu" / "weights.json",
-        REPO / "weights" / "candidates" / "priors-lite0-462.ckpt",
+        REPO / "weights" / "candidates" / "priors-lite0-dice-seed7-462.ckpt",
     ):
         assert path.is_file(), f"the results plan reads {path}"
     assert "grasp" not in plan.stages["bench"].needs  # an optional stage left out is not waited for

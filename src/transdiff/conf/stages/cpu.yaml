@@ -33,11 +33,14 @@ stages:
     # frame its glass normals are 23 degrees off against the from-scratch UNet's 46 (README, "Pretrained
     # priors"); the raw depth as input taught the from-scratch priors our sensor model's holes, which do not
     # transfer. 462 steps: the learning curve's 154 / 308 / 462 steps gave 0.84 / 0.56 / 0.50 cm median glass
-    # error (refined depth, generator 1.2's set); the shipped priors are such a run
+    # error (refined depth, generator 1.2's set). The mask's Dice term: a glass pixel the mask leaves out keeps
+    # the raw depth of what lies behind it (README, "Which prior holds the glass back"). Seed 7: the better on
+    # val of the seeds tried (README, "The set published on 2026-12-24 (third)"); the shipped priors are its run
     command: train
     cores: 2
     args: [experiment=priors, data=synthetic, "data.root=${data_root}", model.net.backbone=efficientnet_lite0,
            model.use_raw_depth=false, model.loss.glass_normals_weight=4, model.encoder_lr_scale=0.1,
+           model.loss.mask_dice_weight=1.0, seed=7,
            trainer.max_steps=462, trainer.max_epochs=100,
            trainer.check_val_every_n_epoch=3, "trainer.max_time=00:00:35:00", data.train_frames=175]
     after: [data]

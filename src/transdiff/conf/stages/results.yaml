@@ -8,7 +8,7 @@ data_root: data/synthetic-cpu
 weights: weights/cpu
 # the full-precision checkpoint the published priors were exported from (weights/candidates/README.md): ClearGrasp
 # loads its priors from a checkpoint
-priors: weights/candidates/priors-lite0-462.ckpt
+priors: weights/candidates/priors-lite0-dice-seed7-462.ckpt
 # the public-format fixture frames beside the checkout: eval-fixtures-transdiff runs when the folder is there
 fixtures: ${oc.env:TRANSDIFF_FIXTURES,../shared/fixtures}/cleargrasp
 cores: 2
