@@ -103,7 +103,6 @@ def main(argv: list[str] | None = None) -> dict:
         dataset=partial(SyntheticGlass),
         refined_cache=str(args.cache) if args.cache else None,
     )
-    data.setup("fit" if args.split == "val" else "test")
     refined, output = signed_glass_errors(predict, DataLoader(data.split(args.split), batch_size=8))
     groups = groups_by_condition_error(refined, output)
     rows = [

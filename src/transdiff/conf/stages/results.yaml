@@ -1,6 +1,6 @@
 # make results (python -m transdiff.stages results): the published weights (weights/cpu) measured on the cpu set's
 # test splits, every method on the same frames: the README's result tables, in outputs/results/REPORT.md with the
-# commit that made them. 14 min on 2 cores once the set exists, 22 min from nothing (its data stage: 9.5 min).
+# commit that made them. 6 min on 2 cores once the set exists, 25 min from nothing (its data stage: 19 min).
 # make cpu trains models of its own; this plan trains nothing. The bench's steps sweep and grasp table are left out
 # (no such stages here) unless `--with grasp` adds the grasp table.
 out_dir: outputs/results
