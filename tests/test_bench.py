@@ -357,3 +357,19 @@ def test_the_denoiser_correction_bench_groups_glasses_by_their_conditions_error(
     # a denoiser that knows when: the right glasses stay, the far ones come nearer
     knowing = bench.groups_by_condition_error(refined, np.where(np.abs(refined) < 1, refined, 0.0))
     assert [g["median_correction_cm"] for g in knowing] == [7.0, 0.0, -3.0, -9.0]
+
+
+def test_the_denoiser_correction_bench_wants_a_checkpoint_with_its_cache(monkeypatch, capsys):
+    """A training checkpoint is measured on the refined-depth cache it was trained with: one without the other is
+    a usage error that says so, before any model is loaded."""
+    monkeypatch.syspath_prepend(str(REPO / "benchmarks"))
+    import bench_denoiser_correction as bench
+
+    for argv in (["--checkpoint", "run.ckpt"], ["--cache", "cache"]):
+        with pytest.raises(SystemExit) as stop:
+            bench.main(argv)
+        assert stop.value.code == 2
+        assert "--checkpoint and --cache go together" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        bench.main(["--weights", "missing-folder"])
+    assert "--weights missing-folder: not found" in capsys.readouterr().err
