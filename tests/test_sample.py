@@ -104,3 +104,32 @@ def test_crop_cuts_every_image_around_the_glass_and_moves_the_principal_point():
     assert out["mask"].shape == (3, 1, 16, 24) and out["boundaries"].dtype == torch.int64
     with pytest.raises(ValueError, match="crop_size .* larger than the frames"):
         BatchAugmentation(crop_size=(64, 24))(batch)
+
+
+def test_glass_offset_moves_each_glass_by_its_own_distance_and_nothing_else():
+    refined = torch.full((2, 1, 40, 60), 0.8)
+    refined[1, 0, :, :5] = 0.0  # no depth there: stays without
+    ids = torch.zeros((2, 1, 40, 60), dtype=torch.int32)
+    ids[0, 0, 2:18, 2:18] = 1
+    ids[0, 0, 20:38, 30:56] = 2
+    ids[1, 0, 8:32, 0:24] = 4
+    batch = {"refined_depth": refined, "glass_ids": ids, "rgb": torch.zeros(2, 3, 40, 60), "mask": ids > 0}
+    torch.manual_seed(3)
+    augment = BatchAugmentation(flip_probability=0.0, color_probability=0.0, glass_offset_std=0.05)
+    out = augment(batch)["refined_depth"]
+    moved = out - refined
+    # inside each glass (away from its outline) one offset; far from the glass none
+    shifts = [moved[0, 0, 9:11, 9:11], moved[0, 0, 27:31, 38:47], moved[1, 0, 18:22, 12:16]]
+    for shift in shifts:
+        torch.testing.assert_close(shift, torch.full_like(shift, shift[0, 0].item()), atol=1e-6, rtol=0)
+    values = [shift[0, 0].item() for shift in shifts]
+    assert min(abs(v) for v in values) > 1e-4 and len({round(v, 6) for v in values}) == 3
+    assert moved[0, 0, 0, 59].abs() < 1e-6 and moved[1, 0, 39, 59].abs() < 1e-6
+    assert (out[1, 0, :, :5] == 0).all()
+    # faded at the outline: a pixel just outside the first glass moves part of the way
+    assert 0 < abs(moved[0, 0, 10, 19].item()) < abs(values[0])
+    # off by default, and batches without a refined depth pass untouched
+    plain = BatchAugmentation(flip_probability=0.0, color_probability=0.0)(batch)["refined_depth"]
+    torch.testing.assert_close(plain, refined)
+    with pytest.raises(ValueError, match="glass_offset_std"):
+        BatchAugmentation(glass_offset_std=-0.1)

@@ -7,6 +7,11 @@ that per-sample caches (the diffusion stage's ground-truth latents) can tell a m
 A crop (``crop_size``) cuts every image of a sample to a window around one of its glass pixels, and moves the
 principal point with it: a step on the window costs a fraction of a whole frame's, and the window holds the
 glass, where the losses that matter are. The batch then gains ``crop_origin`` (B, 2) (row, column).
+
+A glass offset (``glass_offset_std``) moves the initially refined depth of each glass by its own random distance,
+faded out over a few pixels at its outline: a denoiser trained on refined depth as it comes learns the one shift
+that suits most glasses; one trained on conditions that are wrong by a different amount on every glass can only
+lower its loss by reading from the frame how far each glass is.
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import kornia.augmentation as KA
+import kornia.filters as KF
 import torch
 from torch import nn
 
@@ -46,6 +52,28 @@ def crop_origins(mask: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     return torch.tensor(origins, dtype=torch.long)
 
 
+def offset_glasses(
+    depth: torch.Tensor,
+    glass_ids: torch.Tensor,
+    std: float,
+    fade_px: float,
+    generator: torch.Generator | None = None,
+) -> torch.Tensor:
+    """``depth`` (B, 1, H, W) with each glass of ``glass_ids`` (B, 1, H, W; 0 = no glass) moved by its own offset
+    drawn from N(0, ``std``) metres, blended over about ``fade_px`` pixels at its outline (a Gaussian of that
+    sigma), as the global optimization's errors are; pixels without depth keep none."""
+    offsets = torch.zeros_like(depth)
+    for frame, ids in enumerate(glass_ids[:, 0]):
+        for glass in ids.unique():
+            if glass > 0:
+                shift = torch.randn((), generator=generator, device=depth.device) * std
+                offsets[frame, 0][ids == glass] = shift
+    if fade_px > 0:
+        size = 2 * int(round(2 * fade_px)) + 1
+        offsets = KF.gaussian_blur2d(offsets, (size, size), (fade_px, fade_px), border_type="replicate")
+    return torch.where(depth > 0, (depth + offsets).clamp(min=1e-3), depth)
+
+
 class BatchAugmentation(nn.Module):
     def __init__(
         self,
@@ -56,15 +84,28 @@ class BatchAugmentation(nn.Module):
         saturation: float = 0.2,
         hue: float = 0.02,
         crop_size: Sequence[int] | None = None,
+        glass_offset_std: float = 0.0,
+        glass_offset_fade_px: float = 3.0,
     ):
         super().__init__()
+        if glass_offset_std < 0 or glass_offset_fade_px < 0:
+            raise ValueError(
+                "data.augment.glass_offset_std and glass_offset_fade_px must be >= 0, got "
+                f"{glass_offset_std}, {glass_offset_fade_px}"
+            )
         self.flip = KA.RandomHorizontalFlip(p=flip_probability)
         self.color = KA.ColorJiggle(brightness, contrast, saturation, hue, p=color_probability)
         self.crop_size = tuple(crop_size) if crop_size is not None else None
+        self.glass_offset_std = glass_offset_std
+        self.glass_offset_fade_px = glass_offset_fade_px
 
     @torch.no_grad()
     def forward(self, batch: dict) -> dict:
         out = self.crop(batch) if self.crop_size is not None else dict(batch)
+        if self.glass_offset_std > 0 and "refined_depth" in out:
+            out["refined_depth"] = offset_glasses(
+                out["refined_depth"], out["glass_ids"], self.glass_offset_std, self.glass_offset_fade_px
+            )
         out["rgb"] = self.color(out["rgb"]).clamp(0, 1)
         spatial = [key for key in IMAGES if key in out]
         stacked = torch.cat([out[key].to(torch.float32) for key in spatial], dim=1)

@@ -17,6 +17,10 @@ augment:
   color_probability: 0.8
   # [H, W]: train on windows around the glass (a step costs a fraction of a whole frame's); null: whole frames
   crop_size: null
+  # metres: the refined depth of each glass moved by its own N(0, std) offset in training (the denoiser's
+  # condition; 0 = as the cache has it), faded over glass_offset_fade_px at the outline
+  glass_offset_std: 0.0
+  glass_offset_fade_px: 3.0
 prepare: null
 # a transdiff-refine folder: adds each sample's initially refined depth (the diffusion stage reads it)
 refined_cache: null
