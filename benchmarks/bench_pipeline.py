@@ -5,7 +5,8 @@ Run: ``python benchmarks/bench_pipeline.py [--repeats 5] [--sizes 320x240,640x48
 - Time per stage of the whole TransDiff pipeline (:meth:`TransDiffPipeline.__call__`: priors, global optimization,
   RGB-D condition, each denoiser step, decode) and the peak memory of a frame, per image size, DDIM steps and number
   of chains (:func:`transdiff.profiling.measure`): the median of ``--repeats`` frames after one warm-up, on the first
-  test frame of ``--data``; checked against :data:`TARGETS`.
+  test frame of ``--data``, and the operations of each stage against this CPU's dense throughput (what bounds the
+  time); checked against :func:`timing_targets`.
 - Accuracy: the methods tables of the evaluation runs (:mod:`transdiff.report`), and raw / ClearGrasp / regression /
   TransDiff on the real ClearGrasp fixture frame; a qualitative grid of a few test frames and that one.
 - Ablations (inference steps, conditioning) from the runs and the steps sweep, with RMSE against steps, and the
@@ -42,8 +43,9 @@ from transdiff.metrics.depth import per_image_metrics, summarize
 from transdiff.models.checkpoint import CheckpointError, model_from_checkpoint
 from transdiff.models.regression import DepthRegression
 from transdiff.pipeline import PipelineSettings, TransDiffPipeline
-from transdiff.profiling import Measurement, TimingTargets, measure
+from transdiff.profiling import FrameTarget, Measurement, TimingTargets, matmul_gflops, measure
 from transdiff.report import (
+    bound_table,
     conditioning_tables,
     find_runs,
     methods_tables,
@@ -67,9 +69,26 @@ RUNS = (
     "outputs/cpu/transdiff-k2",
 )
 STEPS_SWEEP = "outputs/cpu/steps"
-#: The whole pipeline at the paper's 320x240: a second a frame at 5 DDIM steps, two at 20, under 2 GB.
-TARGETS = TimingTargets(size=(240, 320), seconds={5: 1.0, 20: 2.0}, memory_mb=2000.0)
 QUALITATIVE_FRAMES = 4
+
+
+def timing_targets(steps: int, chains: int) -> TimingTargets:
+    """The paper's (320x240, one chain: a second a frame at 5 DDIM steps, two at 20) and the platform's (its
+    speed issue, 2 cores: the shipped setting of ``steps`` x ``chains`` within half a second on a test render
+    and on the real frame, two seconds at 640x480, 5 steps x 1 chain in 0.3 s; a peak under 1 GB at 320x240)."""
+    paper, ours = (240, 320), "platform"
+    return TimingTargets(
+        frames=(
+            FrameTarget(paper, 5, 1, 1.0, "paper"),
+            FrameTarget(paper, 20, 1, 2.0, "paper"),
+            FrameTarget(paper, steps, chains, 0.5, ours),
+            FrameTarget(paper, steps, chains, 0.5, ours, real=True),
+            FrameTarget(paper, 5, 1, 0.3, ours),
+            FrameTarget((480, 640), steps, chains, 2.0, ours),
+        ),
+        memory_size=paper,
+        memory_mb=1000.0,
+    )
 
 
 def evaluation_set(root: Path, size: tuple[int, int] | None) -> FrameDataset:
@@ -200,9 +219,32 @@ def _fixture_sample(root: Path, size: tuple[int, int]) -> tuple[dict | None, str
     return ClearGrasp(root, "val", size, subsets=["real-val/*"])[0], None
 
 
+def bound_section(measurements: list[Measurement], real: list[Measurement], steps: int, chains: int) -> str:
+    """The shipped setting's stages on a test frame and on the real frame, and 5 steps x 1 chain, against this
+    machine's dense float32 throughput now."""
+    peak = matmul_gflops()
+    wanted = {"test frame": {(steps, chains), (5, 1)}, "real frame": {(steps, chains)}}
+    shown = [
+        (f"{size_label(m.size)}, {m.label} steps, {where}", m)
+        for where, group in (("test frame", measurements), ("real frame", real))
+        for m in group
+        if (m.num_inference_steps, m.num_samples) in wanted[where]
+    ]
+    tables = "\n".join(f"### {title}\n\n{bound_table(m, peak)}" for title, m in shown)
+    return f"""## What bounds the time
+
+A product of two 2048 x 2048 float32 matrices runs at {peak:.0f} GFLOP/s on this machine now (torch's threads;
+median of 5): no convolution of the networks goes faster. Each stage's operations (torch's flop counter on one
+more frame: convolutions, matrix products, attention) over that rate is the least time the stage can take here
+as the networks are; the global optimization is a sparse solve, its time as measured.
+
+{tables or "No configuration of the shipped setting or of 5 steps x 1 chain was timed."}
+"""
+
+
 def timing_section(
     measurements: list[Measurement],
-    chains: int,
+    targets: TimingTargets,
     frame_id: str,
     repeats: int,
     real: list[Measurement],
@@ -217,7 +259,7 @@ def timing_section(
     )
     return f"""## Targets
 
-{targets_table(measurements, chains, TARGETS)}
+{targets_table(measurements, real, targets)}
 ## Time per stage
 
 The whole pipeline (`TransDiffPipeline.__call__`) on `{frame_id}`, resized to each size; seconds, median of
@@ -332,6 +374,8 @@ def main(argv: list[str] | None = None) -> Path:
         pipeline, regression, paths = _load_models(args)
     except (FileNotFoundError, CheckpointError) as error:
         raise SystemExit(f"error: {error}") from error
+    settings = pipeline.settings
+    targets = timing_targets(settings.num_inference_steps, settings.num_samples)
     sample = evaluation_set(args.data, None)[0]
     frame = (sample["rgb"].permute(1, 2, 0).numpy(), sample["raw_depth"][0].numpy(), sample["K"].numpy())
     configs = [(size, steps, args.num_samples) for size in args.sizes for steps in args.num_inference_steps]
@@ -353,7 +397,6 @@ def main(argv: list[str] | None = None) -> Path:
             fixture["raw_depth"][0].numpy(),
             fixture["K"].numpy(),
         )
-        settings = pipeline.settings
         real_configs = {
             (settings.num_inference_steps, settings.num_samples),
             (settings.num_inference_steps, 1),
@@ -371,15 +414,14 @@ def main(argv: list[str] | None = None) -> Path:
         runs, runs_reason = _runs(args.runs)
         sweep, sweep_reason = _runs([args.sweep])
         sections = [
-            timing_section(
-                measurements, args.num_samples, sample["sample_id"], args.repeats, real, real_reason
-            ),
+            timing_section(measurements, targets, sample["sample_id"], args.repeats, real, real_reason),
+            bound_section(measurements, real, settings.num_inference_steps, settings.num_samples),
             "\n".join(methods_tables(runs)) or f"## Methods\n\nNo evaluation runs: {runs_reason}.\n",
             frames_section(pipeline, regression, args, work),
             ablation_section(runs, sweep, sweep_reason, work),
             grasp_section(args.grasp),
         ]
-        save_figure(stage_figure(measurements, TARGETS), work / "time_per_stage.png")
+        save_figure(stage_figure(measurements, targets), work / "time_per_stage.png")
         (work / "timings.json").write_text(
             json.dumps(
                 {"test": [asdict(m) for m in measurements], "real": [asdict(m) for m in real]}, indent=1

@@ -67,7 +67,7 @@ def test_the_bench_script_writes_a_complete_report(stage_runs, toy_root, tmp_pat
         *("--transdiff-checkpoint", checkpoints["transdiff"], "--priors-checkpoint", checkpoints["priors"]),
         *("--data", str(toy_root), "--fixture", str(tmp_path / "no-fixtures")),
         *("--runs", str(stage_runs["transdiff"]), "--sweep", str(tmp_path / "no-sweep")),
-        *("--grasp", str(tmp_path / "no-grasp"), "--sizes", "64x48", "--num-inference-steps", "2"),
+        *("--grasp", str(tmp_path / "no-grasp"), "--sizes", "64x48", "--num-inference-steps", "2,5"),
         *("--repeats", "1", "--threads", "1", "--out", str(out)),
     ]
     result = subprocess.run(
@@ -84,14 +84,25 @@ def test_the_bench_script_writes_a_complete_report(stage_runs, toy_root, tmp_pat
     # the report's row of the one timed configuration holds the medians that timings.json records
     timings = json.loads((out / "timings.json").read_text())
     assert timings["real"] == []  # no fixture frame here
-    (timed,) = timings["test"]
+    timed, five = timings["test"][:2]
     assert timed["size"] == [48, 64] and timed["num_inference_steps"] == 2 and timed["num_samples"] == 1
     row = next(line for line in report.splitlines() if line.startswith("| 64x48 | 2 | 1 |"))
     cells = [c.strip() for c in row.strip("|").split("|")]
     assert float(cells[-2]) == pytest.approx(timed["seconds"]["frame"], abs=5e-4)
     assert float(cells[-3]) == pytest.approx(timed["seconds"]["total"], abs=5e-4)
     assert 0 < timed["seconds"]["total"] <= timed["seconds"]["frame"]
-    assert "| peak RSS at 320x240 (every configuration) | not measured |" in report
+    assert "| peak RSS at 320x240 (every configuration) | | not measured |" in report
+    assert "| a frame at 640x480, 20 steps, 3 chains | platform | not measured | 2.0 s | - |" in report
+    # the operations: every network stage counts some, the sparse solve none; a frame's are its stages', and
+    # the diffusion's its steps'
+    flops = five["gflop"]
+    assert flops["global optimization"] == 0 and min(flops[s] for s in ("priors", "condition", "decode")) > 0
+    networks = ("priors", "condition", "diffusion", "decode")
+    assert flops["total"] == pytest.approx(sum(flops[s] for s in networks), rel=1e-6)
+    assert flops["diffusion"] == pytest.approx(5 * flops["denoiser step"], rel=1e-6)
+    bound = report.split("### 64x48, 5 steps, test frame")[1].split("##")[0]
+    assert "| global optimization | - |" in bound and "(as measured)" in bound
+    assert f"| decode | {flops['decode']:.2f} |" in bound
     assert "Left out: the ClearGrasp fixtures are not at" in report
     assert "No timing on the real fixture frame: the ClearGrasp fixtures are not at" in report
     assert "No RMSE against steps" in report and "No grasp runs" in report

@@ -6,7 +6,17 @@ from pathlib import Path
 import pytest
 
 from transdiff.cli.tables import main as tables_main
-from transdiff.report import find_runs, glass_table, method_name, metrics_table, paper_tables, pipeline_label
+from transdiff.profiling import FrameTarget, Measurement, TimingTargets
+from transdiff.report import (
+    bound_table,
+    find_runs,
+    glass_table,
+    method_name,
+    metrics_table,
+    paper_tables,
+    pipeline_label,
+    targets_table,
+)
 
 TRANSDIFF = "transdiff.models.transdiff.TransDiff"
 SYNTHETIC = "/data/synthetic-cpu"
@@ -319,3 +329,49 @@ def test_shared_names_are_told_apart_when_absolute_and_relative_folders_mix(runs
     tables = _tables(paper_tables([sweep.resolve() / "3", Path(sweep.name) / "11"]))
     rows = tables["Methods (paper tables I, II): synthetic-cpu"]["all test images, transparent pixels"]
     assert rows[2:] == [_row("regression (3)", 0.2), _row("regression (11)", 0.25)]
+
+
+def _measurement(size, steps, chains, frame, rss=700.0):
+    return Measurement(
+        size=size,
+        num_inference_steps=steps,
+        num_samples=chains,
+        seconds={"priors": 0.1, "global optimization": 0.2, "diffusion": 0.08, "total": 0.4, "frame": frame},
+        step_seconds=[0.04, 0.04],
+        memory_mb={"rss": rss},
+        gflop={"priors": 5.0, "global optimization": 0.0, "diffusion": 6.0, "total": 11.0},
+    )
+
+
+def test_the_bound_table_puts_each_stage_at_the_machines_peak():
+    """By hand at 100 GFLOP/s: priors 5 GFLOP in 0.1 s run at 50 GFLOP/s, half the peak, 0.05 s at it; the
+    diffusion 6 GFLOP in 0.08 s, 75%, 0.06 s; the sparse solve stays 0.2 s: the model's floor 0.31 s."""
+    table = bound_table(_measurement((240, 320), 2, 1, 0.45), peak_gflops=100.0)
+    assert "| priors | 5.00 | 0.100 | 50 | 50% | 0.050 |" in table
+    assert "| global optimization | - | 0.200 | - | - | 0.200 (as measured) |" in table
+    assert "| diffusion | 6.00 | 0.080 | 75 | 75% | 0.060 |" in table
+    assert "| the model | 11.00 | 0.400 | | | 0.310 |" in table
+    assert "condition" not in table  # a stage that did not run has no row
+
+
+def test_the_targets_table_matches_each_target_to_its_configuration_and_frame():
+    test = [_measurement((240, 320), 2, 1, 0.45), _measurement((240, 320), 5, 1, 0.62, rss=1100.0)]
+    real = [_measurement((240, 320), 2, 1, 0.9)]
+    targets = TimingTargets(
+        frames=(
+            FrameTarget((240, 320), 2, 1, 0.5, "platform"),
+            FrameTarget((240, 320), 2, 1, 0.5, "platform", real=True),
+            FrameTarget((240, 320), 5, 1, 1.0, "paper"),
+            FrameTarget((480, 640), 2, 1, 2.0, "platform"),
+        ),
+        memory_size=(240, 320),
+        memory_mb=1000.0,
+    )
+    lines = targets_table(test, real, targets).splitlines()
+    assert lines[2:] == [
+        "| a frame at 320x240, 2 steps, 1 chain | platform | 0.450 s | 0.5 s | pass |",
+        "| the real frame at 320x240, 2 steps, 1 chain | platform | 0.900 s | 0.5 s | FAIL |",
+        "| a frame at 320x240, 5 steps, 1 chain | paper | 0.620 s | 1.0 s | pass |",
+        "| a frame at 640x480, 2 steps, 1 chain | platform | not measured | 2.0 s | - |",
+        "| peak RSS at 320x240 (every configuration) | | 1100 MB | 1000 MB | FAIL |",
+    ]

@@ -14,8 +14,8 @@ for runs with an uncertainty, its AUSE; the methods tables add every pixel with 
 
 A row's name that two runs of one table share gets each run's directory (relative to their common folder).
 
-:func:`timing_table` and :func:`targets_table` lay out :class:`~transdiff.profiling.Measurement` s of
-``make bench``.
+:func:`timing_table`, :func:`targets_table` and :func:`bound_table` lay out
+:class:`~transdiff.profiling.Measurement` s of ``make bench``.
 """
 
 from __future__ import annotations
@@ -447,27 +447,68 @@ def timing_table(measurements: list[Measurement]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def targets_table(measurements: Sequence[Measurement], num_samples: int, targets: TimingTargets) -> str:
-    """Each target against what was measured: seconds per frame with ``num_samples`` chains at each target's
-    steps, and the peak memory of every configuration, at the targets' size."""
-    at_size = [m for m in measurements if m.size == targets.size]
-    where = size_label(targets.size)
-    memory = f"peak RSS at {where} (every configuration)"
-    lines = ["| target | measured | limit | result |", "|---|---|---|---|"]
-    for steps, limit in targets.seconds.items():
-        found = [m for m in at_size if m.num_inference_steps == steps and m.num_samples == num_samples]
-        name = f"frame at {where}, {steps} steps, {num_samples} chain{'s' * (num_samples > 1)}"
+def targets_table(
+    measurements: Sequence[Measurement], real: Sequence[Measurement], targets: TimingTargets
+) -> str:
+    """Each target against what was measured: the seconds of a whole frame in the target's configuration (on a
+    test render, or on the real fixture frame: ``real``), and the peak memory of every configuration at the
+    targets' memory size."""
+    lines = ["| target | whose | measured | limit | result |", "|---|---|---|---|---|"]
+    for target in targets.frames:
+        chains = target.num_samples
+        name = (
+            f"{'the real frame' if target.real else 'a frame'} at {size_label(target.size)}, "
+            f"{target.num_inference_steps} steps, {chains} chain{'s' * (chains > 1)}"
+        )
+        found = [m for m in (real if target.real else measurements) if target.matches(m)]
+        limit = f"{target.seconds:.1f} s"
         if not found:
-            lines.append(f"| {name} | not measured | {limit:.1f} s | - |")
+            lines.append(f"| {name} | {target.source} | not measured | {limit} | - |")
             continue
         seconds = found[0].seconds["frame"]
-        lines.append(
-            f"| {name} | {seconds:.3f} s | {limit:.1f} s | {'pass' if seconds <= limit else 'FAIL'} |"
-        )
+        result = "pass" if seconds <= target.seconds else "FAIL"
+        lines.append(f"| {name} | {target.source} | {seconds:.3f} s | {limit} | {result} |")
+    at_size = [m for m in [*measurements, *real] if m.size == targets.memory_size]
+    memory = f"peak RSS at {size_label(targets.memory_size)} (every configuration)"
     if at_size:
         peak = max(m.memory_mb["rss"] for m in at_size)
-        result = "pass" if peak < targets.memory_mb else "FAIL"
-        lines.append(f"| {memory} | {peak:.0f} MB | {targets.memory_mb:.0f} MB | {result} |")
+        result = "pass" if peak <= targets.memory_mb else "FAIL"
+        lines.append(f"| {memory} | | {peak:.0f} MB | {targets.memory_mb:.0f} MB | {result} |")
     else:
-        lines.append(f"| {memory} | not measured | {targets.memory_mb:.0f} MB | - |")
+        lines.append(f"| {memory} | | not measured | {targets.memory_mb:.0f} MB | - |")
+    return "\n".join(lines) + "\n"
+
+
+def bound_table(measurement: Measurement, peak_gflops: float) -> str:
+    """Where one configuration's time goes against what this CPU can do: per stage its operations, seconds,
+    throughput and share of the dense peak ``peak_gflops``, and the stage's time at that peak (the global
+    optimization's sparse solve counts no operations: its measured time stands)."""
+    lines = [
+        "| stage | GFLOP | seconds | GFLOP/s | of the peak | seconds at the peak |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    floor = 0.0
+    for name in STAGES:
+        if name not in measurement.seconds:
+            continue
+        seconds, gflop = measurement.seconds[name], measurement.gflop.get(name, 0.0)
+        if gflop > 0:
+            at_peak = gflop / peak_gflops
+            rate = gflop / seconds
+            cells = [
+                f"{gflop:.2f}",
+                f"{seconds:.3f}",
+                f"{rate:.0f}",
+                f"{rate / peak_gflops:.0%}",
+                f"{at_peak:.3f}",
+            ]
+        else:
+            at_peak = seconds
+            cells = ["-", f"{seconds:.3f}", "-", "-", f"{seconds:.3f} (as measured)"]
+        floor += at_peak
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    lines.append(
+        f"| the model | {measurement.gflop.get('total', 0.0):.2f} | {measurement.seconds['total']:.3f} | | | "
+        f"{floor:.3f} |"
+    )
     return "\n".join(lines) + "\n"

@@ -165,7 +165,7 @@ def glass_crops_figure(crops: list[dict]) -> plt.Figure:
 
 def stage_figure(measurements: Sequence[Measurement], targets: TimingTargets | None = None) -> plt.Figure:
     """Stacked bars of the median time per stage, a panel per size, a bar per steps (x chains); the seconds
-    ``targets`` as lines on the panel of their size."""
+    ``targets`` of test frames as lines on the panel of their size."""
     sizes = sorted({m.size for m in measurements})
     figure, axes = plt.subplots(1, len(sizes), figsize=(5.5 * len(sizes), 4), squeeze=False)
     colours = plt.get_cmap("tab10").colors
@@ -182,12 +182,11 @@ def stage_figure(measurements: Sequence[Measurement], targets: TimingTargets | N
                 heights = [m.seconds.get(name, 0.0) for m in members]
             axis.bar(x, heights, bottom=bottom, color=colour, label=name)
             bottom += heights
-        if targets is not None and size == targets.size:
-            for steps, limit in targets.seconds.items():
-                axis.axhline(limit, color="black", linestyle="--", linewidth=0.8)
-                axis.text(
-                    len(members) - 0.5, limit, f"target {steps} steps", ha="right", va="bottom", fontsize=7
-                )
+        for target in targets.frames if targets is not None else ():
+            if target.size == size and not target.real:
+                axis.axhline(target.seconds, color="black", linestyle="--", linewidth=0.8)
+                label = f"target {target.num_inference_steps}x{target.num_samples}"
+                axis.text(len(members) - 0.5, target.seconds, label, ha="right", va="bottom", fontsize=7)
         axis.set_xticks(x, [m.label for m in members])
         axis.set_xlabel("DDIM steps (x chains)")
         axis.set_ylabel("seconds per frame (median)")
