@@ -31,6 +31,23 @@ def test_the_glass_median_removes_speckle_and_keeps_the_silhouette():
         masked_median(depth, glass, 4)
 
 
+def test_the_glass_median_is_the_median_of_each_windows_mask_pixels():
+    """Against numpy's median of the mask pixels of each window, pixel by pixel, on random depth and masks (two
+    frames, glass at the borders too); torch's median of an even count is the lower middle value."""
+    import numpy as np
+
+    generator = torch.Generator().manual_seed(0)
+    depth = torch.rand((2, 1, 9, 13), generator=generator)
+    mask = torch.rand((2, 1, 9, 13), generator=generator) > 0.4
+    filtered = masked_median(depth, mask, 5)
+    values, inside = depth.numpy(), mask.numpy()
+    for b, _, y, x in zip(*np.nonzero(inside), strict=True):
+        window = (slice(max(y - 2, 0), y + 3), slice(max(x - 2, 0), x + 3))
+        kept = np.sort(values[b, 0][window][inside[b, 0][window]])
+        assert filtered[b, 0, y, x].item() == pytest.approx(kept[(len(kept) - 1) // 2], abs=0)
+    torch.testing.assert_close(filtered[~mask], depth[~mask], rtol=0, atol=0)
+
+
 def test_the_pipeline_setting_takes_odd_windows_only():
     assert PipelineSettings(glass_median_px=5).glass_median_px == 5
     with pytest.raises(ValueError, match="odd window"):

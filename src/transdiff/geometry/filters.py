@@ -19,13 +19,19 @@ import torch.nn.functional as F
 def masked_median(depth: torch.Tensor, mask: torch.Tensor, size: int) -> torch.Tensor:
     """``depth`` (B, 1, H, W) with every ``mask`` pixel replaced by the median of the mask's pixels in the
     ``size`` x ``size`` window around it (torch's median: the lower middle value); ``size`` < 3 returns ``depth``
-    itself."""
+    itself. Only the mask's pixels gather their windows: the glass is a small part of a frame."""
     if size < 3:
         return depth
     if size % 2 == 0:
         raise ValueError(f"the median window must be odd, got {size}")
-    radius, (b, _, h, w) = size // 2, depth.shape
+    radius = size // 2
     values = torch.where(mask, depth, torch.full_like(depth, float("nan")))
-    windows = F.unfold(F.pad(values, (radius,) * 4, value=float("nan")), size)  # (B, size^2, H*W)
-    median = windows.nanmedian(dim=1).values.view(b, 1, h, w)
-    return torch.where(mask, median, depth)
+    padded = F.pad(values, (radius,) * 4, value=float("nan"))[:, 0]  # (B, H + 2r, W + 2r)
+    frame, _, row, column = mask.nonzero(as_tuple=True)
+    steps = torch.arange(size, device=depth.device)
+    rows = (row[:, None] + steps.repeat_interleave(size)[None]).long()  # (N, size^2), the window row by row
+    columns = (column[:, None] + steps.repeat(size)[None]).long()
+    windows = padded[frame[:, None], rows, columns]
+    out = depth.clone()
+    out[mask] = windows.nanmedian(dim=1).values
+    return out
