@@ -43,13 +43,22 @@ from transdiff.metrics.depth import per_image_metrics, summarize
 from transdiff.models.checkpoint import CheckpointError, model_from_checkpoint
 from transdiff.models.regression import DepthRegression
 from transdiff.pipeline import PipelineSettings, TransDiffPipeline
-from transdiff.profiling import FrameTarget, Measurement, TimingTargets, matmul_gflops, measure
+from transdiff.profiling import (
+    FrameTarget,
+    Measurement,
+    OperationProfile,
+    TimingTargets,
+    matmul_gflops,
+    measure,
+    profile_operations,
+)
 from transdiff.report import (
     bound_table,
     conditioning_tables,
     find_runs,
     methods_tables,
     metrics_table,
+    operations_table,
     size_label,
     steps_tables,
     targets_table,
@@ -219,9 +228,16 @@ def _fixture_sample(root: Path, size: tuple[int, int]) -> tuple[dict | None, str
     return ClearGrasp(root, "val", size, subsets=["real-val/*"])[0], None
 
 
-def bound_section(measurements: list[Measurement], real: list[Measurement], steps: int, chains: int) -> str:
+def bound_section(
+    measurements: list[Measurement],
+    real: list[Measurement],
+    steps: int,
+    chains: int,
+    operations: list[tuple[str, OperationProfile]],
+) -> str:
     """The shipped setting's stages on a test frame and on the real frame, and 5 steps x 1 chain, against this
-    machine's dense float32 throughput now."""
+    machine's dense float32 throughput now; the costliest operations of a frame of the shipped setting
+    (``operations``: which frame, what torch's profiler saw)."""
     peak = matmul_gflops()
     wanted = {"test frame": {(steps, chains), (5, 1)}, "real frame": {(steps, chains)}}
     shown = [
@@ -231,6 +247,10 @@ def bound_section(measurements: list[Measurement], real: list[Measurement], step
         if (m.num_inference_steps, m.num_samples) in wanted[where]
     ]
     tables = "\n".join(f"### {title}\n\n{bound_table(m, peak)}" for title, m in shown)
+    profiles = "\n".join(
+        f"### The costliest operations, {title}\n\n{operations_table(profile)}"
+        for title, profile in operations
+    )
     return f"""## What bounds the time
 
 A product of two 2048 x 2048 float32 matrices runs at {peak:.0f} GFLOP/s on this machine now (torch's threads;
@@ -239,7 +259,10 @@ more frame: convolutions, matrix products, attention) over that rate is the leas
 as the networks are; the global optimization is a sparse solve, its time as measured.
 
 {tables or "No configuration of the shipped setting or of 5 steps x 1 chain was timed."}
-"""
+Torch's profiler over one frame of the shipped setting (after a warm-up), each operation's own time (without the
+operations it calls; a convolution's threads count once):
+
+{profiles}"""
 
 
 def timing_section(
@@ -407,6 +430,15 @@ def main(argv: list[str] | None = None) -> Path:
         ]
         real_reason = str(fixture["sample_id"])
         print(timing_table(real))
+    shipped = pipeline.with_settings(
+        num_inference_steps=settings.num_inference_steps, num_samples=settings.num_samples
+    )
+    where = size_label(args.sizes[0])
+    operations = [(f"a test frame at {where}", profile_operations(shipped, frame, args.sizes[0]))]
+    if fixture is not None:
+        operations.append(
+            (f"the real frame at {where}", profile_operations(shipped, real_frame, args.sizes[0]))
+        )
 
     out.parent.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
@@ -415,7 +447,7 @@ def main(argv: list[str] | None = None) -> Path:
         sweep, sweep_reason = _runs([args.sweep])
         sections = [
             timing_section(measurements, targets, sample["sample_id"], args.repeats, real, real_reason),
-            bound_section(measurements, real, settings.num_inference_steps, settings.num_samples),
+            bound_section(measurements, real, settings.num_inference_steps, settings.num_samples, operations),
             "\n".join(methods_tables(runs)) or f"## Methods\n\nNo evaluation runs: {runs_reason}.\n",
             frames_section(pipeline, regression, args, work),
             ablation_section(runs, sweep, sweep_reason, work),

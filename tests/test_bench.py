@@ -103,6 +103,11 @@ def test_the_bench_script_writes_a_complete_report(stage_runs, toy_root, tmp_pat
     bound = report.split("### 64x48, 5 steps, test frame")[1].split("##")[0]
     assert "| global optimization | - |" in bound and "(as measured)" in bound
     assert f"| decode | {flops['decode']:.2f} |" in bound
+    operations = report.split("### The costliest operations, a test frame at 64x48")[1].split("##")[0]
+    assert (
+        "| `aten::" in operations
+        and "| outside torch's operations (the sparse solve, Python) |" in operations
+    )
     assert "Left out: the ClearGrasp fixtures are not at" in report
     assert "No timing on the real fixture frame: the ClearGrasp fixtures are not at" in report
     assert "No RMSE against steps" in report and "No grasp runs" in report

@@ -6,13 +6,14 @@ from pathlib import Path
 import pytest
 
 from transdiff.cli.tables import main as tables_main
-from transdiff.profiling import FrameTarget, Measurement, TimingTargets
+from transdiff.profiling import FrameTarget, Measurement, OperationProfile, TimingTargets
 from transdiff.report import (
     bound_table,
     find_runs,
     glass_table,
     method_name,
     metrics_table,
+    operations_table,
     paper_tables,
     pipeline_label,
     targets_table,
@@ -374,4 +375,14 @@ def test_the_targets_table_matches_each_target_to_its_configuration_and_frame():
         "| a frame at 320x240, 5 steps, 1 chain | paper | 0.620 s | 1.0 s | pass |",
         "| a frame at 640x480, 2 steps, 1 chain | platform | not measured | 2.0 s | - |",
         "| peak RSS at 320x240 (every configuration) | | 1100 MB | 1000 MB | FAIL |",
+    ]
+
+
+def test_the_operations_table_keeps_the_costliest_and_what_is_outside_torch():
+    profile = OperationProfile([("aten::conv", 10, 0.3), ("aten::add", 4, 0.1), ("aten::mul", 2, 0.05)], 1.0)
+    lines = operations_table(profile, count=2).splitlines()
+    assert lines[2:] == [
+        "| `aten::conv` | 10 | 0.300 | 30% |",
+        "| `aten::add` | 4 | 0.100 | 10% |",
+        "| outside torch's operations (the sparse solve, Python) | | 0.550 | 55% |",
     ]

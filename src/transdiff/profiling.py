@@ -223,6 +223,33 @@ def measure(
     )
 
 
+@dataclass
+class OperationProfile:
+    """Where one frame's time goes by torch operation: ``operations`` (name, calls, seconds of its own, i.e.
+    without the operations it called) costliest first, and the frame's ``seconds`` (the rest is outside torch:
+    the global optimization's sparse solve, Python)."""
+
+    operations: list[tuple[str, int, float]]
+    seconds: float
+
+
+def profile_operations(pipeline: FramePipeline, frame: tuple, size: tuple[int, int]) -> OperationProfile:
+    """Profile one frame (after a warm-up) through ``pipeline`` at ``size`` with torch's profiler."""
+    from torch.profiler import ProfilerActivity, profile
+
+    pipeline(*frame, image_size=size)
+    with profile(activities=[ProfilerActivity.CPU]) as profiler:
+        start = perf_counter()
+        pipeline(*frame, image_size=size)
+        seconds = perf_counter() - start
+    operations = [
+        (event.key, event.count, event.self_cpu_time_total / 1e6)
+        for event in profiler.key_averages()
+        if event.self_cpu_time_total > 0
+    ]
+    return OperationProfile(sorted(operations, key=lambda op: -op[2]), seconds)
+
+
 @dataclass(frozen=True)
 class FrameTarget:
     """A limit on the seconds of a whole frame at ``size`` (H, W) with ``num_inference_steps`` DDIM steps in

@@ -15,7 +15,7 @@ for runs with an uncertainty, its AUSE; the methods tables add every pixel with 
 A row's name that two runs of one table share gets each run's directory (relative to their common folder).
 
 :func:`timing_table`, :func:`targets_table` and :func:`bound_table` lay out
-:class:`~transdiff.profiling.Measurement` s of ``make bench``.
+:class:`~transdiff.profiling.Measurement` s of ``make bench``, :func:`operations_table` its operation profile.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ from omegaconf import OmegaConf
 
 from transdiff.configs import upgrade_model_config
 from transdiff.metrics.depth import METRIC_NAMES
-from transdiff.profiling import STAGES, Measurement, TimingTargets
+from transdiff.profiling import STAGES, Measurement, OperationProfile, TimingTargets
 
 HEADERS = {
     "rmse": "RMSE",
@@ -510,5 +510,19 @@ def bound_table(measurement: Measurement, peak_gflops: float) -> str:
     lines.append(
         f"| the model | {measurement.gflop.get('total', 0.0):.2f} | {measurement.seconds['total']:.3f} | | | "
         f"{floor:.3f} |"
+    )
+    return "\n".join(lines) + "\n"
+
+
+def operations_table(profile: OperationProfile, count: int = 12) -> str:
+    """The ``count`` costliest operations of a frame by their own time, and what the frame spent outside
+    torch's operations."""
+    lines = ["| operation | calls | seconds | of the frame |", "|---|---:|---:|---:|"]
+    for name, calls, seconds in profile.operations[:count]:
+        lines.append(f"| `{name}` | {calls} | {seconds:.3f} | {seconds / profile.seconds:.0%} |")
+    outside = profile.seconds - sum(seconds for _, _, seconds in profile.operations)
+    lines.append(
+        f"| outside torch's operations (the sparse solve, Python) | | {max(outside, 0.0):.3f} | "
+        f"{max(outside, 0.0) / profile.seconds:.0%} |"
     )
     return "\n".join(lines) + "\n"
