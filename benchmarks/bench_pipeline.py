@@ -430,14 +430,12 @@ def main(argv: list[str] | None = None) -> Path:
         ]
         real_reason = str(fixture["sample_id"])
         print(timing_table(real))
-    shipped = pipeline.with_settings(
-        num_inference_steps=settings.num_inference_steps, num_samples=settings.num_samples
-    )
+    # the pipeline runs its own settings: the shipped setting
     where = size_label(args.sizes[0])
-    operations = [(f"a test frame at {where}", profile_operations(shipped, frame, args.sizes[0]))]
+    operations = [(f"a test frame at {where}", profile_operations(pipeline, frame, args.sizes[0]))]
     if fixture is not None:
         operations.append(
-            (f"the real frame at {where}", profile_operations(shipped, real_frame, args.sizes[0]))
+            (f"the real frame at {where}", profile_operations(pipeline, real_frame, args.sizes[0]))
         )
 
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -52,13 +52,7 @@ def crop_origins(mask: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     return torch.tensor(origins, dtype=torch.long)
 
 
-def offset_glasses(
-    depth: torch.Tensor,
-    glass_ids: torch.Tensor,
-    std: float,
-    fade_px: float,
-    generator: torch.Generator | None = None,
-) -> torch.Tensor:
+def offset_glasses(depth: torch.Tensor, glass_ids: torch.Tensor, std: float, fade_px: float) -> torch.Tensor:
     """``depth`` (B, 1, H, W) with each glass of ``glass_ids`` (B, 1, H, W; 0 = no glass) moved by its own offset
     drawn from N(0, ``std``) metres, blended over about ``fade_px`` pixels at its outline (a Gaussian of that
     sigma), as the global optimization's errors are; pixels without depth keep none."""
@@ -66,7 +60,7 @@ def offset_glasses(
     for frame, ids in enumerate(glass_ids[:, 0]):
         for glass in ids.unique():
             if glass > 0:
-                shift = torch.randn((), generator=generator, device=depth.device) * std
+                shift = torch.randn((), device=depth.device) * std
                 offsets[frame, 0][ids == glass] = shift
     if fade_px > 0:
         size = 2 * int(round(2 * fade_px)) + 1
