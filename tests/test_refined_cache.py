@@ -2,14 +2,19 @@
 
 from __future__ import annotations
 
+import json
+from functools import partial
+
 import numpy as np
 import pytest
 import torch
 
 from conftest import run_cli
 from transdiff.data.cleargrasp import ClearGrasp
+from transdiff.data.datamodule import DepthDataModule
 from transdiff.data.refined_cache import (
     RefinedDepthCache,
+    RefinedDepthChoice,
     StaleCacheError,
 )
 from transdiff.io import file_sha256, safe_name
@@ -111,3 +116,42 @@ def test_the_refined_uncertainty_is_taken_within_its_band_of_the_predicted_glass
     assert _oracle(uncertainty_band_px=2).cache_key((64, 80)) != _oracle(uncertainty_band_px=0).cache_key(
         (64, 80)
     )
+
+
+def test_a_train_frame_draws_its_condition_from_the_caches_of_several_priors(toy_root, tmp_path):
+    """``data.train_refined_caches``: the same train frame with another priors' refined depth (here the oracle's
+    shifted by 1 m, under another priors key), val with ``refined_cache``'s only; a cache made by other settings
+    than the others is refused."""
+    train = ClearGrasp(toy_root, "train", image_size=(64, 80))
+    build_cache(_oracle(), [train], tmp_path / "a")
+    other = tmp_path / "b"
+    other.mkdir()
+    key = json.loads((tmp_path / "a" / "key.json").read_text())
+    (other / "key.json").write_text(json.dumps({**key, "priors": {"sha256": "0" * 64}}))
+    for path in (tmp_path / "a").glob("*.npz"):
+        with np.load(path) as data:
+            np.savez(other / path.name, **{**data, "depth": data["depth"] + 1.0})
+    module = DepthDataModule(
+        partial(ClearGrasp),
+        str(toy_root),
+        image_size=(64, 80),
+        refined_cache=str(tmp_path / "a"),
+        train_refined_caches=[str(other)],
+    )
+    sample_id = train.frames[0].sample_id
+    first = RefinedDepthCache(tmp_path / "a").conditioning(sample_id)["refined_depth"]
+    torch.manual_seed(0)
+    drawn = [module.split("train")[0]["refined_depth"][0].numpy() for _ in range(40)]
+    shifted = [bool(np.allclose(d, first + 1.0)) for d in drawn]
+    assert all(s or np.allclose(d, first) for s, d in zip(shifted, drawn, strict=True))
+    assert 5 < sum(shifted) < 35  # both caches drawn, about half each
+    val = module.split("val")
+    assert isinstance(val.refined, RefinedDepthCache) and val.refined.directory == tmp_path / "a"
+
+    (other / "key.json").write_text(
+        json.dumps({**key, "priors": {"sha256": "0" * 64}, "mask_dilation_px": 9})
+    )
+    with pytest.raises(StaleCacheError, match="other mask_dilation_px"):
+        RefinedDepthChoice([RefinedDepthCache(tmp_path / "a"), RefinedDepthCache(other)])
+    with pytest.raises(ValueError, match="data.refined_cache"):
+        DepthDataModule(partial(ClearGrasp), str(toy_root), train_refined_caches=[str(other)])

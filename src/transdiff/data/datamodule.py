@@ -9,7 +9,7 @@ from torch.utils.data import DataLoader, Dataset, Subset
 
 from transdiff.data.augment import BatchAugmentation
 from transdiff.data.dataset import FrameDataset
-from transdiff.data.refined_cache import RefinedDepthCache
+from transdiff.data.refined_cache import RefinedDepthCache, RefinedDepthChoice
 from transdiff.data.sample import DEFAULT_IMAGE_SIZE
 
 
@@ -30,7 +30,10 @@ def frame_range(train_frames: int | Sequence[int] | None) -> range | None:
 class DepthDataModule(L.LightningDataModule):
     """``dataset(root=..., split=..., image_size=...)`` builds the reader of one split; ``prepare(root)``, when
     given, makes the data first (once, on rank 0), e.g. the toy set of the smoke experiment. ``refined_cache``, a
-    folder written by ``transdiff-refine``, adds each sample's initially refined depth (``refined_depth``).
+    folder written by ``transdiff-refine``, adds each sample's initially refined depth (``refined_depth``);
+    ``train_refined_caches``, more such folders of the train frames made by other priors: a train frame's condition
+    is then drawn from all of them (:class:`~transdiff.data.refined_cache.RefinedDepthChoice`), val and test keep
+    ``refined_cache``'s.
     ``train_frames`` trains on part of the train split only (in the reader's order): ``N``, its first N frames (a
     learning curve against the amount of data); ``[start, stop]``, frames ``start..stop-1`` (a stage that must not
     see the frames an earlier stage trained on: the denoiser learns the refined depth's errors on frames the priors
@@ -48,6 +51,7 @@ class DepthDataModule(L.LightningDataModule):
         augment: BatchAugmentation | None = None,
         prepare: Callable[[str], None] | None = None,
         refined_cache: str | None = None,
+        train_refined_caches: Sequence[str] = (),
         train_frames: int | Sequence[int] | None = None,
     ):
         super().__init__()
@@ -61,6 +65,12 @@ class DepthDataModule(L.LightningDataModule):
         self.augment = augment
         self.prepare = prepare
         self.refined_cache = refined_cache
+        if train_refined_caches and not refined_cache:
+            raise ValueError(
+                "data.train_refined_caches adds conditions to those of data.refined_cache, which is not set: set it "
+                "to the cache of the priors the model is evaluated with"
+            )
+        self.train_refined_caches = list(train_refined_caches)
         self.train_frames = frame_range(train_frames)
         self.datasets: dict[str, FrameDataset] = {}
 
@@ -70,6 +80,9 @@ class DepthDataModule(L.LightningDataModule):
             dataset = self.dataset_factory(root=self.root, split=name, image_size=self.image_size)
             if self.refined_cache:
                 dataset.refined = RefinedDepthCache(self.refined_cache, image_size=self.image_size)
+            if name == "train" and self.train_refined_caches:
+                extra = [RefinedDepthCache(d, image_size=self.image_size) for d in self.train_refined_caches]
+                dataset.refined = RefinedDepthChoice([dataset.refined, *extra])
             self.datasets[name] = dataset
         return self.datasets[name]
 

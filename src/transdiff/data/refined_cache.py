@@ -11,9 +11,11 @@ cache made by other priors or settings, or in format 1, is refused, never silent
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from transdiff.io import safe_name
 
@@ -85,3 +87,34 @@ class RefinedDepthCache:
             if "uncertainty" in data.files:
                 out["refined_uncertainty"] = data["uncertainty"].astype(np.float32)
             return out
+
+
+class RefinedDepthChoice:
+    """Several caches of the same frames, each made by other priors with the same global optimization: every read
+    draws one of them. A denoiser trained on one priors' refined depth sees each frame with one fixed error and can
+    meet it with one learnt shift; across several priors the same frame comes with different errors, and only what
+    the frame itself shows (the RGB against the condition) tells them apart. The draw uses torch's generator, which
+    Lightning seeds per data-loader worker."""
+
+    def __init__(self, caches: Sequence[RefinedDepthCache]):
+        if not caches:
+            raise ValueError("RefinedDepthChoice needs at least one refined-depth cache")
+        first = caches[0]
+        for cache in caches[1:]:
+            differing = sorted(
+                k
+                for k in first.key.keys() | cache.key.keys()
+                if k != "priors" and first.key.get(k) != cache.key.get(k)
+            )
+            if differing:
+                raise StaleCacheError(
+                    f"{cache.directory}: made with other {', '.join(differing)} than {first.directory}; the caches "
+                    "a frame's condition is drawn from may differ in their priors only: rebuild it with transdiff-refine "
+                    "and the same settings"
+                )
+        self.caches = list(caches)
+
+    def conditioning(self, sample_id: str) -> dict[str, np.ndarray]:
+        """One cache's :meth:`RefinedDepthCache.conditioning`, drawn at random."""
+        index = int(torch.randint(len(self.caches), ())) if len(self.caches) > 1 else 0
+        return self.caches[index].conditioning(sample_id)

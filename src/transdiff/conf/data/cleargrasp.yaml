@@ -24,6 +24,9 @@ augment:
 prepare: null
 # a transdiff-refine folder: adds each sample's initially refined depth (the diffusion stage reads it)
 refined_cache: null
+# more transdiff-refine folders of the train frames, made by other priors: a train frame's condition is drawn from
+# these and refined_cache's (the denoiser sees each frame with several priors' errors); val and test keep refined_cache
+train_refined_caches: []
 # part of the train split only: N, its first N frames (a learning curve against the amount of data); [start, stop],
 # those frames (make cpu: the denoiser on frames the priors never saw); null: all
 train_frames: null
