@@ -11,7 +11,8 @@ Run: ``python benchmarks/bench_denoiser_correction.py [--weights <folder>] --dat
 val] [--out outputs/denoiser_correction]``: a weights folder (default: the shipped one) as ``transdiff-infer`` runs
 it, the refined depth computed per frame (about 1 s a frame on 2 cores); or ``--checkpoint <transdiff
 run>/checkpoints/<best>.ckpt --cache <refine folder>/cache``: a training run's checkpoint on the refined-depth
-cache it was trained with, one DDIM chain a frame at the model's steps (about 0.5 s a frame on one core).
+cache it was trained with, one DDIM chain a frame at the model's steps (about 0.5 s a frame on one core); a
+checkpoint of ``model=regression model.base=refined`` (the plain network on the same inputs) the same way.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from transdiff.data.datamodule import DepthDataModule
 from transdiff.data.synthetic import SyntheticGlass
 from transdiff.metrics.glass import per_glass_errors
 from transdiff.models.checkpoint import model_from_checkpoint
+from transdiff.models.regression import DepthRegression
 from transdiff.pipeline import TransDiffPipeline
 
 #: group edges (cm) of the refined depth's signed per-glass error
@@ -71,6 +73,14 @@ def signed_glass_errors(predict, loader: DataLoader) -> tuple[np.ndarray, np.nda
     return 100 * torch.cat(refined).numpy(), 100 * torch.cat(output).numpy()
 
 
+def checkpoint_predictor(model):
+    """What :func:`signed_glass_errors` calls for a training checkpoint: TransDiff's one chain, or a regression's
+    correction of the batch's cached refined depth."""
+    if isinstance(model, DepthRegression):
+        return lambda batch: {"depth": model.predict_depth(batch), "refined_depth": batch["refined_depth"]}
+    return partial(model.predict, num_samples=1)
+
+
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     model_source = parser.add_mutually_exclusive_group()
@@ -96,7 +106,7 @@ def main(argv: list[str] | None = None) -> dict:
         source = f"weights `{args.weights or 'shipped'}`, as transdiff-infer runs them"
     else:
         model = model_from_checkpoint(str(args.checkpoint)).eval()
-        predict = partial(model.predict, num_samples=1)
+        predict = checkpoint_predictor(model)
         source = f"checkpoint `{args.checkpoint}` on its refined-depth cache"
     data = DepthDataModule(
         root=str(args.data),

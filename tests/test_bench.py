@@ -389,3 +389,23 @@ def test_the_denoiser_correction_bench_wants_a_checkpoint_with_its_cache(monkeyp
     with pytest.raises(SystemExit):
         bench.main(["--weights", "missing-folder"])
     assert "--weights missing-folder: not found" in capsys.readouterr().err
+
+
+def test_the_denoiser_correction_bench_measures_a_regression_of_the_refined_depth(monkeypatch):
+    """``model=regression model.base=refined`` checkpoints: the refined depth is the batch's, the output the
+    network's correction of it (an untrained one: the refined depth itself, a zero correction)."""
+    from functools import partial
+
+    from transdiff.models.regression import DepthRegression
+    from transdiff.models.unet import UNet
+
+    monkeypatch.syspath_prepend(str(REPO / "benchmarks"))
+    import bench_denoiser_correction as bench
+
+    model = DepthRegression(UNet(6, 1, widths=(8, 16)), partial(torch.optim.Adam), base="refined").eval()
+    batch = {"rgb": torch.rand(1, 3, 16, 16), "raw_depth": torch.ones(1, 1, 16, 16)}
+    batch["refined_depth"] = 1.0 + torch.rand(1, 1, 16, 16)
+    with torch.no_grad():
+        out = bench.checkpoint_predictor(model)(batch)
+    assert out["refined_depth"] is batch["refined_depth"]
+    torch.testing.assert_close(out["depth"], batch["refined_depth"])

@@ -88,3 +88,17 @@ def test_the_figures_are_those_of_a_known_error(fixtures_dir, monkeypatch):
 
 def test_without_the_fixture_folder_nothing_is_logged(tmp_path, monkeypatch):
     assert _logged(FixtureEvaluation(str(tmp_path / "absent")), RawDepth(), monkeypatch) == {}
+
+
+def test_a_model_of_the_cached_refined_depth_is_not_measured_and_says_so(fixtures_dir, monkeypatch, caplog):
+    """``model=regression model.base=refined`` needs the refined depth of data.refined_cache, which the fixture
+    frames have not: a warning, nothing logged, and the validation goes on."""
+    from functools import partial
+
+    from transdiff.models.regression import DepthRegression
+    from transdiff.models.unet import UNet
+
+    model = DepthRegression(UNet(6, 1, widths=(8, 16)), partial(torch.optim.Adam), base="refined")
+    with caplog.at_level("WARNING"):
+        assert _logged(FixtureEvaluation(str(fixtures_dir / "cleargrasp")), model, monkeypatch) == {}
+    assert "not measured on them" in caplog.text

@@ -509,6 +509,17 @@ def biased_scenes(n: int, seed: int, offset: float = 0.05, size: tuple[int, int]
     }
 
 
+def two_way_scenes(n: int, seed: int) -> dict:
+    """:func:`biased_scenes` whose refined glass is 4 cm too far in half the frames and 4 cm too near in the
+    other half, the glass's brightness telling which: no single shift helps (its best is none)."""
+    scenes = biased_scenes(n, seed, offset=0.04)
+    sign = torch.tensor([1.0, -1.0]).repeat(n // 2)[:, None, None, None]
+    mask = scenes["mask"]
+    error = scenes["refined_depth"] - scenes["gt_depth"]
+    rgb = torch.where(mask, 0.5 + 0.4 * (sign > 0), scenes["rgb"])
+    return scenes | {"refined_depth": scenes["gt_depth"] + sign * error, "rgb": rgb}
+
+
 def glass_error(depth: torch.Tensor, frames: dict) -> float:
     """Mean absolute error (m) of ``depth`` on the frames' glass."""
     return float((depth - frames["gt_depth"])[frames["mask"]].abs().mean())
@@ -589,23 +600,14 @@ def test_the_correction_target_lives_on_the_glass_and_decodes_to_the_codecs_own_
 
 
 def test_the_correction_target_learns_which_way_each_glass_is_off():
-    """Half the frames' refined glass is 4 cm too far, half 4 cm too near, the RGB tells which (the glass's
-    brightness): no single shift helps here (its best is none), so only a denoiser that reads its inputs brings
-    unseen frames' glass most of the way back. The correction goes through the codec, so the codec is trained
+    """Half the frames' refined glass is 4 cm too far, half 4 cm too near, the RGB tells which
+    (:func:`two_way_scenes`), so only a denoiser that reads its inputs brings unseen frames' glass most of the
+    way back. The correction goes through the codec, so the codec is trained
     first (an untrained one's latent space has no usable directions)."""
     from functools import partial
 
     torch.manual_seed(0)
-
-    def two_ways(n: int, seed: int) -> dict:
-        scenes = biased_scenes(n, seed, offset=0.04)
-        sign = torch.tensor([1.0, -1.0]).repeat(n // 2)[:, None, None, None]
-        mask = scenes["mask"]
-        error = scenes["refined_depth"] - scenes["gt_depth"]
-        rgb = torch.where(mask, 0.5 + 0.4 * (sign > 0), scenes["rgb"])
-        return scenes | {"refined_depth": scenes["gt_depth"] + sign * error, "rgb": rgb}
-
-    train, unseen = two_ways(16, seed=1), two_ways(4, seed=2)
+    train, unseen = two_way_scenes(16, seed=1), two_way_scenes(4, seed=2)
     autoencoder = DepthAutoencoderModel(
         SmallDepthAutoencoder(widths=(8, 16, 16), latent_channels=4), partial(torch.optim.Adam, lr=3e-3)
     )
@@ -689,3 +691,34 @@ def test_an_averaged_task_loads_what_it_saves_so_an_ema_run_resumes():
         saved.module.model.state_dict().items(), resumed.module.model.state_dict().values(), strict=True
     ):
         assert torch.equal(a, b), name
+
+
+def test_a_regression_of_the_refined_depth_learns_which_way_each_glass_is_off():
+    """``model=regression model.base=refined``: the plain network on TransDiff's inputs. Untrained it returns the
+    refined depth; trained on :func:`two_way_scenes` it reads the RGB as the diffusion must. It refuses a net of
+    the wrong width and a batch without the refined depth."""
+    from functools import partial
+
+    from transdiff.models.regression import DepthRegression
+    from transdiff.models.unet import UNet
+
+    torch.manual_seed(0)
+    train, unseen = (
+        scenes | {"raw_depth": scenes["gt_depth"] * ~scenes["mask"]}
+        for scenes in (two_way_scenes(16, seed=1), two_way_scenes(4, seed=2))
+    )
+    model = DepthRegression(UNet(6, 1, widths=(8, 16)), partial(torch.optim.Adam, lr=3e-3), base="refined")
+    with torch.no_grad():
+        torch.testing.assert_close(model.predict_depth(unseen), unseen["refined_depth"])
+    fit(model, train, steps=150)
+    with torch.no_grad():
+        before, after = (
+            glass_error(unseen["refined_depth"], unseen),
+            glass_error(model.predict_depth(unseen), unseen),
+        )
+    assert before == pytest.approx(0.04)
+    assert after < 0.4 * before, after
+    with pytest.raises(ValueError, match="model.net.in_channels=6"):
+        DepthRegression(UNet(5, 1, widths=(8, 16)), partial(torch.optim.Adam), base="refined")
+    with pytest.raises(ValueError, match="data.refined_cache"):
+        model.predict_depth({k: v for k, v in unseen.items() if k != "refined_depth"})

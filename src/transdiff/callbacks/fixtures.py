@@ -34,7 +34,8 @@ class FixtureEvaluation(L.Callback):
     as the later stages use them).
 
     ``root``: the ClearGrasp-format folder; where it is missing the callback says so once and logs nothing, as
-    for a frame without labelled glass.
+    for a frame without labelled glass. A model that corrects a cached refined depth (``model=regression
+    model.base=refined``) has none on these frames: the callback says so once and logs nothing.
     """
 
     def __init__(self, root: str | None):
@@ -58,11 +59,20 @@ class FixtureEvaluation(L.Callback):
                 self.frames[name] = list(DataLoader(frames, batch_size=len(frames)))
 
     def _depth_model(self, pl_module):
-        """What turns a batch into depth: the model itself, or priors under a global optimization."""
+        """What turns a batch into depth: the model itself, or priors under a global optimization; None for a
+        model that needs a cached condition."""
         from transdiff.models.cleargrasp import ClearGraspBaseline
         from transdiff.models.priors import GeometryPriors
 
         model = getattr(pl_module, "model", pl_module)
+        if getattr(model, "base", None) == "refined":
+            log.warning(
+                "fixture frames: %s corrects the refined depth of data.refined_cache, which these frames have "
+                "not; not measured on them",
+                type(model).__name__,
+            )
+            self.frames = {}
+            return None
         if not isinstance(model, GeometryPriors):
             return model
         refiner = ClearGraspBaseline(uncertainty_modes=0).to(pl_module.device)
@@ -74,6 +84,8 @@ class FixtureEvaluation(L.Callback):
         if not self.frames or trainer.sanity_checking:
             return
         model = self._depth_model(pl_module)
+        if model is None:
+            return
         device = pl_module.device
         for name, batches in self.frames.items():
             values, counted, glasses = [], [], []

@@ -1,6 +1,9 @@
 # Direct regression baseline: a UNet from RGB + raw depth (+ its validity) to depth.
 _target_: transdiff.models.regression.DepthRegression
 max_depth: 3.0
+# what the net corrects: raw (the sensor's depth, holes pre-filled) or refined (the initially refined depth of
+# data.refined_cache, then also an input: set net.in_channels=6), the plain network beside TransDiff's diffusion
+base: raw
 net:
   _target_: transdiff.models.unet.UNet
   in_channels: 5
