@@ -103,10 +103,12 @@ def main(argv: list[str] | None = None) -> dict:
     if args.checkpoint is None:
         pipeline = TransDiffPipeline.from_pretrained(args.weights)
         predict = partial(pipeline.run_batch, uncertainty=False)
+        name = "TransDiff"
         source = f"weights `{args.weights or 'shipped'}`, as transdiff-infer runs them"
     else:
         model = model_from_checkpoint(str(args.checkpoint)).eval()
         predict = checkpoint_predictor(model)
+        name = "regression" if isinstance(model, DepthRegression) else "TransDiff"
         source = f"checkpoint `{args.checkpoint}` on its refined-depth cache"
     data = DepthDataModule(
         root=str(args.data),
@@ -117,7 +119,7 @@ def main(argv: list[str] | None = None) -> dict:
     groups = groups_by_condition_error(refined, output)
     rows = [
         "| refined depth's signed error (cm) | glasses | refined median abs error (cm) "
-        "| median correction (cm) | TransDiff median abs error (cm) |",
+        f"| median correction (cm) | {name} median abs error (cm) |",
         "|---|---:|---:|---:|---:|",
     ]
     for g in groups:
@@ -132,9 +134,9 @@ def main(argv: list[str] | None = None) -> dict:
         "groups": groups,
     }
     heading = (
-        f"# TransDiff's correction of its condition, per glass\n\n{source}, "
+        f"# {name}'s correction of its condition, per glass\n\n{source}, "
         f"{args.split} split of `{args.data}`, {summary['glasses']} glasses; within 1 cm: refined "
-        f"{summary['refined_within_1cm_pct']:.0f}%, TransDiff {summary['transdiff_within_1cm_pct']:.0f}%"
+        f"{summary['refined_within_1cm_pct']:.0f}%, {name} {summary['transdiff_within_1cm_pct']:.0f}%"
     )
     write_report(args.out, heading, rows, "correction.json", summary)
     return summary
