@@ -13,6 +13,8 @@ it, the refined depth computed per frame (about 1 s a frame on 2 cores); or ``--
 run>/checkpoints/<best>.ckpt --cache <refine folder>/cache``: a training run's checkpoint on the refined-depth
 cache it was trained with, one DDIM chain a frame at the model's steps (about 0.5 s a frame on one core); a
 checkpoint of ``model=regression model.base=refined`` (the plain network on the same inputs) the same way.
+``--split train --train-frames START STOP`` measures a run on the frames it trained on (its ``data.train_frames``):
+a network that cannot correct even those is limited by what it can learn, not by how much data it saw.
 """
 
 from __future__ import annotations
@@ -88,11 +90,20 @@ def main(argv: list[str] | None = None) -> dict:
     model_source.add_argument("--checkpoint", type=Path, help="a TransDiff checkpoint (with --cache)")
     parser.add_argument("--data", type=Path, default=Path("data/synthetic-cpu"))
     parser.add_argument("--cache", type=Path, help="the refined-depth cache the checkpoint was trained with")
-    parser.add_argument("--split", default="val", choices=("val", "test"))
+    parser.add_argument("--split", default="val", choices=("train", "val", "test"))
+    parser.add_argument(
+        "--train-frames",
+        type=int,
+        nargs=2,
+        metavar=("START", "STOP"),
+        help="with --split train: those frames only (a run's data.train_frames: how well it fits what it saw)",
+    )
     parser.add_argument("--out", type=Path, default=Path("outputs/denoiser_correction"))
     args = parser.parse_args(argv)
     if (args.checkpoint is None) != (args.cache is None):
         parser.error("--checkpoint and --cache go together")
+    if args.train_frames is not None and args.split != "train":
+        parser.error("--train-frames picks frames of the train split: add --split train")
     for flag, path in (
         ("--weights", args.weights),
         ("--checkpoint", args.checkpoint),
@@ -114,8 +125,10 @@ def main(argv: list[str] | None = None) -> dict:
         root=str(args.data),
         dataset=partial(SyntheticGlass),
         refined_cache=str(args.cache) if args.cache else None,
+        train_frames=args.train_frames,
     )
-    refined, output = signed_glass_errors(predict, DataLoader(data.split(args.split), batch_size=8))
+    frames = data.training_frames() if args.split == "train" else data.split(args.split)
+    refined, output = signed_glass_errors(predict, DataLoader(frames, batch_size=8))
     groups = groups_by_condition_error(refined, output)
     rows = [
         "| refined depth's signed error (cm) | glasses | refined median abs error (cm) "
@@ -135,7 +148,9 @@ def main(argv: list[str] | None = None) -> dict:
     }
     heading = (
         f"# {name}'s correction of its condition, per glass\n\n{source}, "
-        f"{args.split} split of `{args.data}`, {summary['glasses']} glasses; within 1 cm: refined "
+        f"{args.split} split of `{args.data}`"
+        + (f" (frames {args.train_frames[0]}-{args.train_frames[1] - 1})" if args.train_frames else "")
+        + f", {summary['glasses']} glasses; within 1 cm: refined "
         f"{summary['refined_within_1cm_pct']:.0f}%, {name} {summary['transdiff_within_1cm_pct']:.0f}%"
     )
     write_report(args.out, heading, rows, "correction.json", summary)

@@ -387,6 +387,9 @@ def test_the_denoiser_correction_bench_wants_a_checkpoint_with_its_cache(monkeyp
         assert stop.value.code == 2
         assert "--checkpoint and --cache go together" in capsys.readouterr().err
     with pytest.raises(SystemExit):
+        bench.main(["--train-frames", "0", "32"])
+    assert "--train-frames picks frames of the train split: add --split train" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
         bench.main(["--weights", "missing-folder"])
     assert "--weights missing-folder: not found" in capsys.readouterr().err
 
