@@ -63,6 +63,15 @@ def groups_by_condition_error(
     return rows
 
 
+def correction_slope(refined_cm: np.ndarray, output_cm: np.ndarray) -> float:
+    """The least-squares slope of the correction ``output - refined`` against the refined depth's signed error,
+    over the glasses: -1 undoes every glass's error, 0 moves them all alike (a shift, whatever its size); nan
+    with fewer than two distinct errors."""
+    if np.unique(refined_cm).size < 2:
+        return float("nan")
+    return float(np.polyfit(refined_cm, output_cm - refined_cm, 1)[0])
+
+
 def signed_glass_errors(predict, loader: DataLoader) -> tuple[np.ndarray, np.ndarray]:
     """Per glass of every frame: the refined depth's and the model's median signed error (cm); ``predict``
     maps a batch to its ``depth`` and ``refined_depth``."""
@@ -144,6 +153,7 @@ def main(argv: list[str] | None = None) -> dict:
         "glasses": int(refined.size),
         "refined_within_1cm_pct": float(100 * np.mean(np.abs(refined) < 1)),
         "transdiff_within_1cm_pct": float(100 * np.mean(np.abs(output) < 1)),
+        "correction_slope": correction_slope(refined, output),
         "groups": groups,
     }
     heading = (
@@ -151,7 +161,9 @@ def main(argv: list[str] | None = None) -> dict:
         f"{args.split} split of `{args.data}`"
         + (f" (frames {args.train_frames[0]}-{args.train_frames[1] - 1})" if args.train_frames else "")
         + f", {summary['glasses']} glasses; within 1 cm: refined "
-        f"{summary['refined_within_1cm_pct']:.0f}%, {name} {summary['transdiff_within_1cm_pct']:.0f}%"
+        f"{summary['refined_within_1cm_pct']:.0f}%, {name} {summary['transdiff_within_1cm_pct']:.0f}%; the "
+        f"correction's slope against the refined depth's error {summary['correction_slope']:+.2f} (-1 undoes "
+        "each glass's error, 0 is one shift for all)"
     )
     write_report(args.out, heading, rows, "correction.json", summary)
     return summary

@@ -352,7 +352,7 @@ def test_the_prior_swap_bench_faces_the_camera_and_swaps_one_prior_at_a_time(toy
 
 def test_the_denoiser_correction_bench_groups_glasses_by_their_conditions_error(monkeypatch):
     """Six glasses by hand: the refined depth's signed errors and TransDiff's; a shift of -2 cm for every glass
-    shows as the same correction in every group, whatever the condition's error."""
+    shows as the same correction in every group, whatever the condition's error, and as a slope of 0."""
     import numpy as np
 
     monkeypatch.syspath_prepend(str(REPO / "benchmarks"))
@@ -373,6 +373,10 @@ def test_the_denoiser_correction_bench_groups_glasses_by_their_conditions_error(
     # a denoiser that knows when: the right glasses stay, the far ones come nearer
     knowing = bench.groups_by_condition_error(refined, np.where(np.abs(refined) < 1, refined, 0.0))
     assert [g["median_correction_cm"] for g in knowing] == [7.0, 0.0, -3.0, -9.0]
+    # the slope of the correction against the condition's error: 0 for a shift, -0.5 for halving every error
+    assert bench.correction_slope(refined, refined - 2.0) == pytest.approx(0.0, abs=1e-12)
+    assert bench.correction_slope(refined, 0.5 * refined) == pytest.approx(-0.5)
+    assert np.isnan(bench.correction_slope(np.full(3, 1.0), np.zeros(3)))
 
 
 def test_the_denoiser_correction_bench_wants_a_checkpoint_with_its_cache(monkeypatch, capsys):
