@@ -76,7 +76,7 @@ def signed_glass_errors(predict, loader: DataLoader) -> tuple[np.ndarray, np.nda
     """Per glass of every frame: the refined depth's and the model's median signed error (cm); ``predict``
     maps a batch to its ``depth`` and ``refined_depth``."""
     refined, output = [], []
-    for batch in tqdm(loader, desc="TransDiff", unit="batch", leave=False):
+    for batch in tqdm(loader, desc="glasses", unit="batch", leave=False):
         with torch.no_grad():
             out = predict(batch)
         for values, into in ((out["refined_depth"], refined), (out["depth"], output)):
