@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from common import write_report
+from scipy.stats import theilslopes
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
@@ -64,12 +65,13 @@ def groups_by_condition_error(
 
 
 def correction_slope(refined_cm: np.ndarray, output_cm: np.ndarray) -> float:
-    """The least-squares slope of the correction ``output - refined`` against the refined depth's signed error,
-    over the glasses: -1 undoes every glass's error, 0 moves them all alike (a shift, whatever its size); nan
-    with fewer than two distinct errors."""
+    """The slope of the correction ``output - refined`` against the refined depth's signed error, over the
+    glasses: -1 undoes every glass's error, 0 moves them all alike (a shift, whatever its size); nan with fewer
+    than two distinct errors. Theil-Sen's (the median of the pairwise slopes), so that the few glasses tens of
+    centimetres off do not set it alone."""
     if np.unique(refined_cm).size < 2:
         return float("nan")
-    return float(np.polyfit(refined_cm, output_cm - refined_cm, 1)[0])
+    return float(theilslopes(output_cm - refined_cm, refined_cm).slope)
 
 
 def signed_glass_errors(predict, loader: DataLoader) -> tuple[np.ndarray, np.ndarray]:
@@ -155,6 +157,7 @@ def main(argv: list[str] | None = None) -> dict:
         "transdiff_within_1cm_pct": float(100 * np.mean(np.abs(output) < 1)),
         "correction_slope": correction_slope(refined, output),
         "groups": groups,
+        "per_glass": {"refined_cm": refined.tolist(), "output_cm": output.tolist()},
     }
     heading = (
         f"# {name}'s correction of its condition, per glass\n\n{source}, "
