@@ -22,7 +22,7 @@ from transdiff.models.diffusion import (
     predicted_clean,
     training_target,
 )
-from transdiff.models.losses import ScaleInvariantLoss
+from transdiff.models.losses import MaskedL1GradientLoss, ScaleInvariantLoss, glass_offset_error
 from transdiff.models.rvcdb import (
     RVCDB,
     GuidedDepthDecoder,
@@ -262,6 +262,24 @@ def test_scale_invariant_loss_against_hand_computed_values():
     assert float(ScaleInvariantLoss(0.0, -1.0)(2 * gt, gt)) == pytest.approx(math.log(2))
     with pytest.raises(ValueError, match="sign"):
         ScaleInvariantLoss(sign=0.5)
+
+
+def test_the_glass_offset_term_counts_each_glass_once_by_its_mean_signed_error():
+    """Two frames by hand: frame 0 has glass 1 (two pixels, +2 and 0 cm: +1 on the mean) and glass 2 (one pixel,
+    -3 cm; a third pixel without ground truth left out), frame 1 a glass 1 of its own (+4 and -4: 0 on the mean):
+    (1 + 3 + 0) / 3 cm. The term joins the L1 loss at its weight, and refuses a batch without instances."""
+    gt = torch.tensor([[1.0, 1.0, 1.0, 0.0], [2.0, 2.0, 2.0, 2.0]]).view(2, 1, 1, 4)
+    pred = gt + torch.tensor([[0.02, 0.0, -0.03, 0.5], [0.04, -0.04, 0.0, 0.0]]).view(2, 1, 1, 4)
+    ids = torch.tensor([[1, 1, 2, 2], [1, 1, 0, 0]]).view(2, 1, 1, 4)
+    assert float(glass_offset_error(pred, gt, ids)) == pytest.approx(0.04 / 3)
+    assert float(glass_offset_error(pred, gt, torch.zeros_like(ids))) == 0.0
+    mask = ids > 0
+    plain = MaskedL1GradientLoss(gradient_weight=0.0)(pred, gt, mask)
+    weighted = MaskedL1GradientLoss(gradient_weight=0.0, glass_offset_weight=2.0)(pred, gt, mask, ids)
+    assert float(weighted["glass_offset"]) == pytest.approx(0.04 / 3)
+    assert float(weighted["loss"]) == pytest.approx(float(plain["loss"]) + 2.0 * 0.04 / 3)
+    with pytest.raises(ValueError, match="glass_ids"):
+        MaskedL1GradientLoss(glass_offset_weight=1.0)(pred, gt, mask)
 
 
 # -- the RVCDB and the model -------------------------------------------------------------------------------------

@@ -10,16 +10,40 @@ def _weighted_mean(values: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
     return (values * weight).sum() / weight.sum().clamp(min=1.0)
 
 
+def glass_offset_error(pred: torch.Tensor, gt: torch.Tensor, glass_ids: torch.Tensor) -> torch.Tensor:
+    """The mean over glasses of |mean signed error over the glass's pixels with ground truth|: how far each glass
+    as a whole is placed, each glass counted once whatever its size (pred, gt: (B, 1, H, W) metres; glass_ids:
+    (B, 1, H, W) integers, 0 = no glass). Zero where the batch has no glass."""
+    valid = (gt > 0) & (glass_ids > 0)
+    if not valid.any():
+        return pred.new_zeros(())
+    ids = glass_ids.to(torch.long)
+    frame = torch.arange(pred.shape[0], device=pred.device).view(-1, 1, 1, 1).expand_as(ids)
+    group = (frame * (int(ids.max()) + 1) + ids)[valid]
+    _, group = torch.unique(group, return_inverse=True)
+    count = torch.zeros(int(group.max()) + 1, dtype=pred.dtype, device=pred.device)
+    count = count.index_add(0, group, torch.ones_like(group, dtype=pred.dtype))
+    error = torch.zeros_like(count).index_add(0, group, (pred - gt)[valid])
+    return (error / count).abs().mean()
+
+
 class MaskedL1GradientLoss(nn.Module):
     """L1 on pixels with ground truth (transparent pixels weighted up), plus L1 between the horizontal and
-    vertical depth differences of prediction and ground truth, which keeps object edges sharp."""
+    vertical depth differences of prediction and ground truth, which keeps object edges sharp.
+    ``glass_offset_weight`` adds :func:`glass_offset_error` (the batch's ``glass_ids`` needed): a per-pixel loss
+    lets a network trade one glass's offset against another's pixels; this term asks for each glass's placement."""
 
-    def __init__(self, transparent_weight: float = 5.0, gradient_weight: float = 0.5):
+    def __init__(
+        self, transparent_weight: float = 5.0, gradient_weight: float = 0.5, glass_offset_weight: float = 0.0
+    ):
         super().__init__()
         self.transparent_weight = transparent_weight
         self.gradient_weight = gradient_weight
+        self.glass_offset_weight = glass_offset_weight
 
-    def forward(self, pred: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor) -> dict[str, torch.Tensor]:
+    def forward(
+        self, pred: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor, glass_ids: torch.Tensor | None = None
+    ) -> dict[str, torch.Tensor]:
         valid = (gt > 0).to(pred.dtype)
         weight = valid * (1.0 + (self.transparent_weight - 1.0) * mask.to(pred.dtype))
         l1 = _weighted_mean((pred - gt).abs(), weight)
@@ -30,7 +54,16 @@ class MaskedL1GradientLoss(nn.Module):
             gt_diff = gt.narrow(dim, 1, n - 1) - gt.narrow(dim, 0, n - 1)
             both = valid.narrow(dim, 1, n - 1) * valid.narrow(dim, 0, n - 1)
             gradient = gradient + _weighted_mean((pred_diff - gt_diff).abs(), both)
-        return {"loss": l1 + self.gradient_weight * gradient, "l1": l1, "gradient": gradient}
+        losses = {"loss": l1 + self.gradient_weight * gradient, "l1": l1, "gradient": gradient}
+        if self.glass_offset_weight:
+            if glass_ids is None:
+                raise ValueError(
+                    "the glass offset term (loss.glass_offset_weight) needs each glass's instance: the batch has "
+                    "no glass_ids (a dataset without instance maps: set loss.glass_offset_weight=0)"
+                )
+            losses["glass_offset"] = glass_offset_error(pred, gt, glass_ids)
+            losses["loss"] = losses["loss"] + self.glass_offset_weight * losses["glass_offset"]
+        return losses
 
 
 class ScaleInvariantLoss(nn.Module):

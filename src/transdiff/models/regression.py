@@ -84,7 +84,9 @@ class DepthRegression(DepthCompletionModel):
         return self(batch["rgb"], batch["raw_depth"], batch.get("refined_depth"))
 
     def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:
-        losses = self.loss(self.predict_depth(batch), batch["gt_depth"], batch["mask"])
+        losses = self.loss(
+            self.predict_depth(batch), batch["gt_depth"], batch["mask"], batch.get("glass_ids")
+        )
         self.log_dict(
             {f"train/{k}": v for k, v in losses.items()}, prog_bar=True, batch_size=batch["rgb"].shape[0]
         )
@@ -92,6 +94,6 @@ class DepthRegression(DepthCompletionModel):
 
     def validation_step(self, batch: dict, batch_idx: int) -> dict:
         depth = self.predict_depth(batch)
-        losses = self.loss(depth, batch["gt_depth"], batch["mask"])
+        losses = self.loss(depth, batch["gt_depth"], batch["mask"], batch.get("glass_ids"))
         self.log("val/loss", losses["loss"], sync_dist=True, batch_size=batch["rgb"].shape[0])
         return {"depth": depth}

@@ -19,3 +19,5 @@ loss:
   _target_: transdiff.models.losses.MaskedL1GradientLoss
   transparent_weight: 5.0
   gradient_weight: 0.5
+  # metres per metre: each glass's mean signed error, counted once per glass (the batch's glass_ids); 0 = off
+  glass_offset_weight: 0.0
