@@ -144,7 +144,7 @@ def test_eval_overrides_of_the_checkpoints_model_config_reach_metrics_json(smoke
     )
     assert bogus.returncode != 0
     assert "model_overrides key 'max_dpeth' is not in the stored model config" in bogus.stderr
-    assert "valid keys there: _target_, loss, max_depth, net, optimizer, scheduler" in bogus.stderr
+    assert "valid keys there: _target_, base, loss, max_depth, net, optimizer, scheduler" in bogus.stderr
     assert not (tmp_path / "b" / "metrics.json").exists()
     with pytest.raises(CheckpointError, match=r"'net\.depth' .* valid keys there: .*widths"):
         model_from_checkpoint(trained["best_checkpoint"], overrides={"net": {"depth": 3}})
