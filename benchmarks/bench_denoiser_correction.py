@@ -20,6 +20,7 @@ a network that cannot correct even those is limited by what it can learn, not by
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 from functools import partial
 from pathlib import Path
 
@@ -86,12 +87,15 @@ def signed_glass_errors(predict, loader: DataLoader) -> tuple[np.ndarray, np.nda
     return 100 * torch.cat(refined).numpy(), 100 * torch.cat(output).numpy()
 
 
-def checkpoint_predictor(model):
-    """What :func:`signed_glass_errors` calls for a training checkpoint: TransDiff's one chain, or a regression's
-    correction of the batch's cached refined depth."""
+def checkpoint_predictor(model) -> tuple[str, Callable[[dict], dict]]:
+    """The model's name in the report and what :func:`signed_glass_errors` calls for a training checkpoint:
+    TransDiff's one chain, or a regression's correction of the batch's cached refined depth."""
     if isinstance(model, DepthRegression):
-        return lambda batch: {"depth": model.predict_depth(batch), "refined_depth": batch["refined_depth"]}
-    return partial(model.predict, num_samples=1)
+        return "regression", lambda batch: {
+            "depth": model.predict_depth(batch),
+            "refined_depth": batch["refined_depth"],
+        }
+    return "TransDiff", partial(model.predict, num_samples=1)
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -129,8 +133,7 @@ def main(argv: list[str] | None = None) -> dict:
         source = f"weights `{args.weights or 'shipped'}`, as transdiff-infer runs them"
     else:
         model = model_from_checkpoint(str(args.checkpoint)).eval()
-        predict = checkpoint_predictor(model)
-        name = "regression" if isinstance(model, DepthRegression) else "TransDiff"
+        name, predict = checkpoint_predictor(model)
         source = f"checkpoint `{args.checkpoint}` on its refined-depth cache"
     data = DepthDataModule(
         root=str(args.data),

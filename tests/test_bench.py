@@ -413,6 +413,8 @@ def test_the_denoiser_correction_bench_measures_a_regression_of_the_refined_dept
     batch = {"rgb": torch.rand(1, 3, 16, 16), "raw_depth": torch.ones(1, 1, 16, 16)}
     batch["refined_depth"] = 1.0 + torch.rand(1, 1, 16, 16)
     with torch.no_grad():
-        out = bench.checkpoint_predictor(model)(batch)
+        name, predict = bench.checkpoint_predictor(model)
+        out = predict(batch)
+    assert name == "regression"
     assert out["refined_depth"] is batch["refined_depth"]
     torch.testing.assert_close(out["depth"], batch["refined_depth"])
