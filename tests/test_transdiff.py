@@ -345,6 +345,27 @@ def test_training_step_of_each_mode_updates_the_denoiser_and_never_the_codec(mod
     assert all(p.grad is not None for p in model.decoder.parameters())
 
 
+def test_the_glass_offset_term_joins_the_training_loss_at_its_weight_and_needs_glass_ids():
+    """The same weights and noise with glass_offset_weight 0, 1 and 3: the loss grows by 1x and 3x one positive
+    term (the decoded depths' per-glass offsets, the refined depth being 3 cm off in a sine); without instances
+    the term is refused with the setting's name."""
+    batch = scene_batch(2) | {"glass_ids": scene_batch(2)["mask"].long()}
+    torch.manual_seed(0)
+    base = tiny_transdiff()
+    losses = []
+    for weight in (0.0, 1.0, 3.0):
+        model = tiny_transdiff(glass_offset_weight=weight)
+        model.load_state_dict(base.state_dict())
+        torch.manual_seed(1)
+        losses.append(model.train().training_step(batch, 0).item())
+    term = losses[1] - losses[0]
+    assert term > 1e-4
+    assert losses[2] - losses[0] == pytest.approx(3 * term, rel=1e-4)
+    batch.pop("glass_ids")
+    with pytest.raises(ValueError, match="glass_offset_weight"):
+        model.training_step(batch, 0)
+
+
 def test_a_stable_diffusion_style_vae_serves_as_the_codec(tmp_path):
     """Latents at H/2 here (H/8 for SD's VAE): the condition and the light decoder follow the codec's shape."""
     model = tiny_transdiff(codec=DiffusersVAE(tiny_vae_folder(tmp_path / "vae"))).train()

@@ -10,10 +10,16 @@ def _weighted_mean(values: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
     return (values * weight).sum() / weight.sum().clamp(min=1.0)
 
 
-def glass_offset_error(pred: torch.Tensor, gt: torch.Tensor, glass_ids: torch.Tensor) -> torch.Tensor:
+def glass_offset_error(pred: torch.Tensor, gt: torch.Tensor, glass_ids: torch.Tensor | None) -> torch.Tensor:
     """The mean over glasses of |mean signed error over the glass's pixels with ground truth|: how far each glass
     as a whole is placed, each glass counted once whatever its size (pred, gt: (B, 1, H, W) metres; glass_ids:
-    (B, 1, H, W) integers, 0 = no glass). Zero where the batch has no glass."""
+    (B, 1, H, W) integers, 0 = no glass; None, a batch without instances, is refused). Zero where the batch has
+    no glass."""
+    if glass_ids is None:
+        raise ValueError(
+            "the glass offset term (glass_offset_weight) needs each glass's instance: the batch has no glass_ids "
+            "(a dataset without instance maps: set the model's glass_offset_weight=0)"
+        )
     valid = (gt > 0) & (glass_ids > 0)
     if not valid.any():
         return pred.new_zeros(())
@@ -56,11 +62,6 @@ class MaskedL1GradientLoss(nn.Module):
             gradient = gradient + _weighted_mean((pred_diff - gt_diff).abs(), both)
         losses = {"loss": l1 + self.gradient_weight * gradient, "l1": l1, "gradient": gradient}
         if self.glass_offset_weight:
-            if glass_ids is None:
-                raise ValueError(
-                    "the glass offset term (loss.glass_offset_weight) needs each glass's instance: the batch has "
-                    "no glass_ids (a dataset without instance maps: set loss.glass_offset_weight=0)"
-                )
             losses["glass_offset"] = glass_offset_error(pred, gt, glass_ids)
             losses["loss"] = losses["loss"] + self.glass_offset_weight * losses["glass_offset"]
         return losses

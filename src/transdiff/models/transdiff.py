@@ -19,7 +19,9 @@ only what is wrong with its condition, not the whole frame again.
 
 ``glass_weight * L_glass`` adds the mean absolute error (metres) on the transparent pixels of those same decoded
 depths: the scale-invariant ``L_pixel`` spreads over the whole frame and forgives part of a global offset, while a
-grasp needs the glass's absolute depth.
+grasp needs the glass's absolute depth. ``glass_offset_weight * L_offset`` adds each glass's mean signed error,
+counted once per glass (:func:`~transdiff.models.losses.glass_offset_error`): per-pixel terms let the network trade
+one glass's offset against another's pixels and settle on one shift for all; this term asks where each glass is.
 
 The final estimate is the one-step x_0 of the random-t prediction (``training_mode=standard``), or the result of
 the K-step DDIM chain from pure noise run inside the training step with gradients through every step
@@ -53,7 +55,7 @@ from transdiff.models.diffusion import (
     predicted_clean,
     training_target,
 )
-from transdiff.models.losses import ScaleInvariantLoss
+from transdiff.models.losses import ScaleInvariantLoss, glass_offset_error
 from transdiff.models.rvcdb import RVCDB, GuidedDepthDecoder, LightDepthDecoder, VisualCondition
 from transdiff.profiling import stage, timed
 
@@ -92,6 +94,7 @@ class TransDiff(DepthCompletionModel):
         pixel_weight: float = 1.0,
         latent_weight: float = 1.0,
         glass_weight: float = 0.0,
+        glass_offset_weight: float = 0.0,
         pixel_loss: ScaleInvariantLoss | None = None,
         sampling_seed: int = 0,
         uncertainty_input: bool = False,
@@ -185,6 +188,7 @@ class TransDiff(DepthCompletionModel):
             "pixel": pixel_weight,
             "latent": latent_weight,
             "glass": glass_weight,
+            "glass_offset": glass_offset_weight,
         }
         self.pixel_loss = pixel_loss or ScaleInvariantLoss()
         self.sampling_seed = sampling_seed
@@ -397,6 +401,10 @@ class TransDiff(DepthCompletionModel):
             ((depth - gt).abs() * on_glass).sum() / on_glass.sum().clamp(min=1.0) for depth in decoded
         )
         losses = {"ddim": ddim, "pixel": pixel, "latent": latent, "glass": glass}
+        if self.weights["glass_offset"]:
+            losses["glass_offset"] = sum(
+                glass_offset_error(depth, gt, batch.get("glass_ids")) for depth in decoded
+            )
         loss = sum(self.weights[name] * value for name, value in losses.items())
         self.log_dict(
             {"train/loss": loss} | {f"train/{name}": value for name, value in losses.items()},

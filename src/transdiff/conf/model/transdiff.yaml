@@ -47,6 +47,9 @@ latent_weight: 1.0
 # mean |error| (m) on the transparent pixels of the decoded depths: what a grasp needs, which L_pixel (scale-
 # invariant, over the whole frame) weighs little
 glass_weight: 2.0
+# each glass's mean signed error (m) of the decoded depths, counted once per glass: the placement of every glass,
+# which the per-pixel terms let the network trade for one shift of all (transdiff.models.losses.glass_offset_error)
+glass_offset_weight: 0.0
 pixel_loss:
   _target_: transdiff.models.losses.ScaleInvariantLoss
   # Eigen's scale-invariant loss on log depth: sqrt(mean(d^2) + sign * lambda_ * mean(d)^2). The paper prints
