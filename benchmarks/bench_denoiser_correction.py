@@ -15,26 +15,35 @@ cache it was trained with, one DDIM chain a frame at the model's steps (about 0.
 checkpoint of ``model=regression model.base=refined`` (the plain network on the same inputs) the same way.
 ``--split train --train-frames START STOP`` measures a run on the frames it trained on (its ``data.train_frames``):
 a network that cannot correct even those is limited by what it can learn, not by how much data it saw.
+``--checkpoint <folder>`` measures every checkpoint in it (a run's step checkpoints, e.g. ``+callbacks.
+step_checkpoints`` with ``every_n_train_steps``) in order of training step: the denoiser's learning curve, the
+glasses within 1 cm and the correction's slope against steps, in ``curve.md``, ``curve.json`` and ``curve.png``.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 from collections.abc import Callable
 from functools import partial
 from pathlib import Path
 
+import matplotlib
 import numpy as np
 import torch
 from common import write_report
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
 from scipy.stats import theilslopes
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
 from transdiff.data.datamodule import DepthDataModule
 from transdiff.data.synthetic import SyntheticGlass
+from transdiff.io import write_atomic
 from transdiff.metrics.glass import per_glass_errors
-from transdiff.models.checkpoint import model_from_checkpoint
+from transdiff.models.checkpoint import load_checkpoint, model_from_checkpoint
 from transdiff.models.regression import DepthRegression
 from transdiff.pipeline import TransDiffPipeline
 
@@ -98,11 +107,73 @@ def checkpoint_predictor(model) -> tuple[str, Callable[[dict], dict]]:
     return "TransDiff", partial(model.predict, num_samples=1)
 
 
+def summarise(refined: np.ndarray, output: np.ndarray) -> dict:
+    """The per-glass figures of one model: within 1 cm, median |error|, the correction's slope, the groups."""
+    return {
+        "glasses": int(refined.size),
+        "refined_within_1cm_pct": float(100 * np.mean(np.abs(refined) < 1)),
+        "within_1cm_pct": float(100 * np.mean(np.abs(output) < 1)),
+        "refined_median_abs_cm": float(np.median(np.abs(refined))),
+        "median_abs_cm": float(np.median(np.abs(output))),
+        "correction_slope": correction_slope(refined, output),
+        "groups": groups_by_condition_error(refined, output),
+        "per_glass": {"refined_cm": refined.tolist(), "output_cm": output.tolist()},
+    }
+
+
+def checkpoints_by_step(folder: Path) -> list[tuple[int, Path]]:
+    """Every ``.ckpt`` in ``folder`` with its training step, earliest first (a refused folder has none)."""
+    found = sorted((int(load_checkpoint(path)["global_step"]), path) for path in folder.glob("*.ckpt"))
+    if not found:
+        raise FileNotFoundError(f"--checkpoint {folder}: a folder without .ckpt files")
+    return found
+
+
+def write_curve(out: Path, name: str, source: str, points: list[tuple[int, dict]]) -> None:
+    """The learning curve: ``curve.md`` (a row per step), ``curve.json`` and ``curve.png`` (within 1 cm and the
+    correction's slope against steps, the refined depth as a line), each whole or not at all."""
+    refined = points[0][1]
+    rows = [
+        f"# {name}'s learning curve against its condition, per glass\n\n{source}, {refined['glasses']} glasses; "
+        f"the refined depth: within 1 cm {refined['refined_within_1cm_pct']:.0f}%, median |error| "
+        f"{refined['refined_median_abs_cm']:.2f} cm\n",
+        f"| step | {name} within 1 cm (%) | {name} median abs error (cm) | correction slope |",
+        "|---:|---:|---:|---:|",
+    ]
+    rows += [
+        f"| {step} | {p['within_1cm_pct']:.1f} | {p['median_abs_cm']:.2f} | {p['correction_slope']:+.2f} |"
+        for step, p in points
+    ]
+    text = "\n".join(rows) + "\n"
+    out.mkdir(parents=True, exist_ok=True)
+    steps = [step for step, _ in points]
+    figure, (within, slope) = plt.subplots(1, 2, figsize=(9, 3.5))
+    within.plot(steps, [p["within_1cm_pct"] for _, p in points], "o-", label=name)
+    within.axhline(refined["refined_within_1cm_pct"], color="gray", linestyle="--", label="refined depth")
+    within.set(xlabel="training step", ylabel="glasses within 1 cm (%)")
+    within.legend()
+    slope.plot(steps, [p["correction_slope"] for _, p in points], "o-")
+    slope.axhline(0.0, color="gray", linestyle="--")
+    slope.axhline(-1.0, color="gray", linestyle=":")
+    slope.set(xlabel="training step", ylabel="correction slope (-1 undoes each glass)")
+    figure.tight_layout()
+    write_atomic(out / "curve.png", lambda tmp: figure.savefig(tmp, format="png", dpi=100))
+    plt.close(figure)
+    curve = [{"step": step} | {k: v for k, v in p.items() if k != "per_glass"} for step, p in points]
+    write_atomic(out / "curve.json", lambda tmp: tmp.write_text(json.dumps(curve, indent=1)))
+    write_atomic(out / "curve.md", lambda tmp: tmp.write_text(text))
+    print(text)
+
+
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     model_source = parser.add_mutually_exclusive_group()
     model_source.add_argument("--weights", type=Path, help="a weights folder (default: the shipped one)")
-    model_source.add_argument("--checkpoint", type=Path, help="a TransDiff checkpoint (with --cache)")
+    model_source.add_argument(
+        "--checkpoint",
+        type=Path,
+        help="a training checkpoint, or a folder of them for a learning curve (with --cache)",
+    )
     parser.add_argument("--data", type=Path, default=Path("data/synthetic-cpu"))
     parser.add_argument("--cache", type=Path, help="the refined-depth cache the checkpoint was trained with")
     parser.add_argument("--split", default="val", choices=("train", "val", "test"))
@@ -126,15 +197,6 @@ def main(argv: list[str] | None = None) -> dict:
     ):
         if path is not None and not path.exists():
             parser.error(f"{flag} {path}: not found")
-    if args.checkpoint is None:
-        pipeline = TransDiffPipeline.from_pretrained(args.weights)
-        predict = partial(pipeline.run_batch, uncertainty=False)
-        name = "TransDiff"
-        source = f"weights `{args.weights or 'shipped'}`, as transdiff-infer runs them"
-    else:
-        model = model_from_checkpoint(str(args.checkpoint)).eval()
-        name, predict = checkpoint_predictor(model)
-        source = f"checkpoint `{args.checkpoint}` on its refined-depth cache"
     data = DepthDataModule(
         root=str(args.data),
         dataset=partial(SyntheticGlass),
@@ -142,34 +204,45 @@ def main(argv: list[str] | None = None) -> dict:
         train_frames=args.train_frames,
     )
     frames = data.training_frames() if args.split == "train" else data.split(args.split)
-    refined, output = signed_glass_errors(predict, DataLoader(frames, batch_size=8))
-    groups = groups_by_condition_error(refined, output)
+    where = f"{args.split} split of `{args.data}`" + (
+        f" (frames {args.train_frames[0]}-{args.train_frames[1] - 1})" if args.train_frames else ""
+    )
+    if args.checkpoint is not None and args.checkpoint.is_dir():
+        points = []
+        for step, path in checkpoints_by_step(args.checkpoint):
+            name, predict = checkpoint_predictor(model_from_checkpoint(str(path)).eval())
+            points.append((step, summarise(*signed_glass_errors(predict, DataLoader(frames, batch_size=8)))))
+        write_curve(
+            args.out,
+            name,
+            f"checkpoints of `{args.checkpoint}` on their refined-depth cache, {where}",
+            points,
+        )
+        return {"curve": [{"step": step} | point for step, point in points]}
+    if args.checkpoint is None:
+        pipeline = TransDiffPipeline.from_pretrained(args.weights)
+        predict = partial(pipeline.run_batch, uncertainty=False)
+        name = "TransDiff"
+        source = f"weights `{args.weights or 'shipped'}`, as transdiff-infer runs them"
+    else:
+        name, predict = checkpoint_predictor(model_from_checkpoint(str(args.checkpoint)).eval())
+        source = f"checkpoint `{args.checkpoint}` on its refined-depth cache"
+    summary = summarise(*signed_glass_errors(predict, DataLoader(frames, batch_size=8)))
     rows = [
         "| refined depth's signed error (cm) | glasses | refined median abs error (cm) "
         f"| median correction (cm) | {name} median abs error (cm) |",
         "|---|---:|---:|---:|---:|",
     ]
-    for g in groups:
+    for g in summary["groups"]:
         rows.append(
             f"| {g['from_cm']:+.0f} .. {g['to_cm']:+.0f} | {g['glasses']} | {g['median_refined_error_cm']:.2f} "
             f"| {g['median_correction_cm']:+.2f} | {g['median_error_cm']:.2f} |"
         )
-    summary = {
-        "glasses": int(refined.size),
-        "refined_within_1cm_pct": float(100 * np.mean(np.abs(refined) < 1)),
-        "transdiff_within_1cm_pct": float(100 * np.mean(np.abs(output) < 1)),
-        "correction_slope": correction_slope(refined, output),
-        "groups": groups,
-        "per_glass": {"refined_cm": refined.tolist(), "output_cm": output.tolist()},
-    }
     heading = (
-        f"# {name}'s correction of its condition, per glass\n\n{source}, "
-        f"{args.split} split of `{args.data}`"
-        + (f" (frames {args.train_frames[0]}-{args.train_frames[1] - 1})" if args.train_frames else "")
-        + f", {summary['glasses']} glasses; within 1 cm: refined "
-        f"{summary['refined_within_1cm_pct']:.0f}%, {name} {summary['transdiff_within_1cm_pct']:.0f}%; the "
-        f"correction's slope against the refined depth's error {summary['correction_slope']:+.2f} (-1 undoes "
-        "each glass's error, 0 is one shift for all)"
+        f"# {name}'s correction of its condition, per glass\n\n{source}, {where}, {summary['glasses']} glasses; "
+        f"within 1 cm: refined {summary['refined_within_1cm_pct']:.0f}%, {name} "
+        f"{summary['within_1cm_pct']:.0f}%; the correction's slope against the refined depth's error "
+        f"{summary['correction_slope']:+.2f} (-1 undoes each glass's error, 0 is one shift for all)"
     )
     write_report(args.out, heading, rows, "correction.json", summary)
     return summary

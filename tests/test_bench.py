@@ -418,3 +418,34 @@ def test_the_denoiser_correction_bench_measures_a_regression_of_the_refined_dept
     assert name == "regression"
     assert out["refined_depth"] is batch["refined_depth"]
     torch.testing.assert_close(out["depth"], batch["refined_depth"])
+
+
+def test_the_denoiser_correction_curve_orders_checkpoints_by_step_and_writes_its_figures(monkeypatch, tmp_path):
+    """Two checkpoints named against their steps come back earliest first; the curve of two hand-made points
+    (every glass's error halved at step 200, only the glasses within 1 cm kept at step 400) has their figures."""
+    import json
+
+    import numpy as np
+
+    monkeypatch.syspath_prepend(str(REPO / "benchmarks"))
+    import bench_denoiser_correction as bench
+
+    for name, step in (("a.ckpt", 400), ("b.ckpt", 200)):
+        torch.save({"state_dict": {}, "global_step": step}, tmp_path / name)
+    assert bench.checkpoints_by_step(tmp_path) == [(200, tmp_path / "b.ckpt"), (400, tmp_path / "a.ckpt")]
+    with pytest.raises(FileNotFoundError, match="without .ckpt files"):
+        bench.checkpoints_by_step(tmp_path / "curve")
+    refined = np.array([-7.0, -0.5, 0.5, 2.0, 4.0, 9.0])
+    halved = bench.summarise(refined, 0.5 * refined)
+    assert halved["within_1cm_pct"] == pytest.approx(100 / 3)  # |-0.25|, |0.25|; 1.0 is not within
+    assert halved["median_abs_cm"] == pytest.approx(1.5)  # 0.25 0.25 1 2 3.5 4.5
+    assert halved["refined_median_abs_cm"] == pytest.approx(3.0)  # 0.5 0.5 2 4 7 9
+    kept = bench.summarise(refined, np.where(np.abs(refined) < 1, refined, 0.0))
+    bench.write_curve(tmp_path / "curve", "regression", "two points", [(200, halved), (400, kept)])
+    table = (tmp_path / "curve" / "curve.md").read_text()
+    assert "| 200 | 33.3 | 1.50 | -0.50 |" in table
+    assert "| 400 | 100.0 | 0.00 |" in table
+    assert "within 1 cm 33%, median |error| 3.00 cm" in table
+    curve = json.loads((tmp_path / "curve" / "curve.json").read_text())
+    assert [point["step"] for point in curve] == [200, 400] and "per_glass" not in curve[0]
+    assert (tmp_path / "curve" / "curve.png").stat().st_size > 1000
