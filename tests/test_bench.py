@@ -420,7 +420,9 @@ def test_the_denoiser_correction_bench_measures_a_regression_of_the_refined_dept
     torch.testing.assert_close(out["depth"], batch["refined_depth"])
 
 
-def test_the_denoiser_correction_curve_orders_checkpoints_by_step_and_writes_its_figures(monkeypatch, tmp_path):
+def test_the_denoiser_correction_curve_orders_checkpoints_by_step_and_writes_its_figures(
+    monkeypatch, tmp_path
+):
     """Two checkpoints named against their steps come back earliest first; the curve of two hand-made points
     (every glass's error halved at step 200, only the glasses within 1 cm kept at step 400) has their figures."""
     import json
