@@ -451,3 +451,32 @@ def test_the_denoiser_correction_curve_orders_checkpoints_by_step_and_writes_its
     curve = json.loads((tmp_path / "curve" / "curve.json").read_text())
     assert [point["step"] for point in curve] == [200, 400] and "per_glass" not in curve[0]
     assert (tmp_path / "curve" / "curve.png").stat().st_size > 1000
+
+
+def test_the_misplaced_glasses_bench_gives_each_glass_its_figures_and_first_cause(monkeypatch):
+    """A toy frame by hand: glass 1 (40 pixels) placed 8 cm too far, half of it under the mask at P = 0.9 and
+    half at 0.2 (median 0.55), its uncertainty 3 cm; glass 2 (20 pixels) 1 cm too near, unmasked; a 10-pixel
+    glass 3 is too small to count. Causes follow their order: mask, true priors, uncertainty, else held wrongly."""
+    import numpy as np
+
+    monkeypatch.syspath_prepend(str(REPO / "benchmarks"))
+    import bench_misplaced_glasses as bench
+
+    ids = torch.zeros(1, 1, 10, 10, dtype=torch.long)
+    ids[..., :4, :] = 1
+    ids[..., 4:6, :] = 2
+    ids[..., 6, :] = 3
+    gt = torch.full((1, 1, 10, 10), 0.8)
+    depth = gt + 0.08 * (ids == 1) - 0.01 * (ids == 2)
+    mask = torch.where(ids == 1, 0.9, 0.0)
+    mask[..., 2:4, :] = 0.2
+    out = {"depth": depth, "mask_prob": mask, "uncertainty": 0.03 * (ids == 1).float()}
+    figures = bench.glass_figures(out, {"gt_depth": gt, "glass_ids": ids, "sample_id": ["val/000007"]})
+    assert figures["name"] == ["val/000007 #1", "val/000007 #2"]
+    np.testing.assert_allclose(figures["error"], [0.08, -0.01], atol=1e-6)
+    np.testing.assert_allclose(figures["mask"], [0.55, 0.0], atol=1e-6)
+    np.testing.assert_allclose(figures["uncertainty"], [0.03, 0.0], atol=1e-6)
+    assert bench.cause(0.4, 0.5, 0.5, over=0.05) == "mask misses it"
+    assert bench.cause(0.55, -0.06, 0.5, over=0.05) == "true priors too"
+    assert bench.cause(0.55, 0.01, 0.06, over=0.05) == "floats (uncertain)"
+    assert bench.cause(0.55, 0.01, 0.03, over=0.05) == "held wrongly (sure)"
