@@ -56,11 +56,12 @@ def refine_split(model: ClearGraspBaseline, frames, label: str) -> dict[str, np.
     }
 
 
-def cause(mask: float, oracle_error: float, uncertainty: float, over: float) -> str:
-    """The first of :data:`CAUSES` that holds for a misplaced glass (see the module's docstring)."""
+def cause(mask: float, oracle_error: float | None, uncertainty: float, over: float) -> str:
+    """The first of :data:`CAUSES` that holds for a misplaced glass (see the module's docstring); ``oracle_error``
+    None where the glass was refined with the true priors themselves, which would make every glass their own."""
     if mask < 0.5:
         return CAUSES[0]
-    if abs(oracle_error) > over:
+    if oracle_error is not None and abs(oracle_error) > over:
         return CAUSES[1]
     if uncertainty > over:
         return CAUSES[2]
@@ -91,7 +92,12 @@ def main(argv: list[str] | None = None) -> dict:
             "true_priors_error_cm": 100 * float(truth["error"][i]),
             "mask": float(figures["mask"][i]),
             "uncertainty_cm": 100 * float(figures["uncertainty"][i]),
-            "cause": cause(figures["mask"][i], truth["error"][i], figures["uncertainty"][i], args.over),
+            "cause": cause(
+                figures["mask"][i],
+                truth["error"][i] if learned else None,
+                figures["uncertainty"][i],
+                args.over,
+            ),
         }
         for i in misplaced
     ]

@@ -480,3 +480,5 @@ def test_the_misplaced_glasses_bench_gives_each_glass_its_figures_and_first_caus
     assert bench.cause(0.55, -0.06, 0.5, over=0.05) == "true priors too"
     assert bench.cause(0.55, 0.01, 0.06, over=0.05) == "floats (uncertain)"
     assert bench.cause(0.55, 0.01, 0.03, over=0.05) == "held wrongly (sure)"
+    # refined with the true priors alone: the glass is theirs, so it floats or is held wrongly
+    assert bench.cause(1.0, None, 0.06, over=0.05) == "floats (uncertain)"
