@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+from functools import partial
+from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
@@ -13,17 +16,25 @@ from transdiff.data.cleargrasp import ClearGrasp
 from transdiff.metrics.glass import per_glass_errors
 from transdiff.models.cleargrasp import ClearGraspBaseline
 from transdiff.models.raw import RawDepth
+from transdiff.models.regression import DepthRegression
 from transdiff.models.task import as_lightning
+from transdiff.models.unet import UNet
 
 SIZE = (48, 64)
+#: the published priors, small enough to run on two fixture frames at SIZE
+PRIORS = Path(__file__).parents[1] / "weights" / "candidates" / "priors-lite0-dice-seed7-462.ckpt"
 
 
-def _logged(callback: FixtureEvaluation, model, monkeypatch) -> dict[str, float]:
-    """What one validation's end logs, the callback set up as a training at SIZE sets it up."""
+def _logged(
+    callback: FixtureEvaluation, model, monkeypatch, refined_cache: str | None = None
+) -> dict[str, float]:
+    """What one validation's end logs, the callback set up as a training at SIZE (on ``refined_cache``) sets
+    it up."""
     task = as_lightning(model)
     logged: dict[str, float] = {}
     monkeypatch.setattr(task, "log_dict", lambda values, **_: logged.update(values))
-    callback.setup(SimpleNamespace(datamodule=SimpleNamespace(image_size=SIZE)), task, "fit")
+    datamodule = SimpleNamespace(image_size=SIZE, refined_cache=refined_cache)
+    callback.setup(SimpleNamespace(datamodule=datamodule), task, "fit")
     callback.on_validation_epoch_end(SimpleNamespace(sanity_checking=False), task)
     return logged
 
@@ -90,15 +101,52 @@ def test_without_the_fixture_folder_nothing_is_logged(tmp_path, monkeypatch):
     assert _logged(FixtureEvaluation(str(tmp_path / "absent")), RawDepth(), monkeypatch) == {}
 
 
-def test_a_model_of_the_cached_refined_depth_is_not_measured_and_says_so(fixtures_dir, monkeypatch, caplog):
-    """``model=regression model.base=refined`` needs the refined depth of data.refined_cache, which the fixture
-    frames have not: a warning, nothing logged, and the validation goes on."""
-    from functools import partial
-
-    from transdiff.models.regression import DepthRegression
-    from transdiff.models.unet import UNet
-
+def _refined_depth_model() -> DepthRegression:
+    """``model=regression model.base=refined`` with a head that is not zero: its depth is not its condition."""
+    torch.manual_seed(0)
     model = DepthRegression(UNet(6, 1, widths=(8, 16)), partial(torch.optim.Adam), base="refined")
+    torch.nn.init.normal_(model.net.head.weight, std=0.05)
+    return model.eval()
+
+
+def _cache(folder: Path, key: dict) -> str:
+    folder.mkdir()
+    (folder / "key.json").write_text(json.dumps(key))
+    return str(folder)
+
+
+def test_a_model_of_the_cached_refined_depth_corrects_the_refined_depth_of_the_cache_s_priors(
+    fixtures_dir, tmp_path, monkeypatch
+):
+    """``model=regression model.base=refined``: the fixture frames' condition is the refined depth that the
+    refiner of data.refined_cache (checkpoints.priors, the default global optimization) gives them."""
+    refiner = ClearGraspBaseline(priors_checkpoint=str(PRIORS), uncertainty_modes=0)
+    cache = _cache(tmp_path / "cache", refiner.cache_key(SIZE))
+    model = _refined_depth_model()
+    logged = _logged(
+        FixtureEvaluation(str(fixtures_dir / "cleargrasp"), str(PRIORS)), model, monkeypatch, cache
+    )
+    for name, subset in (("real", "real-*"), ("blender", "synthetic-*")):
+        frame = _frame(fixtures_dir, subset)
+        with torch.no_grad():
+            refined = refiner.predict_depth(frame)
+            depth = model.predict_depth(frame | {"refined_depth": refined})
+        assert not torch.allclose(depth, refined)
+        for key, value in _expected(depth, frame).items():
+            assert logged[f"fixtures/{name}/{key}"] == pytest.approx(value, rel=1e-5), (name, key)
+
+
+@pytest.mark.parametrize("priors", [None, str(PRIORS)])
+def test_a_model_of_the_cached_refined_depth_without_its_refiner_is_not_measured_and_says_why(
+    priors, fixtures_dir, tmp_path, monkeypatch, caplog
+):
+    """No checkpoints.priors, or priors and settings other than those that made data.refined_cache: the
+    fixtures' condition would not be the training's, so a warning says why, nothing is logged, and the
+    validation goes on."""
+    other = ClearGraspBaseline(priors_checkpoint=str(PRIORS), delete_threshold=0.3).cache_key(SIZE)
+    cache = _cache(tmp_path / "cache", other)
+    callback = FixtureEvaluation(str(fixtures_dir / "cleargrasp"), priors)
     with caplog.at_level("WARNING"):
-        assert _logged(FixtureEvaluation(str(fixtures_dir / "cleargrasp")), model, monkeypatch) == {}
+        assert _logged(callback, _refined_depth_model(), monkeypatch, cache) == {}
     assert "not measured on them" in caplog.text
+    assert ("checkpoints.priors=" if priors is None else "other priors or settings") in caplog.text

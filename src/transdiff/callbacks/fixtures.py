@@ -35,13 +35,17 @@ class FixtureEvaluation(L.Callback):
 
     ``root``: the ClearGrasp-format folder; where it is missing the callback says so once and logs nothing, as
     for a frame without labelled glass. A model that corrects a cached refined depth (``model=regression
-    model.base=refined``) has none on these frames: the callback says so once and logs nothing.
+    model.base=refined``) is given the fixture frames' refined depth, computed once by the refiner that made
+    ``data.refined_cache``: ``priors_checkpoint`` (``checkpoints.priors``) under the default global optimization,
+    whose cache key must be the cache's; without them the callback says why once and logs nothing.
     """
 
-    def __init__(self, root: str | None):
+    def __init__(self, root: str | None, priors_checkpoint: str | None = None):
         super().__init__()
         self.root = Path(root) if root else None
+        self.priors_checkpoint = priors_checkpoint
         self.frames: dict[str, list[dict]] = {}
+        self.cache: str | None = None
 
     def setup(self, trainer, pl_module, stage: str) -> None:
         if stage != "fit" or self.frames:
@@ -52,7 +56,9 @@ class FixtureEvaluation(L.Callback):
             log.info("fixture frames: none at %s, so no foreign-frame figures in this training", self.root)
             return
         # at the training frames' size (None: as they are)
-        size = getattr(getattr(trainer, "datamodule", None), "image_size", None)
+        datamodule = getattr(trainer, "datamodule", None)
+        size = getattr(datamodule, "image_size", None)
+        self.cache = getattr(datamodule, "refined_cache", None)
         for name, subset in FRAMES.items():
             frames = ClearGrasp(self.root, "test", size, subsets=[subset])
             if len(frames):
@@ -66,18 +72,48 @@ class FixtureEvaluation(L.Callback):
 
         model = getattr(pl_module, "model", pl_module)
         if getattr(model, "base", None) == "refined":
-            log.warning(
-                "fixture frames: %s corrects the refined depth of data.refined_cache, which these frames have "
-                "not; not measured on them",
-                type(model).__name__,
-            )
-            self.frames = {}
-            return None
+            return model if self._add_refined_depth(pl_module.device) else None
         if not isinstance(model, GeometryPriors):
             return model
         refiner = ClearGraspBaseline(uncertainty_modes=0).to(pl_module.device)
         refiner.use_priors(copy.deepcopy(model), checkpoint=None)  # a copy: use_priors freezes what it takes
         return refiner
+
+    def _add_refined_depth(self, device: torch.device) -> bool:
+        """Give every fixture batch the refined depth that the cache's refiner computes (once: the refiner is
+        frozen through a denoiser's training); False, with a warning and no more fixture frames, where it
+        cannot be known."""
+        from transdiff.data.refined_cache import read_key
+        from transdiff.models.cleargrasp import ClearGraspBaseline
+
+        if all("refined_depth" in batch for batches in self.frames.values() for batch in batches):
+            return True
+        why = None
+        if not self.cache or not self.priors_checkpoint:
+            why = "set checkpoints.priors=<the priors data.refined_cache was made with>"
+        else:
+            refiner = ClearGraspBaseline(priors_checkpoint=self.priors_checkpoint, uncertainty_modes=0)
+            size = tuple(next(iter(self.frames.values()))[0]["rgb"].shape[-2:])
+
+            def of_depth(key: dict) -> dict:  # the uncertainty's settings change no depth
+                return {k: v for k, v in key.items() if k != "uncertainty"}
+
+            if of_depth(refiner.cache_key(size)) != of_depth(read_key(Path(self.cache))):
+                why = f"{self.cache} was made by other priors or settings than checkpoints.priors"
+        if why:
+            log.warning(
+                "fixture frames: the model corrects the refined depth of data.refined_cache, which these frames "
+                "have not: not measured on them (%s)",
+                why,
+            )
+            self.frames = {}
+            return False
+        refiner = refiner.to(device)
+        for batches in self.frames.values():
+            for batch in batches:
+                on_device = {k: v.to(device) if torch.is_tensor(v) else v for k, v in batch.items()}
+                batch["refined_depth"] = refiner.predict_depth(on_device).cpu()
+        return True
 
     @torch.no_grad()
     def on_validation_epoch_end(self, trainer, pl_module) -> None:

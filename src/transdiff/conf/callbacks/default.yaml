@@ -28,6 +28,8 @@ worst_glasses:
 fixture_frames:
   # fixtures/<frame>/rmse and glass_median_error at every validation: the model on the public-format fixture
   # frames (a real D435 frame, a Blender render) where their folder is there (a priors training: the depth the
-  # global optimization completes from its priors)
+  # global optimization completes from its priors; a model of data.refined_cache: the fixtures' refined depth from
+  # checkpoints.priors, the priors that made the cache)
   _target_: transdiff.callbacks.fixtures.FixtureEvaluation
   root: ${paths.fixtures_dir}/cleargrasp
+  priors_checkpoint: ${checkpoints.priors}
