@@ -17,7 +17,7 @@ checkpoint of ``model=regression model.base=refined`` (the plain network on the 
 a network that cannot correct even those is limited by what it can learn, not by how much data it saw.
 ``--checkpoint <folder>`` measures every checkpoint in it (a run's step checkpoints, e.g. ``+callbacks.
 step_checkpoints`` with ``every_n_train_steps``) in order of training step: the denoiser's learning curve, the
-glasses within 1 cm and the correction's slope against steps, in ``curve.md``, ``curve.json`` and ``curve.png``.
+glasses within 1 cm, the correction's slope and the transparent RMSE against steps, in ``curve.md``, ``curve.json`` and ``curve.png``.
 """
 
 from __future__ import annotations
@@ -42,6 +42,7 @@ from tqdm import tqdm
 from transdiff.data.datamodule import DepthDataModule
 from transdiff.data.synthetic import SyntheticGlass
 from transdiff.io import write_atomic
+from transdiff.metrics.depth import per_image_metrics, summarize
 from transdiff.metrics.glass import per_glass_errors
 from transdiff.models.checkpoint import load_checkpoint, model_from_checkpoint
 from transdiff.models.regression import DepthRegression
@@ -84,20 +85,33 @@ def correction_slope(refined_cm: np.ndarray, output_cm: np.ndarray) -> float:
     return float(theilslopes(output_cm - refined_cm, refined_cm).slope)
 
 
-def signed_glass_errors(predict, loader: DataLoader) -> tuple[np.ndarray, np.ndarray]:
-    """Per glass of every frame: the refined depth's and the model's median signed error (cm); ``predict``
-    maps a batch to its ``depth`` and ``refined_depth``."""
-    refined, output = [], []
+def condition_and_output_errors(predict, loader: DataLoader) -> dict[str, np.ndarray | float]:
+    """Per glass of every frame the refined depth's and the model's median signed error (cm): ``refined_cm``,
+    ``output_cm``; and each one's transparent RMSE (m, the mean over frames, as the test metrics):
+    ``refined_rmse_m``, ``rmse_m``. ``predict`` maps a batch to its ``depth`` and ``refined_depth``."""
+    glasses: dict[str, list] = {"refined_depth": [], "depth": []}
+    pixels: dict[str, list] = {"refined_depth": [], "depth": []}
+    counted = []
     for batch in tqdm(loader, desc="glasses", unit="batch", leave=False):
         with torch.no_grad():
             out = predict(batch)
-        for values, into in ((out["refined_depth"], refined), (out["depth"], output)):
-            into.append(per_glass_errors(values, batch["gt_depth"], batch["glass_ids"], signed=True)[0])
-    return 100 * torch.cat(refined).numpy(), 100 * torch.cat(output).numpy()
+        for name in glasses:
+            errors = per_glass_errors(out[name], batch["gt_depth"], batch["glass_ids"], signed=True)[0]
+            glasses[name].append(errors)
+            values, frames = per_image_metrics(out[name], batch["gt_depth"], batch["mask"] > 0.5)
+            pixels[name].append(values)
+        counted.append(frames)
+    rmse = {name: summarize(torch.cat(pixels[name]), torch.cat(counted))["rmse"] for name in pixels}
+    return {
+        "refined_cm": 100 * torch.cat(glasses["refined_depth"]).numpy(),
+        "output_cm": 100 * torch.cat(glasses["depth"]).numpy(),
+        "refined_rmse_m": rmse["refined_depth"],
+        "rmse_m": rmse["depth"],
+    }
 
 
 def checkpoint_predictor(model) -> tuple[str, Callable[[dict], dict]]:
-    """The model's name in the report and what :func:`signed_glass_errors` calls for a training checkpoint:
+    """The model's name in the report and what :func:`condition_and_output_errors` calls for a training checkpoint:
     TransDiff's one chain, or a regression's correction of the batch's cached refined depth."""
     if isinstance(model, DepthRegression):
         return "regression", lambda batch: {
@@ -107,10 +121,17 @@ def checkpoint_predictor(model) -> tuple[str, Callable[[dict], dict]]:
     return "TransDiff", partial(model.predict, num_samples=1)
 
 
-def summarise(refined: np.ndarray, output: np.ndarray) -> dict:
-    """The per-glass figures of one model: within 1 cm, median |error|, the correction's slope, the groups."""
+def summarise(
+    refined_cm: np.ndarray, output_cm: np.ndarray, refined_rmse_m: float = np.nan, rmse_m: float = np.nan
+) -> dict:
+    """The figures of one model: per glass within 1 cm, median |error|, the correction's slope, the groups; the
+    transparent RMSE against the refined depth's (issue #31's target: 0.75 of it)."""
+    refined, output = refined_cm, output_cm
     return {
         "glasses": int(refined.size),
+        "refined_rmse_m": float(refined_rmse_m),
+        "rmse_m": float(rmse_m),
+        "rmse_ratio": float(rmse_m / refined_rmse_m),
         "refined_within_1cm_pct": float(100 * np.mean(np.abs(refined) < 1)),
         "within_1cm_pct": float(100 * np.mean(np.abs(output) < 1)),
         "refined_median_abs_cm": float(np.median(np.abs(refined))),
@@ -136,18 +157,20 @@ def write_curve(out: Path, name: str, source: str, points: list[tuple[int, dict]
     rows = [
         f"# {name}'s learning curve against its condition, per glass\n\n{source}, {refined['glasses']} glasses; "
         f"the refined depth: within 1 cm {refined['refined_within_1cm_pct']:.0f}%, median |error| "
-        f"{refined['refined_median_abs_cm']:.2f} cm\n",
-        f"| step | {name} within 1 cm (%) | {name} median abs error (cm) | correction slope |",
-        "|---:|---:|---:|---:|",
+        f"{refined['refined_median_abs_cm']:.2f} cm, transparent RMSE {refined['refined_rmse_m']:.4f} m\n",
+        f"| step | {name} within 1 cm (%) | {name} median abs error (cm) | correction slope "
+        f"| {name} RMSE (m) | x refined |",
+        "|---:|---:|---:|---:|---:|---:|",
     ]
     rows += [
-        f"| {step} | {p['within_1cm_pct']:.1f} | {p['median_abs_cm']:.2f} | {p['correction_slope']:+.2f} |"
+        f"| {step} | {p['within_1cm_pct']:.1f} | {p['median_abs_cm']:.2f} | {p['correction_slope']:+.2f} "
+        f"| {p['rmse_m']:.4f} | {p['rmse_ratio']:.2f} |"
         for step, p in points
     ]
     text = "\n".join(rows) + "\n"
     out.mkdir(parents=True, exist_ok=True)
     steps = [step for step, _ in points]
-    figure, (within, slope) = plt.subplots(1, 2, figsize=(9, 3.5))
+    figure, (within, slope, rmse) = plt.subplots(1, 3, figsize=(13, 3.5))
     within.plot(steps, [p["within_1cm_pct"] for _, p in points], "o-", label=name)
     within.axhline(refined["refined_within_1cm_pct"], color="gray", linestyle="--", label="refined depth")
     within.set(xlabel="training step", ylabel="glasses within 1 cm (%)")
@@ -156,6 +179,10 @@ def write_curve(out: Path, name: str, source: str, points: list[tuple[int, dict]
     slope.axhline(0.0, color="gray", linestyle="--")
     slope.axhline(-1.0, color="gray", linestyle=":")
     slope.set(xlabel="training step", ylabel="correction slope (-1 undoes each glass)")
+    rmse.plot(steps, [p["rmse_ratio"] for _, p in points], "o-")
+    rmse.axhline(1.0, color="gray", linestyle="--")
+    rmse.axhline(0.75, color="gray", linestyle=":")
+    rmse.set(xlabel="training step", ylabel="transparent RMSE / the refined depth's")
     figure.tight_layout()
     write_atomic(out / "curve.png", lambda tmp: figure.savefig(tmp, format="png", dpi=100))
     plt.close(figure)
@@ -211,7 +238,8 @@ def main(argv: list[str] | None = None) -> dict:
         points = []
         for step, path in checkpoints_by_step(args.checkpoint):
             name, predict = checkpoint_predictor(model_from_checkpoint(str(path)).eval())
-            points.append((step, summarise(*signed_glass_errors(predict, DataLoader(frames, batch_size=8)))))
+            errors = condition_and_output_errors(predict, DataLoader(frames, batch_size=8))
+            points.append((step, summarise(**errors)))
         write_curve(
             args.out,
             name,
@@ -227,7 +255,7 @@ def main(argv: list[str] | None = None) -> dict:
     else:
         name, predict = checkpoint_predictor(model_from_checkpoint(str(args.checkpoint)).eval())
         source = f"checkpoint `{args.checkpoint}` on its refined-depth cache"
-    summary = summarise(*signed_glass_errors(predict, DataLoader(frames, batch_size=8)))
+    summary = summarise(**condition_and_output_errors(predict, DataLoader(frames, batch_size=8)))
     rows = [
         "| refined depth's signed error (cm) | glasses | refined median abs error (cm) "
         f"| median correction (cm) | {name} median abs error (cm) |",
@@ -242,7 +270,9 @@ def main(argv: list[str] | None = None) -> dict:
         f"# {name}'s correction of its condition, per glass\n\n{source}, {where}, {summary['glasses']} glasses; "
         f"within 1 cm: refined {summary['refined_within_1cm_pct']:.0f}%, {name} "
         f"{summary['within_1cm_pct']:.0f}%; the correction's slope against the refined depth's error "
-        f"{summary['correction_slope']:+.2f} (-1 undoes each glass's error, 0 is one shift for all)"
+        f"{summary['correction_slope']:+.2f} (-1 undoes each glass's error, 0 is one shift for all); transparent "
+        f"RMSE: refined {summary['refined_rmse_m']:.4f} m, {name} {summary['rmse_m']:.4f} m "
+        f"({summary['rmse_ratio']:.2f}x)"
     )
     write_report(args.out, heading, rows, "correction.json", summary)
     return summary

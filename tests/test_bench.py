@@ -438,19 +438,46 @@ def test_the_denoiser_correction_curve_orders_checkpoints_by_step_and_writes_its
     with pytest.raises(FileNotFoundError, match="without .ckpt files"):
         bench.checkpoints_by_step(tmp_path / "curve")
     refined = np.array([-7.0, -0.5, 0.5, 2.0, 4.0, 9.0])
-    halved = bench.summarise(refined, 0.5 * refined)
+    halved = bench.summarise(refined, 0.5 * refined, refined_rmse_m=0.04, rmse_m=0.03)
+    assert halved["rmse_ratio"] == pytest.approx(0.75)
     assert halved["within_1cm_pct"] == pytest.approx(100 / 3)  # |-0.25|, |0.25|; 1.0 is not within
     assert halved["median_abs_cm"] == pytest.approx(1.5)  # 0.25 0.25 1 2 3.5 4.5
     assert halved["refined_median_abs_cm"] == pytest.approx(3.0)  # 0.5 0.5 2 4 7 9
-    kept = bench.summarise(refined, np.where(np.abs(refined) < 1, refined, 0.0))
+    kept = bench.summarise(refined, np.where(np.abs(refined) < 1, refined, 0.0), 0.04, 0.01)
     bench.write_curve(tmp_path / "curve", "regression", "two points", [(200, halved), (400, kept)])
     table = (tmp_path / "curve" / "curve.md").read_text()
-    assert "| 200 | 33.3 | 1.50 | -0.50 |" in table
-    assert "| 400 | 100.0 | 0.00 |" in table
-    assert "within 1 cm 33%, median |error| 3.00 cm" in table
+    assert "| 200 | 33.3 | 1.50 | -0.50 | 0.0300 | 0.75 |" in table
+    assert "| 400 | 100.0 | 0.00 |" in table and "| 0.0100 | 0.25 |" in table
+    assert "within 1 cm 33%, median |error| 3.00 cm, transparent RMSE 0.0400 m" in table
     curve = json.loads((tmp_path / "curve" / "curve.json").read_text())
     assert [point["step"] for point in curve] == [200, 400] and "per_glass" not in curve[0]
     assert (tmp_path / "curve" / "curve.png").stat().st_size > 1000
+
+
+def test_the_denoiser_correction_bench_measures_each_glass_and_the_transparent_rmse(monkeypatch):
+    """Two frames by hand, ground truth 1 m: frame 0's glass 1 (the top-left 5x5) 2 cm too far in the refined
+    depth and 1 cm in the model's, its glass 2 (top-right) 4 cm too near and then right; frame 1's one glass 3 cm
+    too far in both. Off the glass both are metres wrong, which no figure may count."""
+    import numpy as np
+
+    monkeypatch.syspath_prepend(str(REPO / "benchmarks"))
+    import bench_denoiser_correction as bench
+
+    ids = torch.zeros(2, 1, 10, 10, dtype=torch.long)
+    ids[0, :, :5, :5], ids[0, :, :5, 5:], ids[1, :, 5:, :] = 1, 2, 1
+    gt = torch.ones(2, 1, 10, 10)
+    off = 3.0 * (ids == 0)
+    refined = gt + off + 0.02 * (ids == 1) - 0.04 * (ids == 2)
+    refined[1] = gt[1] + off[1] + 0.03 * (ids[1] == 1)
+    depth = gt + off + 0.01 * (ids == 1)
+    depth[1] = refined[1]
+    batch = {"gt_depth": gt, "glass_ids": ids, "mask": (ids > 0).float()}
+    errors = bench.condition_and_output_errors(lambda _: {"depth": depth, "refined_depth": refined}, [batch])
+    np.testing.assert_allclose(errors["refined_cm"], [2.0, -4.0, 3.0], atol=1e-5)
+    np.testing.assert_allclose(errors["output_cm"], [1.0, 0.0, 3.0], atol=1e-5)
+    # per frame over its glass pixels, then the mean over frames
+    assert errors["refined_rmse_m"] == pytest.approx((np.sqrt((0.02**2 + 0.04**2) / 2) + 0.03) / 2, rel=1e-5)
+    assert errors["rmse_m"] == pytest.approx((np.sqrt(0.01**2 / 2) + 0.03) / 2, rel=1e-5)
 
 
 def test_the_misplaced_glasses_bench_gives_each_glass_its_figures_and_first_cause(monkeypatch):
