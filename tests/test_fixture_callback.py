@@ -49,7 +49,7 @@ def _expected(depth: torch.Tensor, frame: dict) -> dict[str, float]:
     errors = per_glass_errors(depth, frame["gt_depth"], frame["glass_ids"])[0]
     return {
         "rmse": float(((depth - frame["gt_depth"])[glass] ** 2).mean().sqrt()),
-        "glass_median_error": float(errors.median()),
+        "glass_median_error": float(torch.quantile(errors, 0.5)),
     }
 
 
@@ -95,6 +95,22 @@ def test_the_figures_are_those_of_a_known_error(fixtures_dir, monkeypatch):
         f"fixtures/{n}/{k}" for n in ("real", "blender") for k in ("rmse", "glass_median_error")
     }
     assert all(value == pytest.approx(0.02, abs=1e-6) for value in logged.values()), logged
+
+
+class _ByGlass(RawDepth):
+    """The ground truth, each glass too far by its id in centimetres."""
+
+    def predict_depth(self, batch: dict) -> torch.Tensor:
+        return batch["gt_depth"] + 0.01 * batch["glass_ids"]
+
+
+def test_the_median_of_two_glasses_is_their_mean(fixtures_dir, monkeypatch):
+    """The real frame's two glasses 1 and 2 cm off: its figure is 1.5 cm, as every report's median, not the
+    lower of the two (the Blender frame's three: the middle one, 2 cm)."""
+    assert _frame(fixtures_dir, "real-*")["glass_ids"].unique().tolist() == [0, 1, 2]
+    logged = _logged(FixtureEvaluation(str(fixtures_dir / "cleargrasp")), _ByGlass(), monkeypatch)
+    assert logged["fixtures/real/glass_median_error"] == pytest.approx(0.015, abs=1e-6)
+    assert logged["fixtures/blender/glass_median_error"] == pytest.approx(0.02, abs=1e-6)
 
 
 def test_without_the_fixture_folder_nothing_is_logged(tmp_path, monkeypatch):

@@ -17,7 +17,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from transdiff.metrics.depth import per_image_metrics, summarize
-from transdiff.metrics.glass import per_glass_errors
+from transdiff.metrics.glass import per_glass_errors, summarize_glasses
 
 log = logging.getLogger(__name__)
 
@@ -138,6 +138,7 @@ class FixtureEvaluation(L.Callback):
                 continue
             logged = {"rmse": summary["rmse"]}
             errors = torch.cat(glasses)
-            if len(errors):
-                logged["glass_median_error"] = float(errors.median())
+            if len(errors):  # the median of an even count is the mean of the middle two, as in every report
+                summary = summarize_glasses(errors[:, None], torch.ones(len(errors), dtype=torch.bool))
+                logged["glass_median_error"] = summary["median_error"]
             pl_module.log_dict({f"{LOG_GROUP}/{name}/{k}": v for k, v in logged.items()}, rank_zero_only=True)
