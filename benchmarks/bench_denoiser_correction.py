@@ -126,19 +126,18 @@ def summarise(
 ) -> dict:
     """The figures of one model: per glass within 1 cm, median |error|, the correction's slope, the groups; the
     transparent RMSE against the refined depth's (issue #31's target: 0.75 of it)."""
-    refined, output = refined_cm, output_cm
     return {
-        "glasses": int(refined.size),
+        "glasses": int(refined_cm.size),
         "refined_rmse_m": float(refined_rmse_m),
         "rmse_m": float(rmse_m),
         "rmse_ratio": float(rmse_m / refined_rmse_m),
-        "refined_within_1cm_pct": float(100 * np.mean(np.abs(refined) < 1)),
-        "within_1cm_pct": float(100 * np.mean(np.abs(output) < 1)),
-        "refined_median_abs_cm": float(np.median(np.abs(refined))),
-        "median_abs_cm": float(np.median(np.abs(output))),
-        "correction_slope": correction_slope(refined, output),
-        "groups": groups_by_condition_error(refined, output),
-        "per_glass": {"refined_cm": refined.tolist(), "output_cm": output.tolist()},
+        "refined_within_1cm_pct": float(100 * np.mean(np.abs(refined_cm) < 1)),
+        "within_1cm_pct": float(100 * np.mean(np.abs(output_cm) < 1)),
+        "refined_median_abs_cm": float(np.median(np.abs(refined_cm))),
+        "median_abs_cm": float(np.median(np.abs(output_cm))),
+        "correction_slope": correction_slope(refined_cm, output_cm),
+        "groups": groups_by_condition_error(refined_cm, output_cm),
+        "per_glass": {"refined_cm": refined_cm.tolist(), "output_cm": output_cm.tolist()},
     }
 
 

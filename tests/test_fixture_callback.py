@@ -136,7 +136,7 @@ def test_a_model_of_the_cached_refined_depth_corrects_the_refined_depth_of_the_c
 ):
     """``model=regression model.base=refined``: the fixture frames' condition is the refined depth that the
     refiner of data.refined_cache (checkpoints.priors, the default global optimization) gives them."""
-    refiner = ClearGraspBaseline(priors_checkpoint=str(PRIORS), uncertainty_modes=0)
+    refiner = ClearGraspBaseline(priors_checkpoint=str(PRIORS))  # transdiff-refine's defaults
     cache = _cache(tmp_path / "cache", refiner.cache_key(SIZE))
     model = _refined_depth_model()
     logged = _logged(
@@ -165,4 +165,6 @@ def test_a_model_of_the_cached_refined_depth_without_its_refiner_is_not_measured
     with caplog.at_level("WARNING"):
         assert _logged(callback, _refined_depth_model(), monkeypatch, cache) == {}
     assert "not measured on them" in caplog.text
-    assert ("checkpoints.priors=" if priors is None else "other priors or settings") in caplog.text
+    assert (
+        "checkpoints.priors=" if priors is None else "cache was made with other delete_threshold"
+    ) in caplog.text

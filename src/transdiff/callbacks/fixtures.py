@@ -83,7 +83,7 @@ class FixtureEvaluation(L.Callback):
         """Give every fixture batch the refined depth that the cache's refiner computes (once: the refiner is
         frozen through a denoiser's training); False, with a warning and no more fixture frames, where it
         cannot be known."""
-        from transdiff.data.refined_cache import read_key
+        from transdiff.data.refined_cache import StaleCacheError, check_key
         from transdiff.models.cleargrasp import ClearGraspBaseline
 
         if all("refined_depth" in batch for batches in self.frames.values() for batch in batches):
@@ -92,14 +92,12 @@ class FixtureEvaluation(L.Callback):
         if not self.cache or not self.priors_checkpoint:
             why = "set checkpoints.priors=<the priors data.refined_cache was made with>"
         else:
-            refiner = ClearGraspBaseline(priors_checkpoint=self.priors_checkpoint, uncertainty_modes=0)
+            refiner = ClearGraspBaseline(priors_checkpoint=self.priors_checkpoint)
             size = tuple(next(iter(self.frames.values()))[0]["rgb"].shape[-2:])
-
-            def of_depth(key: dict) -> dict:  # the uncertainty's settings change no depth
-                return {k: v for k, v in key.items() if k != "uncertainty"}
-
-            if of_depth(refiner.cache_key(size)) != of_depth(read_key(Path(self.cache))):
-                why = f"{self.cache} was made by other priors or settings than checkpoints.priors"
+            try:
+                check_key(Path(self.cache), refiner.cache_key(size))
+            except StaleCacheError as error:
+                why = f"not the refiner of checkpoints.priors: {error}"
         if why:
             log.warning(
                 "fixture frames: the model corrects the refined depth of data.refined_cache, which these frames "
@@ -139,6 +137,6 @@ class FixtureEvaluation(L.Callback):
             logged = {"rmse": summary["rmse"]}
             errors = torch.cat(glasses)
             if len(errors):  # the median of an even count is the mean of the middle two, as in every report
-                summary = summarize_glasses(errors[:, None], torch.ones(len(errors), dtype=torch.bool))
-                logged["glass_median_error"] = summary["median_error"]
+                glass_summary = summarize_glasses(errors[:, None], torch.ones(len(errors), dtype=torch.bool))
+                logged["glass_median_error"] = glass_summary["median_error"]
             pl_module.log_dict({f"{LOG_GROUP}/{name}/{k}": v for k, v in logged.items()}, rank_zero_only=True)
