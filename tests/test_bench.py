@@ -509,3 +509,71 @@ def test_the_misplaced_glasses_bench_gives_each_glass_its_figures_and_first_caus
     assert bench.cause(0.55, 0.01, 0.03, over=0.05) == "held wrongly (sure)"
     # refined with the true priors alone: the glass is theirs, so it floats or is held wrongly
     assert bench.cause(1.0, None, 0.06, over=0.05) == "floats (uncertain)"
+
+
+def test_the_sampling_bench_measures_each_setting_on_the_same_refined_depth(monkeypatch, tmp_path):
+    """A stand-in model on two frames by hand (ground truth 1 m, one glass each, 2 and 4 cm too far in the refined
+    depth): its chain halves the refined depth's error at 2 steps and keeps it at 5, and with several chains its
+    spread is the error itself, which ranks the errors perfectly (AUSE 0)."""
+
+    monkeypatch.syspath_prepend(str(REPO / "benchmarks"))
+    import bench_sampling as bench
+
+    ids = torch.zeros(2, 1, 10, 10, dtype=torch.long)
+    ids[:, :, 2:8, 2:8] = 1
+    gt = torch.ones(2, 1, 10, 10)
+    ramp = torch.linspace(0.0, 0.02, 10).view(1, 1, 1, 10)  # uneven errors, for a ranking to rank
+    refined = gt + (ids == 1) * (torch.tensor([0.02, 0.04]).view(2, 1, 1, 1) + ramp)
+    batch = {"gt_depth": gt, "glass_ids": ids, "mask": (ids > 0).float(), "refined_depth": refined}
+    calls = []
+
+    class StandIn:
+        def eval(self):
+            return self
+
+        def refine(self, batch, uncertainty):
+            return {"depth": batch["refined_depth"], "uncertainty": (batch["refined_depth"] - gt).abs()}
+
+        def sample(self, batch, refined_depth, steps, chains, generator, refined_uncertainty, eta):
+            calls.append((steps, chains, eta, refined_depth is batch["refined_depth"]))
+            depth = gt + (refined_depth - gt) * (0.5 if steps == 2 else 1.0)
+            return {"depth": depth} | ({"uncertainty": (depth - gt).abs()} if chains > 1 else {})
+
+    settings = [(2, 1, 0.0), (2, 3, 1.0), (5, 1, 0.0)]
+    refined_tally, tallies = bench.ablate(StandIn(), [batch], settings)
+    assert calls == [(2, 1, 0.0, True), (2, 3, 1.0, True), (5, 1, 0.0, True)]
+    halved = bench.setting_figures(refined_tally, tallies[(2, 1, 0.0)])
+    assert halved["rmse_ratio"] == pytest.approx(0.5)
+    assert halved["correction_slope"] == pytest.approx(-0.5)
+    # glasses 3.0 and 5.0 cm off (the ramp's median), halved: 1.5 and 2.5
+    assert halved["refined_median_abs_cm"] == pytest.approx(4.0, abs=0.01)
+    assert halved["median_abs_cm"] == pytest.approx(2.0, abs=0.01)
+    assert "ause_ratio_chains" not in halved
+    spread = bench.setting_figures(refined_tally, tallies[(2, 3, 1.0)])
+    assert spread["ause_ratio_chains"] == pytest.approx(0.0, abs=1e-9)
+    kept = bench.setting_figures(refined_tally, tallies[(5, 1, 0.0)])
+    assert kept["rmse_ratio"] == pytest.approx(1.0) and kept["correction_slope"] == pytest.approx(0.0)
+    # the refined depth's uncertainty is its error, too
+    refined = bench.setting_figures(refined_tally, refined_tally)
+    assert refined["ause_ratio_refined"] == pytest.approx(0.0, abs=1e-9)
+    rows = [
+        {"steps": s, "chains": c, "eta": e} | bench.setting_figures(refined_tally, t)
+        for (s, c, e), t in tallies.items()
+    ]
+    lines = bench.table(refined, rows)
+    assert lines[3].startswith("| 2 | 1 | 0 |") and "| 0.500 |" in lines[3] and lines[3].endswith("| - | - |")
+    assert lines[4].startswith("| 2 | 3 | 1 |") and "| 0.00 |" in lines[4]
+
+
+def test_the_sampling_bench_refuses_bad_settings_before_loading_a_model(monkeypatch, capsys):
+    monkeypatch.syspath_prepend(str(REPO / "benchmarks"))
+    import bench_sampling as bench
+
+    for argv, message in (
+        (["--eta", "0", "-1"], "--eta must be >= 0"),
+        (["--steps", "0"], "--steps, --chains and --frames must be >= 1"),
+        (["--weights", "missing-folder"], "--weights missing-folder: not found"),
+    ):
+        with pytest.raises(SystemExit) as stop:
+            bench.main(argv)
+        assert stop.value.code == 2 and message in capsys.readouterr().err

@@ -144,6 +144,13 @@ def test_an_uncertainty_weight_without_the_uncertainty_is_refused(tmp_path, caps
     assert _parse("--out", tmp_path / "new", "--no-uncertainty")  # alone it is a setting like any other
 
 
+def test_a_negative_eta_is_refused_before_the_model_loads(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        _parse("--out", tmp_path / "new", "--eta", "-0.5")
+    assert "--eta must be >= 0" in capsys.readouterr().err
+    assert _parse("--out", tmp_path / "new", "--eta", "1")  # a positive one is a setting like any other
+
+
 def test_an_uncertainty_file_asked_for_without_the_uncertainty_is_refused(tmp_path, capsys):
     with pytest.raises(SystemExit):
         _parse("--out", tmp_path / "new", "--no-uncertainty", "--formats", "png,uncertainty")

@@ -66,7 +66,7 @@ def test_eval_grasp_infer_and_the_call_give_the_same_depth(frame, tmp_path):
     sample = frame["sample"]
     evaluated = np.load(tmp_path / "eval" / "predictions" / f"{safe_name(sample['sample_id'])}.npy")
     metrics = json.loads((tmp_path / "eval" / "metrics.json").read_text())
-    assert metrics["pipeline"] == {**recommended, "num_inference_steps": 2, "num_samples": 1}
+    assert metrics["pipeline"] == {**recommended, "num_inference_steps": 2, "num_samples": 1, "eta": 0.0}
 
     observation = Observation(
         rgb=frame["rgb"].astype(np.float32) / 255, raw_depth=frame["depth"], gt_depth=sample["gt_depth"][0].numpy(),
@@ -127,6 +127,26 @@ def test_the_scheduler_is_the_pipelines_and_can_be_swapped():
     assert np.median(np.abs(solver["depth"] - ddim["depth"])) < 0.05
     generator = torch.Generator().manual_seed(1)
     assert np.isfinite(pipeline(rgb, depth, K, num_inference_steps=2, generator=generator)["depth"]).all()
+
+
+def test_eta_makes_the_chains_stochastic_and_is_refused_below_zero():
+    """DDIM's eta reaches the chains from the pipeline's settings: at 1 a seeded call repeats itself and another
+    seed gives another depth; at 0 the chains differ by their starting noise only."""
+    rgb, depth, K = (np.load(SHIPPED_WEIGHTS / "reference.npz")[k] for k in ("rgb", "raw_depth", "K"))
+
+    def run(eta, seed):
+        pipeline = TransDiffPipeline.from_pretrained(
+            num_samples=1, num_inference_steps=5, eta=eta, keep_raw_outside_mask=False, glass_median_px=0
+        )
+        return pipeline(rgb, depth, K, generator=torch.Generator().manual_seed(seed))["depth"]
+
+    stochastic = run(1.0, 0)
+    assert np.array_equal(stochastic, run(1.0, 0))
+    assert not np.array_equal(stochastic, run(1.0, 1))
+    assert not np.array_equal(stochastic, run(0.0, 0))
+    assert np.median(np.abs(stochastic - run(0.0, 0))) < 0.05
+    with pytest.raises(ValueError, match="eta must be >= 0"):
+        TransDiffPipeline.from_pretrained(eta=-0.1)
 
 
 def test_the_python_call_refuses_nan_depth_as_the_cli_does():

@@ -125,10 +125,12 @@ def test_the_target_implies_the_clean_latent_back(prediction_type):
     assert torch.allclose(recovered, clean, atol=1e-6)
 
 
+@pytest.mark.parametrize("eta", [0.0, 1.0])
 @pytest.mark.parametrize("prediction_type", ["epsilon", "sample", "v_prediction"])
 @pytest.mark.parametrize("steps", [1, 2, 5, 20])
-def test_ddim_with_an_oracle_denoiser_lands_on_the_clean_latent(prediction_type, steps):
-    """Whatever the steps: a network that always predicts the truth for the current x_t makes DDIM exact."""
+def test_ddim_with_an_oracle_denoiser_lands_on_the_clean_latent(prediction_type, steps, eta):
+    """Whatever the steps and eta: a network that always predicts the truth for the current x_t makes DDIM exact
+    (the last step, to alpha_bar = 1, adds no noise)."""
     ddpm, ddim = build_schedulers(DiffusionConfig(prediction_type=prediction_type))
     clean = torch.randn(2, 4, 3, 3, dtype=torch.float64)
 
@@ -137,8 +139,24 @@ def test_ddim_with_an_oracle_denoiser_lands_on_the_clean_latent(prediction_type,
         noise = (noisy - a.sqrt() * clean) / (1 - a).sqrt()
         return training_target(ddpm, clean, noise, t)
 
-    out = ddim_sample(oracle, ddim, torch.randn(2, 4, 3, 3, dtype=torch.float64), steps)
+    generator = torch.Generator().manual_seed(0)
+    out = ddim_sample(oracle, ddim, torch.randn(2, 4, 3, 3, dtype=torch.float64), steps, eta, generator)
     assert torch.allclose(out, clean, atol=1e-5)
+
+
+def test_ddim_eta_adds_seeded_noise_to_each_step():
+    """A network that halves its input: at eta 0 the chain is a function of its starting noise; at eta 1 each
+    step adds fresh noise, the same for the same generator seed."""
+    _, ddim = build_schedulers(DiffusionConfig())
+    start = torch.randn(1, 4, 6, 6, generator=torch.Generator().manual_seed(1))
+
+    def run(eta, seed):
+        return ddim_sample(lambda x, t: 0.5 * x, ddim, start, 5, eta, torch.Generator().manual_seed(seed))
+
+    torch.testing.assert_close(run(0.0, 0), run(0.0, 1), rtol=0, atol=0)
+    torch.testing.assert_close(run(1.0, 3), run(1.0, 3), rtol=0, atol=0)
+    assert (run(1.0, 3) - run(1.0, 4)).abs().max() > 0.01
+    assert (run(1.0, 3) - run(0.0, 3)).abs().max() > 0.01
 
 
 def test_target_steps_chain_backpropagates_through_every_step():
@@ -162,6 +180,10 @@ def test_bad_scheduler_settings_are_refused():
         build_schedulers(DiffusionConfig(prediction_type="x0"))
     with pytest.raises(ValueError, match="steps"):
         ddim_sample(lambda x, t: x, build_schedulers(DiffusionConfig())[1], torch.zeros(1, 1, 2, 2), 0)
+    with pytest.raises(ValueError, match="eta must be >= 0"):
+        ddim_sample(lambda x, t: x, build_schedulers(DiffusionConfig())[1], torch.zeros(1, 1, 2, 2), 2, -0.5)
+    with pytest.raises(ValueError, match="eta is DDIM's"):
+        ddim_sample(lambda x, t: x, build_schedulers(DiffusionConfig())[0], torch.zeros(1, 1, 2, 2), 2, 1.0)
 
 
 # -- codecs and loss ---------------------------------------------------------------------------------------------

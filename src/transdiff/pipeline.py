@@ -83,6 +83,8 @@ class PipelineSettings:
     num_inference_steps: int | None = None
     #: DDIM chains per frame: their median is the depth, their spread the uncertainty (more than one)
     num_samples: int | None = None
+    #: DDIM's eta: 0 deterministic chains (each differs by its starting noise only), 1 DDPM's noise at every step
+    eta: float = 0.0
     keep_raw_outside_mask: bool = False
     #: px (at the working resolution) the predicted glass mask grows by before the sensor's depth is kept beyond
     #: it; None: the refiner's ``mask_dilation_px``
@@ -103,6 +105,8 @@ class PipelineSettings:
             raise ValueError(
                 f"glass_median_px must be 0 (off) or an odd window size, got {self.glass_median_px}"
             )
+        if not self.eta >= 0:
+            raise ValueError(f"eta must be >= 0 (0: deterministic DDIM, 1: DDPM's noise), got {self.eta}")
         if self.keep_raw_margin_px is not None and self.keep_raw_margin_px < 0:
             raise ValueError(f"keep_raw_margin_px must be >= 0 (or None), got {self.keep_raw_margin_px}")
         for name in ("num_inference_steps", "num_samples"):
@@ -272,6 +276,7 @@ class TransDiffPipeline:
                 generator=generator,
                 scheduler=self.scheduler,
                 uncertainty=settings.uncertainty if uncertainty is None else uncertainty,
+                eta=settings.eta,
             )
         out = {k: v.float() for k, v in out.items()}
         if (settings.keep_raw_outside_mask or settings.glass_median_px) and "mask_prob" not in out:

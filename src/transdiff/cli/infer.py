@@ -86,6 +86,11 @@ def build_parser() -> argparse.ArgumentParser:
     model.add_argument("--num-inference-steps", type=int, help="DDIM steps (default: the model's)")
     model.add_argument("--num-samples", type=int, help="chains per frame; > 1 gives the uncertainty")
     model.add_argument(
+        "--eta",
+        type=float,
+        help="DDIM's eta: 0 deterministic chains, 1 DDPM's noise at each step (default: 0)",
+    )
+    model.add_argument(
         "--image-size", type=int, nargs=2, metavar=("H", "W"),
         help="working resolution (default: the one the weights or checkpoint were trained at)",
     )  # fmt: skip
@@ -197,6 +202,8 @@ def check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -
         parser.error("--image-size and --num-inference-steps must be positive")
     if args.num_samples is not None and args.num_samples < 1:
         parser.error("--num-samples must be >= 1")
+    if args.eta is not None and not args.eta >= 0:
+        parser.error("--eta must be >= 0 (0: deterministic DDIM, 1: DDPM's noise at each step)")
     import torch
 
     try:
@@ -255,6 +262,7 @@ def load_pipeline(args: argparse.Namespace) -> TransDiffPipeline:
     options = {
         "num_inference_steps": args.num_inference_steps,
         "num_samples": args.num_samples,
+        "eta": args.eta,
         "keep_raw_outside_mask": args.keep_raw_outside_mask,
         "keep_raw_margin_px": args.keep_raw_margin_px,
         "glass_median_px": args.glass_median_px,

@@ -33,7 +33,7 @@ class DiffusionConfig:
 
 
 def build_schedulers(config: DiffusionConfig) -> tuple[DDPMScheduler, DDIMScheduler]:
-    """DDPM (training: noising and targets) and the DDIM (eta = 0) of the same settings."""
+    """DDPM (training: noising and targets) and the DDIM (sampling) of the same settings."""
     if config.prediction_type not in ("epsilon", "sample", "v_prediction"):
         raise ValueError(
             f"diffusion.prediction_type must be epsilon, sample or v_prediction, got {config.prediction_type!r}"
@@ -88,21 +88,29 @@ def ddim_sample(
     scheduler: SchedulerMixin,
     noise: torch.Tensor,
     num_inference_steps: int,
+    eta: float = 0.0,
+    generator: torch.Generator | None = None,
 ) -> torch.Tensor:
     """Run the chain from ``noise`` in ``num_inference_steps`` steps of ``scheduler``; ``denoise(x_t, t)`` is the
-    network. DDIM runs deterministically (eta = 0); any other diffusers scheduler built from the same config
-    (``DPMSolverMultistepScheduler.from_config(ddim.config)``) steps as it does by itself.
+    network. DDIM is deterministic at ``eta`` = 0 (the default); ``eta`` = 1 adds DDPM's posterior noise at each
+    step, drawn from ``generator``. Any other diffusers scheduler built from the same config
+    (``DPMSolverMultistepScheduler.from_config(ddim.config)``) steps as it does by itself (``eta`` must then be 0).
 
     Differentiable: called under autograd it back-propagates through every step (``target_steps`` training).
     ``scheduler`` is mutated (``set_timesteps``): pass one that no other code uses concurrently.
     """
     if num_inference_steps < 1:
         raise ValueError(f"num_inference_steps must be >= 1, got {num_inference_steps}")
+    if eta < 0:
+        raise ValueError(f"eta must be >= 0 (0: deterministic DDIM, 1: DDPM's noise), got {eta}")
+    ddim = isinstance(scheduler, DDIMScheduler)
+    if eta and not ddim:
+        raise ValueError(f"eta is DDIM's; {type(scheduler).__name__} takes none: leave eta at 0")
+    stochastic = {"eta": eta, "generator": generator} if ddim else {}
     scheduler.set_timesteps(num_inference_steps, device=noise.device)
-    deterministic = {"eta": 0.0} if isinstance(scheduler, DDIMScheduler) else {}
     sample = noise * scheduler.init_noise_sigma
     for t in scheduler.timesteps:
         timesteps = t.expand(sample.shape[0])
         output = denoise(scheduler.scale_model_input(sample, t), timesteps)
-        sample = scheduler.step(output, t, sample, **deterministic).prev_sample
+        sample = scheduler.step(output, t, sample, **stochastic).prev_sample
     return sample

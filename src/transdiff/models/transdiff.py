@@ -27,7 +27,7 @@ The final estimate is the one-step x_0 of the random-t prediction (``training_mo
 the K-step DDIM chain from pure noise run inside the training step with gradients through every step
 (``training_mode=target_steps``, DiffusionDepth's "training with the target inference steps").
 
-Inference: DDIM (eta = 0) in ``num_inference_steps`` steps; with ``num_samples`` > 1, the per-pixel median of that
+Inference: DDIM (deterministic unless ``eta`` > 0) in ``num_inference_steps`` steps; with ``num_samples`` > 1, the per-pixel median of that
 many chains from different noise is the depth; their median absolute deviation and the refined depth's own
 uncertainty (:func:`~transdiff.models.cleargrasp.refined_uncertainty`), added as variances, are its uncertainty.
 """
@@ -425,10 +425,11 @@ class TransDiff(DepthCompletionModel):
         generator: torch.Generator | None = None,
         scheduler: SchedulerMixin | None = None,
         refined_uncertainty: torch.Tensor | None = None,
+        eta: float = 0.0,
     ) -> dict[str, torch.Tensor]:
         """``depth`` (B, 1, H, W) metres: the median of ``num_samples`` chains of ``scheduler`` (default: the
-        model's DDIM), and with more than one chain ``uncertainty``, their per-pixel median absolute deviation
-        (torch's median: the lower middle value)."""
+        model's DDIM, with DDIM's ``eta``), and with more than one chain ``uncertainty``, their per-pixel median
+        absolute deviation (torch's median: the lower middle value)."""
         steps = num_inference_steps or self.num_inference_steps
         n = num_samples or self.num_samples
         with stage("condition"):
@@ -443,7 +444,7 @@ class TransDiff(DepthCompletionModel):
         )
         denoise = timed("denoiser step", lambda x, t: self.denoiser.denoise(x, t, features).float())
         with stage("diffusion"):
-            latent = ddim_sample(denoise, scheduler or self.sampling_scheduler, noise, steps)
+            latent = ddim_sample(denoise, scheduler or self.sampling_scheduler, noise, steps, eta, generator)
         with stage("decode"):
             depths = self.decode_chains(latent, batch["rgb"], refined_depth, n, refined_uncertainty)
             depths = depths.unflatten(0, (b, n))
@@ -461,9 +462,10 @@ class TransDiff(DepthCompletionModel):
         generator: torch.Generator | None = None,
         scheduler: SchedulerMixin | None = None,
         uncertainty: bool = True,
+        eta: float = 0.0,
     ) -> dict[str, torch.Tensor]:
         """The whole method on a batch: refined depth (priors + global optimization, or the cache), then
-        ``num_inference_steps`` DDIM steps in ``num_samples`` chains (defaults: the model's).
+        ``num_inference_steps`` DDIM steps (of DDIM's ``eta``) in ``num_samples`` chains (defaults: the model's).
         Returns ``depth``, ``uncertainty`` (unless ``uncertainty`` is false: then the refined depth's eigenmodes
         are not computed either, unless the networks take them), ``refined_depth`` and, when computed here, the
         priors ``mask_prob``, ``boundary_prob``, ``normals``. The uncertainty adds, as variances, the chains'
@@ -481,6 +483,7 @@ class TransDiff(DepthCompletionModel):
                 generator,
                 scheduler,
                 refined_uncertainty=intermediate.get("uncertainty"),
+                eta=eta,
             )
         spreads = [
             u for u in (out.get("uncertainty"), intermediate.pop("uncertainty", None)) if u is not None
