@@ -31,7 +31,7 @@ from pathlib import Path
 import matplotlib
 import numpy as np
 import torch
-from common import write_report
+from common import refuse_missing_paths, write_report
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
@@ -216,13 +216,9 @@ def main(argv: list[str] | None = None) -> dict:
         parser.error("--checkpoint and --cache go together")
     if args.train_frames is not None and args.split != "train":
         parser.error("--train-frames picks frames of the train split: add --split train")
-    for flag, path in (
-        ("--weights", args.weights),
-        ("--checkpoint", args.checkpoint),
-        ("--cache", args.cache),
-    ):
-        if path is not None and not path.exists():
-            parser.error(f"{flag} {path}: not found")
+    refuse_missing_paths(
+        parser, {"--weights": args.weights, "--checkpoint": args.checkpoint, "--cache": args.cache}
+    )
     data = DepthDataModule(
         root=str(args.data),
         dataset=partial(SyntheticGlass),

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from bench_denoiser_correction import summarise
-from common import write_report
+from common import refuse_missing_paths, write_report
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
@@ -163,13 +163,9 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--eta", type=float, nargs="+", default=[0.0, 1.0])
     parser.add_argument("--out", type=Path, default=Path("outputs/sampling"))
     args = parser.parse_args(argv)
-    for flag, path in (
-        ("--weights", args.weights),
-        ("--checkpoint", args.checkpoint),
-        ("--cache", args.cache),
-    ):
-        if path is not None and not path.exists():
-            parser.error(f"{flag} {path}: not found")
+    refuse_missing_paths(
+        parser, {"--weights": args.weights, "--checkpoint": args.checkpoint, "--cache": args.cache}
+    )
     if min(args.steps) < 1 or min(args.chains) < 1 or (args.frames is not None and args.frames < 1):
         parser.error("--steps, --chains and --frames must be >= 1")
     if min(args.eta) < 0:

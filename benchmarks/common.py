@@ -47,6 +47,13 @@ def priors_baseline(checkpoint: Path, parser: argparse.ArgumentParser) -> ClearG
     return model
 
 
+def refuse_missing_paths(parser: argparse.ArgumentParser, paths: dict[str, Path | None]) -> None:
+    """A usage error for the first flag whose path (given, not None) does not exist."""
+    for flag, path in paths.items():
+        if path is not None and not path.exists():
+            parser.error(f"{flag} {path}: not found")
+
+
 def write_report(out: Path, heading: str, table: list[str], name: str, results: dict) -> None:
     """``out``/REPORT.md (``heading``, then the ``table``'s lines) and ``out``/``name`` (``results`` as JSON),
     each whole or not at all; the report printed."""
