@@ -214,6 +214,9 @@ def test_a_transdiff_row_says_how_its_pipeline_ran(tmp_path):
     assert pipeline_label(metrics["pipeline"] | {"num_samples": 1, "keep_raw_margin_px": 20}) == (
         "2 steps, sensor depth off the glass beyond 20 px, 5 px glass median"
     )
+    assert pipeline_label(metrics["pipeline"] | {"eta": 1.0, "keep_raw_outside_mask": False}) == (
+        "2 steps x 5 chains, eta 1, 5 px glass median"
+    )
 
 
 def test_inference_steps_table_in_the_papers_sections_and_columns(runs):

@@ -191,7 +191,7 @@ def test_export_replaces_one_part_of_a_published_set_and_keeps_the_others_files(
     card = (again / "MODEL_CARD.md").read_text()
     assert card.startswith("# Mine\n\nTrained longer") and card.count("## Files") == 1
     assert read_index(again)["pipeline"] | {"precision": "32"} == {
-        "num_inference_steps": None, "num_samples": None, "keep_raw_outside_mask": True,
+        "num_inference_steps": None, "num_samples": None, "eta": 0.0, "keep_raw_outside_mask": True,
         "keep_raw_margin_px": None, "glass_median_px": 3, "precision": "32", "uncertainty": True,
     }  # fmt: skip
     with pytest.raises(SystemExit):

@@ -317,6 +317,8 @@ def pipeline_label(settings: Mapping) -> str:
     """How a TransDiff pipeline ran (``metrics.json``'s ``pipeline``), in a table row's words."""
     chains = settings.get("num_samples") or 1
     words = [f"{settings['num_inference_steps']} steps" + (f" x {chains} chains" if chains > 1 else "")]
+    if settings.get("eta"):
+        words.append(f"eta {settings['eta']:g}")
     if settings.get("keep_raw_outside_mask"):
         margin = settings.get("keep_raw_margin_px")
         words.append("sensor depth off the glass" + (f" beyond {margin} px" if margin else ""))
