@@ -27,9 +27,10 @@ The final estimate is the one-step x_0 of the random-t prediction (``training_mo
 the K-step DDIM chain from pure noise run inside the training step with gradients through every step
 (``training_mode=target_steps``, DiffusionDepth's "training with the target inference steps").
 
-Inference: DDIM (deterministic unless ``eta`` > 0) in ``num_inference_steps`` steps; with ``num_samples`` > 1, the per-pixel median of that
-many chains from different noise is the depth; their median absolute deviation and the refined depth's own
-uncertainty (:func:`~transdiff.models.cleargrasp.refined_uncertainty`), added as variances, are its uncertainty.
+Inference: DDIM (deterministic unless ``eta`` > 0) in ``num_inference_steps`` steps; with ``num_samples`` > 1,
+the per-pixel median of that many chains from different noise is the depth; their median absolute deviation and
+the refined depth's own uncertainty (:func:`~transdiff.models.cleargrasp.refined_uncertainty`), added as
+variances, are its uncertainty.
 """
 
 from __future__ import annotations
