@@ -39,7 +39,7 @@ from transdiff.metrics.depth import per_image_metrics
 from transdiff.metrics.glass import per_glass_errors
 from transdiff.metrics.uncertainty import per_image_uncertainty, summarize_uncertainty
 from transdiff.models.checkpoint import model_from_checkpoint
-from transdiff.models.transdiff import TransDiff
+from transdiff.models.transdiff import TransDiff, combined_uncertainty
 from transdiff.pipeline import TransDiffPipeline
 
 
@@ -105,7 +105,7 @@ def ablate(
                 combined = (
                     None
                     if spread is None or refined_uncertainty is None
-                    else torch.sqrt(spread.square() + refined_uncertainty.square())
+                    else combined_uncertainty(spread, refined_uncertainty)
                 )
                 tallies[setting].add(out["depth"], batch, {"chains": spread, "combined": combined})
     return refined, tallies

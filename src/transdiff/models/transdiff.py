@@ -67,6 +67,13 @@ LatentTarget = Literal["depth", "correction"]
 TrainingMode = Literal["standard", "target_steps"]
 
 
+def combined_uncertainty(*spreads: torch.Tensor | None) -> torch.Tensor | None:
+    """The given spreads (metres: the chains', the refined depth's) added as variances, as independent sources of
+    error; None where none is given."""
+    given = [u for u in spreads if u is not None]
+    return torch.sqrt(sum(u.square() for u in given)) if given else None
+
+
 class TransDiff(DepthCompletionModel):
     """The diffusion stage. ``condition``, ``denoiser`` and ``decoder`` are partials completed with the codec's
     latent shape; ``refiner`` (a ClearGrasp baseline: priors + global optimization) gives the refined depth when
@@ -486,11 +493,9 @@ class TransDiff(DepthCompletionModel):
                 refined_uncertainty=intermediate.get("uncertainty"),
                 eta=eta,
             )
-        spreads = [
-            u for u in (out.get("uncertainty"), intermediate.pop("uncertainty", None)) if u is not None
-        ]
-        if spreads and uncertainty:
-            out["uncertainty"] = torch.sqrt(sum(u.square() for u in spreads))
+        combined = combined_uncertainty(out.get("uncertainty"), intermediate.pop("uncertainty", None))
+        if combined is not None and uncertainty:
+            out["uncertainty"] = combined
         else:
             out.pop("uncertainty", None)
         if refined is not None:
